@@ -1,0 +1,145 @@
+"""The simulated vehicle: state, fixed-step integration, wind and ground contact.
+
+Pure math: simulated time is a number advanced by :meth:`Vehicle.step`; nothing
+here reads a clock or touches the network.
+
+The wind runs on its own clock, which starts at ``wind_start_s`` (simulated time;
+the emulated autopilot sets it when the vehicle arms), so a disturbance such as
+the paper's ``0.5 sin(pi t)`` has the same phase relative to the flight however
+long the vehicle sat on the ground before.
+
+Ground contact (the ground is the plane z = 0): a vehicle resting on it stays there,
+level and still, while the vertical acceleration that thrust, gravity and wind would
+give is not positive; it lifts off once thrust exceeds weight. A vehicle that would
+end a step below the ground touches down: height and velocity are zeroed, the
+attitude is levelled (yaw kept) and the rates stop, so it never falls through.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from sitl_plant import dynamics as dyn
+from sitl_plant.disturbance import Wind
+from sitl_plant.params import QuadParams
+
+
+_NO_COMMAND = (0.0, 0.0, 0.0, 0.0)
+
+
+class Vehicle:
+    """A quadrotor integrated with RK4 at a fixed step ``dt_s`` (default 1 ms)."""
+
+    def __init__(
+        self,
+        params: QuadParams,
+        wind: Wind | None = None,
+        dt_s: float = 1e-3,
+        state: Sequence[float] | None = None,
+        wind_start_s: float | None = 0.0,
+    ) -> None:
+        if not 0.0 < dt_s <= 0.01:
+            raise ValueError(f"dt_s must be in (0, 0.01] s, got {dt_s}")
+        self.params = params
+        self.wind = wind or Wind()
+        self.dt_s = dt_s
+        self.t_s = 0.0
+        self.steps = 0
+        self.wind_start_s = wind_start_s
+        """Simulated time at which the wind clock reads 0; None keeps the air calm."""
+        self.x = list(state) if state is not None else dyn.initial_state()
+        if len(self.x) != dyn.STATE_SIZE:
+            raise ValueError(f"state must have {dyn.STATE_SIZE} entries, got {len(self.x)}")
+        self.on_ground = self.x[dyn.Z] <= 0.0 and self.x[dyn.VZ] <= 0.0
+        if self.on_ground:
+            self._rest_on_ground(self.x)
+
+    def step(self, omega_cmd: Sequence[float]) -> None:
+        """Advance one step with rotor speed commands ``omega_cmd`` [rad/s] held."""
+        self._advance(omega_cmd, None)
+
+    def step_wrench(self, wrench: Sequence[float]) -> None:
+        """Advance one step applying ``wrench`` = (U1 [N], U2, U3, U4 [N m]) directly.
+
+        Ideal actuation as in the paper's own simulation: no rotor lag or speed
+        limits. The rotor speeds are set to those the wrench implies (negative
+        squared speeds read as 0) so the gyroscopic term and the rotor energy
+        remain defined.
+        """
+        x = self.x
+        for i, w in enumerate(dyn.inverse_mixer_squared(wrench, self.params)):
+            x[dyn.W1 + i] = math.sqrt(w) if w > 0.0 else 0.0
+        self._advance(_NO_COMMAND, wrench)
+
+    def _advance(self, omega_cmd: Sequence[float], wrench: Sequence[float] | None) -> None:
+        h = self.dt_s
+        t = self.t_s
+        w = self.wind
+        t0 = self.wind_start_s
+        blowing = not w.is_calm and t0 is not None and t >= t0
+        if blowing:
+            tw = t - t0
+            d0, dm, d1 = w.accel(tw), w.accel(tw + 0.5 * h), w.accel(tw + h)
+        else:
+            d0 = dm = d1 = dyn.NO_DISTURBANCE
+        x = self.x
+        thrust = None if wrench is None else wrench[0]
+        held = self.on_ground and dyn.vertical_acceleration(x, self.params, d0[2], thrust) <= 0.0
+        xn = dyn.rk4_step(x, omega_cmd, self.params, h, d0, dm, d1, wrench)
+        if held:
+            # The ground carries the vehicle: only the rotors (and their energy) evolve.
+            xn[: dyn.W1] = x[: dyn.W1]
+        elif xn[dyn.Z] < 0.0:
+            self._rest_on_ground(xn)
+            held = True
+        self.on_ground = held
+        self.x = xn
+        if blowing:
+            w.advance(tw, h)
+        self.steps += 1
+        self.t_s = self.steps * h
+
+    def run(self, omega_cmd: Sequence[float], duration_s: float) -> None:
+        """Hold ``omega_cmd`` for ``duration_s`` (rounded to whole steps)."""
+        for _ in range(round(duration_s / self.dt_s)):
+            self.step(omega_cmd)
+
+    @staticmethod
+    def _rest_on_ground(x: list[float]) -> None:
+        yaw = math.atan2(2.0 * (x[dyn.QW] * x[dyn.QZ] + x[dyn.QX] * x[dyn.QY]),
+                         1.0 - 2.0 * (x[dyn.QY] ** 2 + x[dyn.QZ] ** 2))
+        x[dyn.Z] = 0.0
+        x[dyn.VX] = x[dyn.VY] = x[dyn.VZ] = 0.0
+        x[dyn.P] = x[dyn.Q] = x[dyn.R] = 0.0
+        x[dyn.QW], x[dyn.QX], x[dyn.QY], x[dyn.QZ] = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+
+    # Read-outs -----------------------------------------------------------------
+    @property
+    def position_m(self) -> tuple[float, float, float]:
+        return self.x[dyn.X], self.x[dyn.Y], self.x[dyn.Z]
+
+    @property
+    def velocity_m_s(self) -> tuple[float, float, float]:
+        return self.x[dyn.VX], self.x[dyn.VY], self.x[dyn.VZ]
+
+    @property
+    def euler_rad(self) -> tuple[float, float, float]:
+        return dyn.euler_from_quaternion(self.x[dyn.QW], self.x[dyn.QX], self.x[dyn.QY], self.x[dyn.QZ])
+
+    @property
+    def quaternion(self) -> tuple[float, float, float, float]:
+        return self.x[dyn.QW], self.x[dyn.QX], self.x[dyn.QY], self.x[dyn.QZ]
+
+    @property
+    def rates_rad_s(self) -> tuple[float, float, float]:
+        return self.x[dyn.P], self.x[dyn.Q], self.x[dyn.R]
+
+    @property
+    def rotor_speeds_rad_s(self) -> tuple[float, float, float, float]:
+        return self.x[dyn.W1], self.x[dyn.W2], self.x[dyn.W3], self.x[dyn.W4]
+
+    @property
+    def rotor_energy_j(self) -> float:
+        """Mechanical energy the rotors have delivered since the start [J]."""
+        return self.x[dyn.E_ROTOR]
