@@ -1,0 +1,130 @@
+"""``mission``: scenarios, the paper's experiments and the runner.
+
+    mission list                         the bundled scenarios
+    mission paper [--path ideal] [--out DIR]
+    mission run FILE... [--path ideal] [--controller NAME] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from companion.control.flight import CONTROLLER_NAMES
+from mission import report
+from mission.inprocess import RunResult, fly_ideal
+from mission.scenario import PAPER_SCENARIOS, Scenario, ScenarioError, bundled, find, load
+
+log = logging.getLogger(__name__)
+
+
+def _fly(job: tuple[str, str]) -> RunResult:
+    source, controller = job
+    return fly_ideal(load(source), controller)
+
+
+def run_jobs(scenarios: Sequence[Scenario], controllers: Sequence[str], jobs: int, out=sys.stderr) -> list[RunResult]:
+    """Fly every scenario with every controller on the ideal path, ``jobs`` at a time."""
+    work = [(s.source, c) for s in scenarios for c in controllers]
+    results: list[RunResult] = []
+    start = time.monotonic()
+    if jobs <= 1 or len(work) == 1:
+        it = map(_fly, work)
+        pool = None
+    else:
+        pool = ProcessPoolExecutor(max_workers=jobs)
+        it = pool.map(_fly, work)
+    try:
+        for n, res in enumerate(it, 1):
+            results.append(res)
+            elapsed = time.monotonic() - start
+            left = elapsed / n * (len(work) - n)
+            print(f"[{n}/{len(work)}] {res.scenario} {res.controller} ({res.path}) done; "
+                  f"{elapsed:.1f} s elapsed, ~{left:.0f} s left", file=out, flush=True)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    return results
+
+
+def write_outputs(results: Sequence[RunResult], scenarios: Sequence[Scenario], out_dir: Path) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    primary = {s.name: s.primary_channel for s in scenarios}
+    print(report.console_tables(results, primary))
+    report.write_results(results, out_dir)
+    figures = report.write_figures(results, primary, out_dir)
+    (out_dir / "report.md").write_text(report.markdown_report(results, primary, figures) + "\n", encoding="utf-8")
+    print(f"wrote {out_dir / 'results.json'}, {out_dir / 'report.md'} and {len(figures)} figures")
+
+
+def _split(text: str | None, allowed: Sequence[str], what: str) -> list[str]:
+    if not text:
+        return list(allowed)
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [t for t in items if t not in allowed]
+    if bad:
+        raise ScenarioError(f"unknown {what} {', '.join(bad)} (known: {', '.join(allowed)})")
+    return items
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mission", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("list", help="list the bundled scenarios")
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--path", choices=("ideal",), default="ideal",
+                        help="ideal: controller output applied directly to the dynamics, in process")
+        sp.add_argument("--out", type=Path, default=Path("results"), help="output folder (default: results)")
+        sp.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel (default: cores)")
+
+    pp = sub.add_parser("paper", help="the paper's four experiments with every controller")
+    common(pp)
+    pp.add_argument("--controllers", help=f"comma list (default: all of {', '.join(CONTROLLER_NAMES)})")
+    pp.add_argument("--scenarios", help=f"comma list (default: {', '.join(PAPER_SCENARIOS)})")
+    rp = sub.add_parser("run", help="fly scenario files (or bundled scenario names)")
+    common(rp)
+    rp.add_argument("files", nargs="+", help="scenario TOML files or bundled names")
+    rp.add_argument("--controller", choices=CONTROLLER_NAMES, help="override the scenario's controller")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    try:
+        if args.command == "list":
+            for path in bundled():
+                s = load(path)
+                print(f"{s.name:18s} {s.primary_channel:5s} {s.timing.warmup_s:g}+{s.timing.duration_s:g} s  "
+                      f"{s.description.splitlines()[0] if s.description else ''}")
+            return 0
+        if args.jobs < 1:
+            raise ScenarioError("--jobs must be >= 1")
+        if args.command == "paper":
+            scenarios = [find(n) for n in _split(args.scenarios, PAPER_SCENARIOS, "scenario")]
+            controllers = _split(args.controllers, CONTROLLER_NAMES, "controller")
+            results = run_jobs(scenarios, controllers, args.jobs)
+        else:
+            scenarios = [find(f) for f in args.files]
+            results = []
+            for s in scenarios:
+                results += run_jobs([s], [args.controller or s.controller], 1)
+        write_outputs(results, scenarios, args.out)
+        return 0
+    except ScenarioError as exc:
+        print(f"mission: {exc}", file=sys.stderr)
+        return 2
+
+
+def entry() -> None:
+    """Console-script entry point."""
+    sys.exit(main())

@@ -1,0 +1,71 @@
+"""The "ideal" path: a scenario flown in one process, no MAVLink.
+
+The controller reads the exact state (paper frame) at the control rate and its
+U1..U4 are applied directly to the rigid body for one control period (zero-order
+hold), as in the paper's own simulation: no rotor lag, speed limits, autopilot or
+quantisation. The plant is the scenario's true vehicle (nominal parameters with
+the uncertainty applied) in the scenario's wind, which starts blowing at mission
+time 0, when the armed vehicle begins the flight from the ground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.control import flight
+from mission.metrics import Metrics
+from mission.scenario import Scenario
+from mission.trace import Trace
+from sitl_plant import dynamics as dyn
+from sitl_plant.vehicle import Vehicle
+
+
+@dataclass
+class RunResult:
+    scenario: str
+    controller: str
+    path: str
+    trace: Trace
+    metrics: dict[str, Metrics]
+    warmup_s: float
+
+
+def measure(v: Vehicle) -> flight.VehicleState:
+    """The exact state of ``v`` as the controller's measurement."""
+    x = v.x
+    roll, pitch, yaw = v.euler_rad
+    return flight.VehicleState(x[dyn.Z], x[dyn.VZ], roll, pitch, yaw, x[dyn.P], x[dyn.Q], x[dyn.R])
+
+
+def fly_ideal(scenario: Scenario, controller: str | None = None) -> RunResult:
+    """Fly ``scenario`` with ``controller`` (default: the scenario's) in process."""
+    name = controller or scenario.controller
+    timing = scenario.timing
+    rng = np.random.default_rng(scenario.seed)
+    vehicle = Vehicle(scenario.true_vehicle, scenario.make_wind(rng), dt_s=1.0 / timing.physics_rate_hz)
+    gains = scenario.gains(name)
+    model = scenario.model
+    state = flight.initial_state(gains)
+    refs = [scenario.references[c] for c in flight.CHANNELS]
+    n_sub = timing.physics_per_control
+    dt_c = n_sub / timing.physics_rate_hz
+    n_ctrl = round(timing.total_s / dt_c)
+    trace = Trace()
+    for k in range(n_ctrl):
+        t = k * dt_c
+        meas = measure(vehicle)
+        ref = flight.FlightReference(*(r.at(t) for r in refs))
+        cmd, state = flight.step(gains, model, state, meas, ref, dt_c if k else 0.0)
+        trace.append(
+            t,
+            {"z": meas.z_m, "roll": meas.roll_rad, "pitch": meas.pitch_rad, "yaw": meas.yaw_rad},
+            {"z": ref.z.x, "roll": ref.roll.x, "pitch": ref.pitch.x, "yaw": ref.yaw.x},
+            cmd.u,
+            vehicle.rotor_energy_j,
+        )
+        for _ in range(n_sub):
+            vehicle.step_wrench(cmd.u)
+    m = trace.metrics(timing.warmup_s, timing.total_s, rotor_energy_end_j=vehicle.rotor_energy_j)
+    return RunResult(scenario.name, name, "ideal", trace, m, timing.warmup_s)

@@ -1,0 +1,56 @@
+"""Scenario files: the bundled ones load; broken ones fail naming the file and field."""
+
+import pytest
+
+from mission.scenario import PAPER_SCENARIOS, ScenarioError, bundled, find, load
+
+VALID = """
+name = "x"
+[reference]
+z = [{kind = "step", value = 1.0}]
+"""
+
+
+def test_bundled_paper_scenarios_load():
+    names = {load(p).name for p in bundled()}
+    assert set(PAPER_SCENARIOS) <= names
+    s = find("paper-roll-step")
+    assert s.primary_channel == "roll"
+    assert s.references["roll"].at(s.timing.warmup_s).x == -0.3
+    assert s.wind_spec == {"preset": "paper"}
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("name = ", r"not valid TOML"),
+        ("speed = 3\n" + VALID, r"unknown key\(s\) speed"),
+        (VALID.replace('"x"', '"bad name"'), r"name must be a string of letters"),
+        (VALID + "[timing]\nduration_s = -1.0\n", r"timing\.duration_s must be > 0"),
+        (VALID + "[timing]\ncontrol_rate_hz = 300.0\n", r"whole multiple of timing\.control_rate_hz"),
+        (VALID + "[vehicle]\nmass_kg = 0.0\n", r"vehicle\.mass_kg must be > 0"),
+        (VALID + "[vehicle]\nmass = 1.0\n", r"vehicle: .*unexpected keyword argument 'mass'"),
+        (VALID + "[uncertainty]\nmass_kg = 2.0\n", r"uncertainty: .*fraction in \(-1, 1\)"),
+        (VALID + '[wind]\npreset = "storm"\n', r"wind\.preset must be 'paper'"),
+        (VALID + '[wind.z]\nkind = "sine"\namplitude = 1.0\n', r"wind\.z: sine needs frequency_hz"),
+        (VALID + '[controller]\nname = "lqr"\n', r"controller\.name must be one of"),
+        (VALID + "[controller.gains.itsmc3.z]\nalpha = 1.5\n", r"controller\.gains\.itsmc3: gains\.z: Itsmc3Gains\.alpha must be in"),
+        (VALID + "[controller.gains.itsmc3.z]\nk7 = 1.5\n", r"gains\.z: unknown gain\(s\) k7"),
+        (VALID.replace("z = [", "roll = ["), r"reference\.z is required"),
+        (VALID + 'yawn = [{kind = "hold"}]\n', r"reference: unknown channel\(s\) yawn"),
+        (VALID.replace('"step"', '"leap"'), r"reference\.z\[0\]\.kind must be one of"),
+    ],
+)
+def test_broken_scenario_names_file_and_field(tmp_path, text, message):
+    path = tmp_path / "broken.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=message) as info:
+        load(path)
+    assert str(path) in str(info.value)
+
+
+def test_missing_file_and_unknown_name():
+    with pytest.raises(ScenarioError, match="cannot read scenario file"):
+        load("/nonexistent/x.toml")
+    with pytest.raises(ScenarioError, match=r"no such scenario file or bundled scenario \(bundled: .*paper-z-step"):
+        find("paper-z-stepp")
