@@ -27,7 +27,7 @@ A scenario file holds (all tables but ``reference`` optional)::
     [controller.gains.itsmc3.z]        # per controller and channel gain overrides
     k2 = 4.0
 
-    [reference]                        # per channel, see mission.references
+    [reference]                        # per channel, see companion.references
     z = [{kind = "step", at_s = 0.0, value = 5.0}]
 
 Mission time starts when the vehicle, armed on the ground, begins the flight.
@@ -49,7 +49,7 @@ import numpy as np
 
 from companion.control.common import GainError
 from companion.control.flight import CHANNELS, CONTROLLER_NAMES, FlightGains, VehicleModel
-from mission.references import ChannelReference, ReferenceError, segments_from_list
+from companion.references import ChannelReference, ReferenceError, segments_from_list
 from sitl_plant.disturbance import DisturbanceError, Wind, wind_from_mapping
 from sitl_plant.params import ParameterError, QuadParams
 

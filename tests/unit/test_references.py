@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from mission.references import ChannelReference, ReferenceError, segments_from_list
+from companion.references import ChannelReference, ReferenceError, segments_from_list
 
 
 def ref(items, initial=0.0):
