@@ -182,7 +182,7 @@ def rk4_step(
     k4 = derivative([a + h * b for a, b in zip(x, k3)], omega_cmd, p, dist_end, wrench)
     h6 = h / 6.0
     out = [a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
-    n = math.sqrt(out[QW] ** 2 + out[QX] ** 2 + out[QY] ** 2 + out[QZ] ** 2)
+    n = math.sqrt(out[QW] * out[QW] + out[QX] * out[QX] + out[QY] * out[QY] + out[QZ] * out[QZ])
     out[QW] /= n
     out[QX] /= n
     out[QY] /= n

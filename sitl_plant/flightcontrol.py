@@ -26,6 +26,9 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 
+_I_FACTOR_RATE = math.radians(400.0)
+
+
 class RateGains(NamedTuple):
     p: Vec3
     i: Vec3
@@ -66,7 +69,8 @@ def rate_control(
             acc = 0.0
         elif not ((sat_pos[i] and e > 0.0) or (sat_neg[i] and e < 0.0)):
             # PX4 reduces the integration for large errors: factor 1 - (e / 400 deg/s)^2.
-            factor = max(0.0, 1.0 - (e / math.radians(400.0)) ** 2)
+            r = e / _I_FACTOR_RATE
+            factor = max(0.0, 1.0 - r * r)
             acc = max(-g.int_lim[i], min(g.int_lim[i], acc + factor * g.i[i] * e * dt))
         integ.append(acc)
     return (out[0], out[1], out[2]), RateState((integ[0], integ[1], integ[2]), rate)

@@ -20,6 +20,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
+
 from sitl_plant import dynamics as dyn
 from sitl_plant.disturbance import Wind
 from sitl_plant.params import QuadParams
@@ -48,9 +50,13 @@ class Vehicle:
         self.steps = 0
         self.wind_start_s = wind_start_s
         """Simulated time at which the wind clock reads 0; None keeps the air calm."""
+        self._wind_pending: list[tuple[dyn.Vec6, dyn.Vec6, dyn.Vec6]] = []
+        self._calm = np.zeros((4, 3, 6))
         self.x = list(state) if state is not None else dyn.initial_state()
         if len(self.x) != dyn.STATE_SIZE:
             raise ValueError(f"state must have {dyn.STATE_SIZE} entries, got {len(self.x)}")
+        self.accel_m_s2 = (0.0, 0.0, 0.0)
+        """World acceleration over the last step [m/s^2] (finite difference of velocity)."""
         self.on_ground = self.x[dyn.Z] <= 0.0 and self.x[dyn.VZ] <= 0.0
         if self.on_ground:
             self._rest_on_ground(self.x)
@@ -74,15 +80,7 @@ class Vehicle:
 
     def _advance(self, omega_cmd: Sequence[float], wrench: Sequence[float] | None) -> None:
         h = self.dt_s
-        t = self.t_s
-        w = self.wind
-        t0 = self.wind_start_s
-        blowing = not w.is_calm and t0 is not None and t >= t0
-        if blowing:
-            tw = t - t0
-            d0, dm, d1 = w.accel(tw), w.accel(tw + 0.5 * h), w.accel(tw + h)
-        else:
-            d0 = dm = d1 = dyn.NO_DISTURBANCE
+        d0, dm, d1 = self._wind_pending.pop(0) if self._wind_pending else self._wind_sample(self.steps)
         x = self.x
         thrust = None if wrench is None else wrench[0]
         held = self.on_ground and dyn.vertical_acceleration(x, self.params, d0[2], thrust) <= 0.0
@@ -94,11 +92,49 @@ class Vehicle:
             self._rest_on_ground(xn)
             held = True
         self.on_ground = held
+        inv_h = 1.0 / h
+        self.accel_m_s2 = ((xn[dyn.VX] - x[dyn.VX]) * inv_h, (xn[dyn.VY] - x[dyn.VY]) * inv_h,
+                           (xn[dyn.VZ] - x[dyn.VZ]) * inv_h)
         self.x = xn
-        if blowing:
-            w.advance(tw, h)
         self.steps += 1
         self.t_s = self.steps * h
+
+    def _wind_sample(self, step: int) -> tuple[dyn.Vec6, dyn.Vec6, dyn.Vec6]:
+        """Disturbance at the start, middle and end of step number ``step``; advances the wind."""
+        w = self.wind
+        t0 = self.wind_start_s
+        h = self.dt_s
+        t = step * h
+        if w.is_calm or t0 is None or t < t0:
+            return dyn.NO_DISTURBANCE, dyn.NO_DISTURBANCE, dyn.NO_DISTURBANCE
+        tw = t - t0
+        sample = (w.accel(tw), w.accel(tw + 0.5 * h), w.accel(tw + h))
+        w.advance(tw, h)
+        return sample
+
+    def wind_samples(self, n: int) -> np.ndarray:
+        """The disturbance of the next ``n`` steps, shape (n, 3, 6), without consuming them.
+
+        The samples stay pending, in order, until :meth:`commit_steps` or the next
+        steps consume them, so a stateful wind (turbulence) draws each step once.
+        """
+        if self.wind.is_calm or self.wind_start_s is None:
+            if len(self._calm) < n:
+                self._calm = np.zeros((n, 3, 6))
+            return self._calm[:n]
+        pending = self._wind_pending
+        while len(pending) < n:
+            pending.append(self._wind_sample(self.steps + len(pending)))
+        return np.array(pending[:n], dtype=float)
+
+    def commit_steps(self, k: int, state: list[float], accel: tuple[float, float, float]) -> None:
+        """Accept ``k`` airborne steps computed elsewhere (the compiled kernel)."""
+        del self._wind_pending[:k]
+        self.x = state
+        self.on_ground = False
+        self.accel_m_s2 = accel
+        self.steps += k
+        self.t_s = self.steps * self.dt_s
 
     def run(self, omega_cmd: Sequence[float], duration_s: float) -> None:
         """Hold ``omega_cmd`` for ``duration_s`` (rounded to whole steps)."""

@@ -1,0 +1,566 @@
+"""The emulated PX4 autopilot: commander, setpoints and controllers (pure math).
+
+No I/O and no clock: the runtime hands in decoded commands and setpoints and
+calls :meth:`Autopilot.advance` with simulated time. Behaviour follows PX4
+(Commander, mavlink_receiver, mc_att_control, mc_rate_control, mc_pos_control,
+the land detector), reduced to what a vehicle without RC, GPS or a mission needs:
+
+* navigation states: Hold (AUTO_LOITER, the boot mode), Land, Return, Takeoff,
+  Offboard; the manual modes (MANUAL, STABILIZED, ALTCTL, POSCTL, ACRO) exist but
+  cannot run without manual control, and Mission cannot run without a mission;
+* arming only when landed, in a mode that can run; refusals answer
+  TEMPORARILY_REJECTED with an "Arming denied: ..." STATUSTEXT;
+* the offboard signal: a valid SET_ATTITUDE_TARGET within COM_OF_LOSS_T. Losing
+  it in OFFBOARD runs COM_OBL_RC_ACT; as in PX4, actions that need manual
+  control (position, altitude, stabilised) fall back to NAV_RCL_ACT (default:
+  return). The failsafe latches until a new mode is commanded;
+* Return flies home at the current altitude at MPC_XY_CRUISE and lands; Land
+  descends at MPC_LAND_SPEED; both then disarm COM_DISARM_LAND after touchdown.
+  Arming without taking off disarms after COM_DISARM_PRFLT.
+
+Frames: the vehicle model is in the paper's frame (z up); everything the
+autopilot computes is NED / FRD, converted once at its input by
+:mod:`sitl_plant.frames`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from sitl_plant import allocation, flightcontrol as fc, frames, kernel
+from sitl_plant.parameters import ParamTable
+from sitl_plant.vehicle import Vehicle
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+# MAV_SEVERITY
+CRITICAL, WARNING, NOTICE, INFO = 2, 4, 5, 6
+# MAV_LANDED_STATE
+ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4
+FORCE_MAGIC = 21196
+
+# Navigation states: name -> (PX4 main mode, sub mode, label used in texts).
+MODES: dict[str, tuple[int, int, str]] = {
+    "MANUAL": (1, 0, "Manual"),
+    "ALTCTL": (2, 0, "Altitude"),
+    "POSCTL": (3, 0, "Position"),
+    "AUTO_TAKEOFF": (4, 2, "Takeoff"),
+    "AUTO_LOITER": (4, 3, "Hold"),
+    "AUTO_MISSION": (4, 4, "Mission"),
+    "AUTO_RTL": (4, 5, "Return"),
+    "AUTO_LAND": (4, 6, "Land"),
+    "ACRO": (5, 0, "Acro"),
+    "OFFBOARD": (6, 0, "Offboard"),
+    "STABILIZED": (7, 0, "Stabilized"),
+}
+_BY_MAIN_SUB = {(main, sub): name for name, (main, sub, _) in MODES.items()}
+_NEEDS_MANUAL = {"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED"}
+_AUTO_SUBS_ACCEPTED = {2, 3, 4, 5, 6, 8, 9} | set(range(11, 19))
+TAKEOFF_ALT_M = 2.5
+
+
+class AttitudeTarget(NamedTuple):
+    """A decoded SET_ATTITUDE_TARGET (NED/FRD, PX4 type_mask semantics)."""
+
+    type_mask: int
+    q: tuple[float, float, float, float]
+    rates: tuple[float, float, float]
+    thrust: float
+
+
+class CommandResult(NamedTuple):
+    result: int
+    texts: tuple[tuple[int, str], ...] = ()
+
+
+@dataclass
+class Setpoint:
+    """The OFFBOARD setpoint in force."""
+
+    use_attitude: bool = False
+    use_rates: bool = False
+    q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    rates: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    thrust: float = 0.0
+    type_mask: int = 0
+
+    def __post_init__(self) -> None:
+        self.rates_array = np.array(self.rates)
+
+
+@dataclass
+class Counters:
+    bad_setpoints: int = 0
+    setpoints: int = 0
+
+
+@dataclass
+class _Hold:
+    """Where a position-controlled mode holds (NED), and its descent/target."""
+
+    pos: tuple[float, float, float]
+    yaw: float
+
+
+class Autopilot:
+    """The emulated autopilot driving one :class:`~sitl_plant.vehicle.Vehicle`."""
+
+    def __init__(self, params: ParamTable, vehicle: Vehicle) -> None:
+        self.params = params
+        self.vehicle = vehicle
+        self.armed = False
+        self.nav_state = "AUTO_LOITER"
+        self.failsafe = False
+        self.sp = Setpoint()
+        self.counters = Counters()
+        self.last_setpoint_s: float | None = None
+        self.arm_time_s: float | None = None
+        self.landed = True
+        self.landed_state = ON_GROUND
+        self._ground_since_s: float | None = 0.0
+        self._landed_at_s: float | None = None
+        self._took_off = False
+        self.home_ned = self._pos_ned()
+        self._hold = _Hold(self.home_ned, 0.0)
+        self._rate_state = fc.RateState()
+        self._pos_state = fc.PosState()
+        self._sat_pos = (False, False, False)
+        self._sat_neg = (False, False, False)
+        self._ctl = np.zeros(kernel.CTL_SIZE)
+        self._ctl_live = False
+        """Whether ``_ctl`` (the compiled path's copy) is newer than the Python controller state."""
+        self._yaw_torque_lp = 0.0
+        self._texts: list[tuple[int, str]] = []
+        self.thrust_in_force = 0.0
+        self.rates_sp_in_force = (0.0, 0.0, 0.0)
+        self.q_sp_in_force = (1.0, 0.0, 0.0, 0.0)
+        self.params_changed()
+
+    def params_changed(self) -> None:
+        """Re-read the controller gains and limits (call after any parameter change)."""
+        self._rg = self._rate_gains()
+        self._pg = self._pos_gains()
+        p = self.params
+        self._att_p = (p["MC_ROLL_P"], p["MC_PITCH_P"], p["MC_YAW_P"])
+        self._limits = self._rate_limits()
+        dt = self.vehicle.dt_s
+        cutoff = p["MC_YAW_TQ_CUTOFF"]
+        self._yaw_alpha = dt / (dt + 1.0 / (2.0 * math.pi * cutoff)) if cutoff > 0.0 else 0.0
+        rg = self._rg
+        self._kernel_gains = np.array(rg.p + rg.i + rg.d + rg.ff + rg.k + rg.int_lim + (self._yaw_alpha,))
+        vp = self.vehicle.params
+        self._kernel_prm = np.array([
+            vp.mass_kg, vp.ixx_kg_m2, vp.iyy_kg_m2, vp.izz_kg_m2, vp.arm_length_m, vp.kf_n_s2, vp.km_n_m_s2,
+            vp.jr_kg_m2, vp.omega_max_rad_s, vp.omega_min_rad_s, vp.motor_tau_s, vp.drag_x_n_s_m,
+            vp.drag_y_n_s_m, vp.drag_z_n_s_m, vp.gravity_m_s2])
+
+    # --- state read-outs ------------------------------------------------------
+    def _pos_ned(self) -> tuple[float, float, float]:
+        return frames.flip_vector(self.vehicle.position_m)
+
+    @property
+    def custom_mode(self) -> int:
+        main, sub, _ = MODES[self.nav_state]
+        return (main << 16) | (sub << 24)
+
+    @property
+    def base_mode(self) -> int:
+        """HEARTBEAT base_mode as PX4 derives it from the control mode."""
+        flags = 1  # CUSTOM_MODE_ENABLED
+        s = self.nav_state
+        if s in ("MANUAL", "STABILIZED", "ALTCTL", "POSCTL"):
+            flags |= 64 | 16
+        elif s == "ACRO":
+            flags |= 64
+        elif s.startswith("AUTO_"):
+            flags |= 4 | 16 | 8
+        elif s == "OFFBOARD" and self.sp.use_attitude and not self.sp.use_rates:
+            flags |= 16
+        if self.armed:
+            flags |= 128
+        return flags
+
+    @property
+    def system_status(self) -> int:
+        """MAV_STATE: STANDBY (3) disarmed, ACTIVE (4) armed, CRITICAL (5) in failsafe."""
+        if not self.armed:
+            return 3
+        return 5 if self.failsafe else 4
+
+    def take_texts(self) -> list[tuple[int, str]]:
+        """STATUSTEXTs (severity, text) produced since the last call."""
+        out, self._texts = self._texts, []
+        return out
+
+    def _say(self, severity: int, text: str) -> None:
+        self._texts.append((severity, text))
+
+    # --- offboard signal --------------------------------------------------------
+    def offboard_signal(self, now_s: float) -> bool:
+        t = self.last_setpoint_s
+        return t is not None and now_s - t < self.params["COM_OF_LOSS_T"]
+
+    def attitude_target(self, msg: AttitudeTarget, now_s: float) -> bool:
+        """Take a SET_ATTITUDE_TARGET; returns False (and counts it) if it is invalid."""
+        m = msg.type_mask
+        use_att = not (m & 128)
+        use_rates = not (m & 1) and not (m & 2)
+        if not (use_att or use_rates):
+            self.counters.bad_setpoints += 1
+            return False
+        vals = list(msg.rates) + [msg.thrust]
+        if use_att:
+            vals += list(msg.q)
+        if not all(math.isfinite(v) for v in vals if v is not None):
+            self.counters.bad_setpoints += 1
+            return False
+        q = msg.q
+        if use_att:
+            n = math.sqrt(sum(c * c for c in q))
+            if abs(n - 1.0) > 1e-3:
+                self.counters.bad_setpoints += 1
+                return False
+            q = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+        limits = self._limits
+        rates = []
+        for i, r in enumerate(msg.rates):
+            ignored = bool(m & (1 << i))
+            if not ignored and abs(r) > limits[i]:
+                self.counters.bad_setpoints += 1
+                return False
+            rates.append(math.nan if ignored else r)
+        thrust = 0.0 if m & 64 else msg.thrust
+        if not 0.0 <= thrust <= 1.0:
+            self.counters.bad_setpoints += 1
+            return False
+        self.counters.setpoints += 1
+        self.last_setpoint_s = now_s
+        # Stored in any mode (it refreshes the offboard signal); it acts only in OFFBOARD.
+        self.sp = Setpoint(use_att and not use_rates, use_rates, q, (rates[0], rates[1], rates[2]), thrust, m)
+        return True
+
+    def _rate_limits(self) -> tuple[float, float, float]:
+        p = self.params
+        return (math.radians(p["MC_ROLLRATE_MAX"]), math.radians(p["MC_PITCHRATE_MAX"]), math.radians(p["MC_YAWRATE_MAX"]))
+
+    # --- commands ---------------------------------------------------------------
+    def arm_disarm(self, arm_param: float, force_param: float, now_s: float) -> CommandResult:
+        """MAV_CMD_COMPONENT_ARM_DISARM (400)."""
+        forced = round(force_param) == FORCE_MAGIC if math.isfinite(force_param) else False
+        if not math.isfinite(arm_param) or round(arm_param) not in (0, 1):
+            return CommandResult(UNSUPPORTED, ((CRITICAL, f"Unsupported ARM_DISARM param: {arm_param:.3f}"),))
+        if round(arm_param) == 1:
+            if self.armed:
+                return CommandResult(ACCEPTED)
+            reason = self._arming_denial(now_s)
+            if reason:
+                return CommandResult(TEMPORARILY_REJECTED, ((CRITICAL, f"Arming denied: {reason}"),))
+            self._arm(now_s)
+            return CommandResult(ACCEPTED, ((INFO, "Armed by external command"),))
+        if not self.armed:
+            return CommandResult(ACCEPTED)
+        if not self.landed and not forced:
+            return CommandResult(TEMPORARILY_REJECTED, ((CRITICAL, "Disarming denied: not landed"),))
+        self._disarm()
+        return CommandResult(ACCEPTED, ((INFO, "Disarmed by external command"),))
+
+    def _arming_denial(self, now_s: float) -> str:
+        if not self.landed:
+            return "vehicle not landed"
+        s = self.nav_state
+        if s in _NEEDS_MANUAL:
+            return "manual control lost"
+        if s == "OFFBOARD" and not self.offboard_signal(now_s):
+            return "offboard signal lost"
+        if s in ("AUTO_LAND", "AUTO_RTL", "AUTO_MISSION"):
+            return f"not allowed in {MODES[s][2]} mode"
+        return ""
+
+    def _arm(self, now_s: float) -> None:
+        self.armed = True
+        self.arm_time_s = now_s
+        self._took_off = False
+        self.failsafe = False
+        self.home_ned = self._pos_ned()
+        self._hold = _Hold(self.home_ned, self._yaw_ned())
+        self._ctl_live = False
+        self._rate_state = fc.RateState()
+        self._pos_state = fc.PosState()
+        self.vehicle.wind_start_s = self.vehicle.t_s
+
+    def _disarm(self) -> None:
+        self.armed = False
+        self.failsafe = False
+        self.arm_time_s = None
+        self.thrust_in_force = 0.0
+
+    def set_mode(self, base_mode: float, main: float, sub: float, now_s: float) -> CommandResult:
+        """MAV_CMD_DO_SET_MODE (176) with PX4 custom modes."""
+        if not all(math.isfinite(v) for v in (base_mode, main, sub)):
+            return CommandResult(DENIED)
+        if not int(base_mode) & 1:
+            return CommandResult(DENIED, ((WARNING, "Only custom modes are supported"),))
+        main_i, sub_i = int(round(main)), int(round(sub))
+        if main_i == 4:
+            if sub_i == 0:
+                sub_i = 4
+            if sub_i not in _AUTO_SUBS_ACCEPTED:
+                return CommandResult(TEMPORARILY_REJECTED, ((CRITICAL, "Unsupported auto mode"),))
+        name = _BY_MAIN_SUB.get((main_i, sub_i)) or _BY_MAIN_SUB.get((main_i, 0))
+        if name is None:
+            return CommandResult(ACCEPTED)  # as PX4: an unknown main mode changes nothing
+        return self.request_mode(name, now_s)
+
+    def request_mode(self, name: str, now_s: float) -> CommandResult:
+        """Switch to navigation state ``name`` if it can run (always, when disarmed)."""
+        label = MODES[name][2]
+        if self.armed and not self._can_run(name, now_s):
+            return CommandResult(TEMPORARILY_REJECTED, ((CRITICAL, f"Switching to {label} is currently not available"),))
+        self._enter(name)
+        self.failsafe = False
+        return CommandResult(ACCEPTED, ((INFO, f"Mode: {label}"),))
+
+    def _can_run(self, name: str, now_s: float) -> bool:
+        if name in _NEEDS_MANUAL or name == "AUTO_MISSION":
+            return False
+        if name == "OFFBOARD":
+            return self.offboard_signal(now_s)
+        return True
+
+    def _enter(self, name: str) -> None:
+        self._pos_state = fc.PosState()
+        pos = self._pos_ned()
+        if name == "AUTO_TAKEOFF":
+            pos = (pos[0], pos[1], self.home_ned[2] - TAKEOFF_ALT_M)
+        self._hold = _Hold(pos, self._yaw_ned())
+        self.nav_state = name
+
+    def land(self, now_s: float) -> CommandResult:
+        """MAV_CMD_NAV_LAND (21): land at the current position (always allowed)."""
+        self._enter("AUTO_LAND")
+        self.failsafe = False
+        return CommandResult(ACCEPTED, ((INFO, "Landing at current position"),))
+
+    def takeoff(self, now_s: float) -> CommandResult:
+        """MAV_CMD_NAV_TAKEOFF (22): climb TAKEOFF_ALT_M above home, then hold."""
+        if not self.armed:
+            return CommandResult(TEMPORARILY_REJECTED, ((CRITICAL, "Takeoff denied: disarmed"),))
+        self._enter("AUTO_TAKEOFF")
+        return CommandResult(ACCEPTED, ((INFO, "Takeoff to 2.5 m above home"),))
+
+    # --- the loop ----------------------------------------------------------------
+    def _yaw_ned(self) -> float:
+        return -self.vehicle.euler_rad[2]
+
+    def advance(self, n_steps: int) -> None:
+        """Run ``n_steps`` physics steps of the commander, controllers and vehicle."""
+        while n_steps > 0:
+            done = self._advance_compiled(n_steps) if self._compiled_path_holds(n_steps) else 0
+            if done == 0:
+                self._step()
+                done = 1
+            n_steps -= done
+
+    def _compiled_path_holds(self, n: int) -> bool:
+        """Whether the next ``n`` steps are airborne OFFBOARD rate control with nothing for the commander to do."""
+        if not (kernel.AVAILABLE and self.armed and self.nav_state == "OFFBOARD" and not self.failsafe
+                and self.sp.use_rates and not self.landed and not self.vehicle.on_ground):
+            return False
+        v = self.vehicle
+        t_last = (v.steps + n - 1) * v.dt_s
+        return self.last_setpoint_s is not None and t_last - self.last_setpoint_s < self.params["COM_OF_LOSS_T"]
+
+    def _advance_compiled(self, n: int) -> int:
+        """Up to ``n`` steps in :mod:`sitl_plant.kernel`; returns how many it ran (it stops before touchdown)."""
+        v = self.vehicle
+        ctl = self._ctl
+        if not self._ctl_live:
+            rs = self._rate_state
+            ctl[0:3] = rs.integral
+            ctl[3:6] = rs.rate_prev if rs.rate_prev is not None else (0.0, 0.0, 0.0)
+            ctl[6] = 1.0 if rs.rate_prev is not None else 0.0
+            ctl[7] = self._yaw_torque_lp
+            ctl[8:11] = self._sat_pos
+            ctl[11:14] = self._sat_neg
+        x = np.array(v.x)
+        done = kernel.offboard_rate_steps(x, n, v.dt_s, self.sp.rates_array, self.sp.thrust, self._kernel_prm,
+                                          self._kernel_gains, ctl, v.wind_samples(n))
+        if done:
+            self._ctl_live = True
+            v.commit_steps(done, x.tolist(), (float(ctl[18]), float(ctl[19]), float(ctl[20])))
+            self.thrust_in_force = self.sp.thrust
+            self.rates_sp_in_force = (float(ctl[15]), float(ctl[16]), float(ctl[17]))
+            self.q_sp_in_force = frames.flip_quaternion(v.quaternion)
+            self._took_off = True
+            self.landed_state = IN_AIR
+        return done
+
+    def _sync_from_compiled(self) -> None:
+        """Hand the controller state the kernel kept back to the Python path."""
+        if self._ctl_live:
+            ctl = self._ctl
+            self._rate_state = fc.RateState((float(ctl[0]), float(ctl[1]), float(ctl[2])),
+                                            (float(ctl[3]), float(ctl[4]), float(ctl[5])))
+            self._yaw_torque_lp = float(ctl[7])
+            self._sat_pos = (bool(ctl[8]), bool(ctl[9]), bool(ctl[10]))
+            self._sat_neg = (bool(ctl[11]), bool(ctl[12]), bool(ctl[13]))
+            self._ctl_live = False
+
+    def _step(self) -> None:
+        self._sync_from_compiled()
+        v = self.vehicle
+        now = v.t_s
+        dt = v.dt_s
+        self._commander(now)
+        omega = self._control(dt) if self.armed else (0.0, 0.0, 0.0, 0.0)
+        v.step(omega)
+
+    def _commander(self, now: float) -> None:
+        p = self.params
+        v = self.vehicle
+        # Land detector (from the simulated contact with the ground and the thrust).
+        if v.on_ground:
+            if self._ground_since_s is None:
+                self._ground_since_s = now
+        else:
+            self._ground_since_s = None
+            self._took_off = True
+        hover = p["MPC_THR_HOVER"]
+        low_thrust = self.thrust_in_force <= hover
+        was_landed = self.landed
+        self.landed = (not self.armed) or (
+            self._ground_since_s is not None and now - self._ground_since_s >= 0.3 and low_thrust
+        )
+        if self.landed and not was_landed:
+            self._landed_at_s = now
+        if self.landed:
+            self.landed_state = ON_GROUND
+        elif self.nav_state == "AUTO_LAND":
+            self.landed_state = LANDING
+        elif self.nav_state == "AUTO_TAKEOFF":
+            self.landed_state = TAKEOFF
+        else:
+            self.landed_state = IN_AIR
+        if not self.armed:
+            return
+        # Auto-disarm.
+        prflt = p["COM_DISARM_PRFLT"]
+        if (not self._took_off and prflt > 0.0 and self.arm_time_s is not None
+                and now - self.arm_time_s >= prflt and self.landed):
+            self._disarm()
+            self._say(INFO, "Disarmed by auto preflight disarming")
+            return
+        after_land = p["COM_DISARM_LAND"]
+        if (self._took_off and self.landed and after_land > 0.0 and self._landed_at_s is not None
+                and now - self._landed_at_s >= after_land):
+            self._disarm()
+            self._say(INFO, "Disarmed by landing")
+            return
+        # Offboard loss.
+        if self.nav_state == "OFFBOARD" and not self.failsafe and not self.offboard_signal(now):
+            self._offboard_failsafe(now)
+        # Auto modes that hand over.
+        if self.nav_state == "AUTO_TAKEOFF":
+            if abs(self._pos_ned()[2] - self._hold.pos[2]) < 0.2:
+                self._enter("AUTO_LOITER")
+                self._say(INFO, "Takeoff complete")
+        elif self.nav_state == "AUTO_RTL":
+            pos = self._pos_ned()
+            if math.hypot(pos[0] - self.home_ned[0], pos[1] - self.home_ned[1]) < 1.0:
+                self._enter("AUTO_LAND")
+
+    def _offboard_failsafe(self, now: float) -> None:
+        p = self.params
+        act = int(p["COM_OBL_RC_ACT"])
+        if act in (0, 1, 2):  # need manual control: the manual-control-loss action applies
+            act = {0: 5, 1: 5, 2: 3, 3: 4, 5: 6, 6: 7}.get(int(p["NAV_RCL_ACT"]), 3)
+        self.failsafe = True
+        if act in (6, 7):
+            self._disarm()
+            self._say(CRITICAL, "Failsafe activated: offboard lost, disarming")
+            return
+        name = {3: "AUTO_RTL", 4: "AUTO_LAND", 5: "AUTO_LOITER"}[act]
+        self._enter(name)
+        self.failsafe = True
+        self._say(CRITICAL, f"Failsafe activated: offboard lost, {MODES[name][2].lower()}")
+
+    def _position_setpoint(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """Position setpoint (NaN: velocity only) and velocity feed-forward, NED."""
+        s = self.nav_state
+        hx, hy, hz = self._hold.pos
+        if s == "AUTO_LAND":
+            return (hx, hy, math.nan), (0.0, 0.0, self.params["MPC_LAND_SPEED"])
+        if s == "AUTO_RTL":
+            pos = self._pos_ned()
+            dx, dy = self.home_ned[0] - pos[0], self.home_ned[1] - pos[1]
+            d = math.hypot(dx, dy)
+            speed = min(self.params["MPC_XY_CRUISE"], self.params["MPC_XY_P"] * d)
+            vx, vy = (dx / d * speed, dy / d * speed) if d > 1e-6 else (0.0, 0.0)
+            return (math.nan, math.nan, min(hz, self.home_ned[2] - 2.0)), (vx, vy, 0.0)
+        return (hx, hy, hz), (0.0, 0.0, 0.0)
+
+    def _control(self, dt: float) -> tuple[float, float, float, float]:
+        """Rotor speed commands for this step."""
+        v = self.vehicle
+        q_ned = frames.flip_quaternion(v.quaternion)
+        rate = frames.flip_vector(v.rates_rad_s)
+        limits = self._limits
+        att_p = self._att_p
+        if self.nav_state == "OFFBOARD" and not self.failsafe:
+            sp = self.sp
+            thrust = sp.thrust
+            if sp.use_rates:
+                rate_sp = tuple(rate[i] if math.isnan(sp.rates[i]) else sp.rates[i] for i in range(3))
+                q_sp = q_ned
+            else:
+                yaw_ff = 0.0 if math.isnan(sp.rates[2]) else sp.rates[2]  # body yaw rate as feed-forward
+                rate_sp = fc.attitude_control(q_ned, sp.q, att_p, (0.0, 0.0, yaw_ff), limits)
+                q_sp = sp.q
+        else:
+            pos_sp, vel_ff = self._position_setpoint()
+            pos = self._pos_ned()
+            vel = frames.flip_vector(v.velocity_m_s)
+            direction, thrust, self._pos_state = fc.position_control(
+                self._pg, self._pos_state, pos, vel, pos_sp, vel_ff, dt, v.params.gravity_m_s2)
+            q_sp = fc.quaternion_from_thrust_and_yaw(direction, self._hold.yaw)
+            rate_sp = fc.attitude_control(q_ned, q_sp, att_p, (0.0, 0.0, 0.0), limits)
+        torque, self._rate_state = fc.rate_control(
+            self._rg, self._rate_state, rate, rate_sp, dt, self._sat_pos, self._sat_neg, self.landed)
+        yaw_t = torque[2]
+        a = self._yaw_alpha
+        if a > 0.0:
+            self._yaw_torque_lp += a * (yaw_t - self._yaw_torque_lp)
+            yaw_t = self._yaw_torque_lp
+        alloc = allocation.allocate(thrust, torque[0], torque[1], yaw_t)
+        self._sat_pos, self._sat_neg = alloc.saturation_positive, alloc.saturation_negative
+        self.thrust_in_force = thrust
+        self.rates_sp_in_force = rate_sp
+        self.q_sp_in_force = q_sp
+        return allocation.rotor_speed_commands(alloc.motors, v.params)
+
+    def _rate_gains(self) -> fc.RateGains:
+        p = self.params
+        axes = ("ROLLRATE", "PITCHRATE", "YAWRATE")
+        return fc.RateGains(
+            p=tuple(p[f"MC_{a}_P"] for a in axes),
+            i=tuple(p[f"MC_{a}_I"] for a in axes),
+            d=tuple(p[f"MC_{a}_D"] for a in axes),
+            ff=tuple(p[f"MC_{a}_FF"] for a in axes),
+            k=tuple(p[f"MC_{a}_K"] for a in axes),
+            int_lim=(p["MC_RR_INT_LIM"], p["MC_PR_INT_LIM"], p["MC_YR_INT_LIM"]),
+        )
+
+    def _pos_gains(self) -> fc.PosGains:
+        p = self.params
+        return fc.PosGains(
+            xy_p=p["MPC_XY_P"], z_p=p["MPC_Z_P"],
+            xy_vel_p=p["MPC_XY_VEL_P_ACC"], xy_vel_i=p["MPC_XY_VEL_I_ACC"], xy_vel_d=p["MPC_XY_VEL_D_ACC"],
+            z_vel_p=p["MPC_Z_VEL_P_ACC"], z_vel_i=p["MPC_Z_VEL_I_ACC"], z_vel_d=p["MPC_Z_VEL_D_ACC"],
+            xy_vel_max=p["MPC_XY_VEL_MAX"], z_vel_max_up=p["MPC_Z_VEL_MAX_UP"], z_vel_max_dn=p["MPC_Z_VEL_MAX_DN"],
+            hover_thrust=p["MPC_THR_HOVER"], thrust_min=p["MPC_THR_MIN"], thrust_max=p["MPC_THR_MAX"],
+            tilt_max_rad=math.radians(p["MPC_TILTMAX_AIR"]),
+        )

@@ -1,0 +1,528 @@
+"""The flight-controller emulator's runtime: links, clock, streams and message handling.
+
+One thread, one loop: every physics step (1 ms of simulated time) the loop reads
+what has arrived on every link, advances the autopilot and the vehicle, and sends
+what is due. Clocks (see docs/protocol.md):
+
+* ``realtime`` - step k runs at wall time ``t0 + k dt``;
+* ``speedup`` - the same, N times faster;
+* ``lockstep`` - after sending ATTITUDE on the API link (the first link), wait
+  for the SET_ATTITUDE_TARGET that echoes its time_boot_ms, or for the wall-clock
+  timeout, then go on at once. Before the first setpoint, and after a timeout,
+  it runs in realtime.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import math
+import os
+import selectors
+import struct
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sitl_plant import autopilot as apm
+from sitl_plant.autopilot import AttitudeTarget, Autopilot, CommandResult
+from sitl_plant.disturbance import AxisModel, Sine, Turbulence, Wind, AXES
+from sitl_plant.link import Endpoint, UdpLink
+from sitl_plant.mavlink_io import DatagramDecoder, Encoder, InputStats, MAVLinkMessage, mavlink
+from sitl_plant.messages import DEFAULT_RATES_HZ, REQUEST_ONLY, STREAMS, MessageFactory
+from sitl_plant.parameters import INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, ParamTable
+from sitl_plant.params import ParameterError
+from sitl_plant.vehicle import Vehicle
+
+log = logging.getLogger(__name__)
+
+PHYSICS_DT_S = 1e-3
+ATTITUDE_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
+LOCAL_POSITION_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+COMPID = 1
+
+
+@dataclass
+class PlantConfig:
+    """Everything the runtime needs; the CLI builds it."""
+
+    endpoints: Sequence[Endpoint]
+    clock: str = "realtime"
+    speedup: float = 1.0
+    lockstep_timeout_s: float = 2.0
+    lockstep_spin_s: float = 0.0
+    """Lockstep: poll the API link this long without sleeping before blocking (0: always block)."""
+    sysid: int = 1
+    params: Mapping[str, float] = field(default_factory=dict)
+    wind_axes: Mapping[str, AxisModel] = field(default_factory=dict)
+    seed: int = 0
+
+
+class _Link:
+    """A link and its per-link protocol state (mode, stream rates, codec)."""
+
+    def __init__(self, endpoint: Endpoint, mode: str, sysid: int, stats: InputStats) -> None:
+        self.io = UdpLink(endpoint)
+        self.mode = mode
+        self.decoder = DatagramDecoder(stats)
+        self.encoder = Encoder(sysid, COMPID)
+        self.rates_hz: dict[int, float] = dict(DEFAULT_RATES_HZ[mode])
+        self.next_due_ms: dict[int, float] = {}
+        self.next_any_ms = 0.0
+        """No stream is due before this simulated time [ms]."""
+
+        self._outbox: list[bytes] = []
+        self._outbox_bytes = 0
+
+    def send(self, *msgs: MAVLinkMessage) -> None:
+        """Send now, in one datagram (after whatever is queued)."""
+        self.queue(*msgs)
+        self.flush()
+
+    def queue(self, *msgs: MAVLinkMessage) -> None:
+        """Pack now (sequence numbers follow generation order), send with the next flush."""
+        for m in msgs:
+            frame = self.encoder.pack(m)
+            self._outbox.append(frame)
+            self._outbox_bytes += len(frame)
+        if self._outbox_bytes > 1200:  # keep datagrams within an Ethernet MTU
+            self.flush()
+
+    def queue_frame(self, frame: bytes) -> None:
+        """Queue an already packed frame (see :meth:`Encoder.pack_scalars`)."""
+        self._outbox.append(frame)
+        self._outbox_bytes += len(frame)
+
+    def flush(self) -> None:
+        if self._outbox:
+            self.io.send(b"".join(self._outbox))
+            self._outbox.clear()
+            self._outbox_bytes = 0
+
+
+class Plant:
+    """The emulated autopilot and vehicle behind its MAVLink links."""
+
+    def __init__(self, config: PlantConfig, truth_sink: Callable[[dict[str, Any]], None] | None = None) -> None:
+        if not config.endpoints:
+            raise ValueError("at least one --mavlink endpoint is needed")
+        self.config = config
+        self.sysid = config.sysid
+        self.params = ParamTable()
+        self.params.set("MAV_SYS_ID", config.sysid)
+        for name, value in config.params.items():
+            self.params.set(name, value)
+        self._rng = np.random.default_rng(config.seed)
+        self.vehicle = Vehicle(self.params.vehicle(), self._wind(), dt_s=PHYSICS_DT_S, wind_start_s=None)
+        self.ap = Autopilot(self.params, self.vehicle)
+        self.stats = InputStats()
+        self.links = [_Link(ep, "onboard" if i == 0 else "normal", config.sysid, self.stats)
+                      for i, ep in enumerate(config.endpoints)]
+        self.api = self.links[0]
+        self.factory = MessageFactory(self.ap, config.sysid, self._error_counts)
+        self.truth_sink = truth_sink
+        self._sel = selectors.DefaultSelector()
+        for link in self.links:
+            self._sel.register(link.io.sock, selectors.EVENT_READ, link)
+        self._stop = False
+        self._lockstep = False
+        self._gate_ms: int | None = None
+        self._api_echo_ms = -1
+        self.lockstep_timeouts = 0
+        self._wall0 = time.monotonic()
+        self._next_heartbeat_ms = 0
+
+    # --- public -------------------------------------------------------------------
+    def stop(self) -> None:
+        """Ask the loop to finish after the current step (signal-safe)."""
+        self._stop = True
+
+    def run(self, max_steps: int | None = None) -> None:
+        """Run until :meth:`stop` (or ``max_steps`` physics steps)."""
+        log.info("plant up: sysid %d, clock %s, links %s", self.sysid, self.config.clock,
+                 ", ".join(f"{lk.io.endpoint} ({lk.mode}, local {lk.io.local_address[1]})" for lk in self.links))
+        steps = 0
+        # The loop makes many short-lived, acyclic objects (messages): keep the
+        # cyclic collector off the hot path (start-up objects frozen, rare gen-0 passes).
+        gc.freeze()
+        gc.set_threshold(50_000, 20, 20)
+        try:
+            while not self._stop and (max_steps is None or steps < max_steps):
+                self._wait_for_next_step()
+                if self._stop:
+                    break
+                n = self._steps_to_next_output() if self._lockstep else 1
+                if max_steps is not None:
+                    n = min(n, max_steps - steps)
+                self.ap.advance(n)
+                steps += n
+                self._after_step()
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        for link in self.links:
+            try:
+                self._sel.unregister(link.io.sock)
+            except (KeyError, ValueError):
+                pass
+            link.io.close()
+
+    @property
+    def time_ms(self) -> int:
+        return round(self.vehicle.t_s * 1000.0)
+
+    # --- clock ----------------------------------------------------------------------
+    def _wait_for_next_step(self) -> None:
+        if self._lockstep and self._gate_ms is not None:
+            deadline = time.monotonic() + self.config.lockstep_timeout_s
+            spin_until = time.perf_counter() + self.config.lockstep_spin_s
+            api = self.api
+            while self._api_echo_ms < self._gate_ms and time.perf_counter() < spin_until:
+                # Poll the API link without sleeping: the answer usually comes within
+                # tens of microseconds, and a sleeping process costs a wake-up each tick.
+                for data in api.io.receive():
+                    for msg in api.decoder.decode(data):
+                        self._handle(api, msg)
+                if self._api_echo_ms < self._gate_ms:
+                    os.sched_yield()
+            while self._api_echo_ms < self._gate_ms and not self._stop:
+                left = min(deadline - time.monotonic(), 0.1)  # short slices so a signal stops us promptly
+                if deadline - time.monotonic() <= 0.0:
+                    self.lockstep_timeouts += 1
+                    log.warning("lockstep: no setpoint for t=%d ms within %.1f s; running in realtime",
+                                self._gate_ms, self.config.lockstep_timeout_s)
+                    self._lockstep = False
+                    self._anchor_realtime()
+                    break
+                self._poll(left)
+            self._gate_ms = None
+            self._poll(0.0)
+            return
+        if self._lockstep:
+            return  # between ticks nothing is awaited: input is read while the gate waits
+        speed = self.config.speedup if self.config.clock == "speedup" else 1.0
+        target = self._wall0 + (self.vehicle.t_s + PHYSICS_DT_S) / speed
+        while not self._stop:
+            left = target - time.monotonic()
+            self._poll(max(0.0, left))
+            if left <= 0.0 or self._lockstep:
+                break
+
+    def _steps_to_next_output(self) -> int:
+        """Physics steps to run before the next send (>= 1), while lockstep is engaged.
+
+        Nothing arrives between ticks, so the loop runs straight to the next API
+        tick (or heartbeat). Other streams due meanwhile go out at that tick, with
+        its timestamp: up to one control period late, as a MAVLink loop running at
+        the control rate would send them.
+        """
+        now = self.time_ms
+        tick = self.api.next_due_ms.get(ATTITUDE_ID, math.inf)
+        nxt = min(tick, float(self._next_heartbeat_ms))
+        return max(1, math.ceil(nxt - now - 1e-9)) if math.isfinite(nxt) else 1
+
+    def _anchor_realtime(self) -> None:
+        speed = self.config.speedup if self.config.clock == "speedup" else 1.0
+        self._wall0 = time.monotonic() - self.vehicle.t_s / speed
+
+    # --- input ----------------------------------------------------------------------
+    def _poll(self, timeout: float) -> None:
+        for key, _ in self._sel.select(timeout):
+            link: _Link = key.data
+            for data in link.io.receive():
+                for msg in link.decoder.decode(data):
+                    self._handle(link, msg)
+
+    def _handle(self, link: _Link, msg: MAVLinkMessage) -> None:
+        if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == COMPID:
+            return  # our own echo
+        t = msg.get_type()
+        handler = self._handlers.get(t)
+        if handler is None:
+            return  # e.g. a GCS HEARTBEAT: nothing to answer
+        handler(self, link, msg)
+
+    def _target_ok(self, msg: MAVLinkMessage, allow_broadcast: bool) -> bool:
+        ts, tc = msg.target_system, msg.target_component
+        ok = (ts == self.sysid or (allow_broadcast and ts == 0)) and tc in (COMPID, 0)
+        if not ok:
+            self.stats.wrong_target += 1
+        return ok
+
+    def _on_set_attitude_target(self, link: _Link, msg: MAVLinkMessage) -> None:
+        if not self._target_ok(msg, allow_broadcast=True):
+            return
+        if link is self.api:
+            if self.config.clock == "lockstep" and not self._lockstep and self._api_streams_attitude():
+                self._lockstep = True
+                log.info("lockstep engaged at t=%d ms", self.time_ms)
+            self._api_echo_ms = max(self._api_echo_ms, msg.time_boot_ms)
+        sp = AttitudeTarget(msg.type_mask, tuple(msg.q), (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
+                            msg.thrust)
+        if self.ap.attitude_target(sp, self.vehicle.t_s):
+            self.stats.accepted += 1
+        else:
+            self.stats.invalid += 1
+
+    def _api_streams_attitude(self) -> bool:
+        return self.api.rates_hz.get(ATTITUDE_ID, 0.0) > 0.0
+
+    def _on_command_long(self, link: _Link, msg: MAVLinkMessage) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._command(link, msg, msg.command, p)
+
+    def _on_command_int(self, link: _Link, msg: MAVLinkMessage) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        self._command(link, msg, msg.command, p)
+
+    def _command(self, link: _Link, msg: MAVLinkMessage, cmd: int, p: tuple[float, ...]) -> None:
+        if not self._target_ok(msg, allow_broadcast=cmd in (519, 520)):
+            return
+        now = self.vehicle.t_s
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            res = self.ap.arm_disarm(p[0], p[1], now)
+        elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            res = self.ap.set_mode(p[0], p[1], p[2], now)
+        elif cmd == mavlink.MAV_CMD_NAV_LAND:
+            res = self.ap.land(now)
+        elif cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+            res = self.ap.takeoff(now)
+        elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            res = CommandResult(self._set_interval(link, p[0], p[1]))
+        elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            res = CommandResult(self._request_message(link, p[0]))
+        elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            res = CommandResult(self._request_message(link, float(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)))
+        elif cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
+            res = CommandResult(self._request_message(link, float(mavlink.MAVLINK_MSG_ID_HOME_POSITION)))
+        else:
+            res = CommandResult(apm.UNSUPPORTED)
+        if res.result != apm.ACCEPTED:
+            log.info("command %d from %d/%d: result %d", cmd, msg.get_srcSystem(), msg.get_srcComponent(), res.result)
+        for sev, text in res.texts:
+            self._statustext(sev, text)
+        link.send(mavlink.MAVLink_command_ack_message(cmd, res.result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    def _set_interval(self, link: _Link, msg_id: float, interval_us: float) -> int:
+        if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
+            return apm.FAILED
+        mid = int(round(msg_id))
+        if mid not in STREAMS:
+            return apm.FAILED
+        if interval_us < 0:
+            link.rates_hz[mid] = 0.0
+        elif interval_us == 0:
+            link.rates_hz[mid] = DEFAULT_RATES_HZ[link.mode].get(mid, 0.0)
+        else:
+            link.rates_hz[mid] = min(1e6 / interval_us, 1.0 / PHYSICS_DT_S)
+        link.next_due_ms.pop(mid, None)
+        link.next_any_ms = 0.0
+        log.info("%s: %s at %.4g Hz", link.io.endpoint, STREAMS[mid], link.rates_hz[mid])
+        return apm.ACCEPTED
+
+    def _request_message(self, link: _Link, msg_id: float) -> int:
+        if not math.isfinite(msg_id):
+            return apm.DENIED
+        mid = int(round(msg_id))
+        if mid == 0:
+            link.send(self.factory.heartbeat())
+            return apm.ACCEPTED
+        if not self.factory.can_build(mid) or (mid not in STREAMS and mid not in REQUEST_ONLY):
+            return apm.DENIED
+        link.send(self.factory.build(mid))
+        return apm.ACCEPTED
+
+    def _on_timesync(self, link: _Link, msg: MAVLinkMessage) -> None:
+        if msg.tc1 != 0:
+            return
+        link.send(mavlink.MAVLink_timesync_message(round(self.vehicle.t_s * 1e9), msg.ts1,
+                                                   msg.get_srcSystem(), msg.get_srcComponent()))
+
+    # --- parameters -------------------------------------------------------------------
+    def _param_value(self, name: str) -> MAVLinkMessage:
+        spec = BY_NAME[name]
+        value = self.params[name]
+        if spec.kind == INT32:
+            value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return mavlink.MAVLink_param_value_message(name.encode(), value, spec.kind, len(self.params.names),
+                                                   self.params.index(name))
+
+    def _param_target_ok(self, msg: MAVLinkMessage) -> bool:
+        return self._target_ok(msg, allow_broadcast=False)
+
+    def _on_param_request_list(self, link: _Link, msg: MAVLinkMessage) -> None:
+        if self._param_target_ok(msg):
+            for name in self.params.names:
+                link.send(self._param_value(name))
+
+    def _on_param_request_read(self, link: _Link, msg: MAVLinkMessage) -> None:
+        if not self._param_target_ok(msg):
+            return
+        if msg.param_index >= 0:
+            if msg.param_index >= len(self.params.names):
+                log.warning("unknown param index %d", msg.param_index)
+                return
+            name = self.params.names[msg.param_index]
+        else:
+            name = _param_name(msg.param_id)
+            if name not in self.params:
+                log.warning("unknown param: %s", name)
+                return
+        link.send(self._param_value(name))
+
+    def _on_param_set(self, link: _Link, msg: MAVLinkMessage) -> None:
+        if not self._param_target_ok(msg):
+            return
+        name = _param_name(msg.param_id)
+        spec = BY_NAME.get(name)
+        if spec is None:
+            log.warning("unknown param: %s", name)
+            return
+        value = msg.param_value
+        if spec.kind == INT32 and msg.param_type == INT32:
+            value = float(struct.unpack("<i", struct.pack("<f", value))[0])
+        try:
+            self.params.set(name, value)
+        except ParameterError as exc:
+            self.stats.invalid += 1
+            log.warning("PARAM_SET refused: %s", exc)
+            self._statustext(apm.WARNING, str(exc))
+        else:
+            self._param_changed(name)
+        # Echo the value now in force (the old one if refused), as PX4 does.
+        self.links_send_all(self._param_value(name))
+
+    def links_send_all(self, msg: MAVLinkMessage) -> None:
+        for link in self.links:
+            link.send(msg)
+
+    def _param_changed(self, name: str) -> None:
+        if name in SIM_FIELDS:
+            self.vehicle.params = self.params.vehicle()
+        if name in WIND_PARAMS:
+            self.vehicle.wind = self._wind()
+        self.ap.params_changed()
+        log.info("param %s = %g", name, self.params[name])
+
+    def _wind(self) -> Wind:
+        """The wind of the command line plus the sine and turbulence of the SIM_WIND/TURB parameters."""
+        return wind_from_params(self.params, self.config.wind_axes, self._rng)
+
+    _handlers: dict[str, Callable[[Plant, _Link, MAVLinkMessage], None]] = {
+        "SET_ATTITUDE_TARGET": _on_set_attitude_target,
+        "COMMAND_LONG": _on_command_long,
+        "COMMAND_INT": _on_command_int,
+        "TIMESYNC": _on_timesync,
+        "PARAM_REQUEST_LIST": _on_param_request_list,
+        "PARAM_REQUEST_READ": _on_param_request_read,
+        "PARAM_SET": _on_param_set,
+    }
+
+    # --- output -------------------------------------------------------------------------
+    def _statustext(self, severity: int, text: str) -> None:
+        log.info("STATUSTEXT %d: %s", severity, text)
+        self.links_send_all(self.factory.statustext(severity, text))
+
+    def _error_counts(self) -> tuple[int, int, int, int, int]:
+        s = self.stats
+        return s.dropped, s.bad_frames + s.truncated, s.mavlink1 + s.unknown_id, s.wrong_target, s.invalid
+
+    def _after_step(self) -> None:
+        """Send what is due at this step. In lockstep, messages due between ticks are
+        generated on time but travel with the next tick's datagram (one send per tick)."""
+        for sev, text in self.ap.take_texts():
+            self._statustext(sev, text)
+        now = self.time_ms
+        if now >= self._next_heartbeat_ms:
+            self._next_heartbeat_ms = now + 1000
+            for link in self.links:
+                link.queue(self.factory.heartbeat())
+        tick = False
+        for link in self.links:
+            if now < link.next_any_ms - 1e-9:
+                continue
+            attitude_due = False
+            for mid, rate in link.rates_hz.items():
+                if rate <= 0.0:
+                    continue
+                nxt = link.next_due_ms.get(mid)
+                if nxt is None or now >= nxt - 1e-9:
+                    period = 1000.0 / rate
+                    link.next_due_ms[mid] = now + period if nxt is None or nxt + period <= now else nxt + period
+                    if mid == ATTITUDE_ID:
+                        attitude_due = True
+                    elif mid == LOCAL_POSITION_ID:
+                        link.queue_frame(link.encoder.pack_scalars(
+                            mavlink.MAVLink_local_position_ned_message, *self.factory.local_position_ned_fields()))
+                    else:
+                        link.queue(self.factory.build(mid))
+            link.next_any_ms = min((t for m, t in link.next_due_ms.items() if link.rates_hz.get(m, 0.0) > 0.0),
+                                   default=math.inf)
+            if attitude_due:  # last: the tick of the step
+                link.queue_frame(link.encoder.pack_scalars(mavlink.MAVLink_attitude_message,
+                                                           *self.factory.attitude_fields()))
+                tick = tick or link is self.api
+        if tick and self.truth_sink is not None:
+            self.truth_sink(self.truth())
+        if tick and self._lockstep:
+            self._gate_ms = now
+        if tick or not self._lockstep:
+            for link in self.links:
+                link.flush()
+
+    def truth(self) -> dict[str, Any]:
+        """The true state for analysis (paper frame), one sample."""
+        v = self.vehicle
+        return {
+            "t_boot_ms": self.time_ms,
+            "position_m": list(v.position_m),
+            "velocity_m_s": list(v.velocity_m_s),
+            "euler_rad": list(v.euler_rad),
+            "rates_rad_s": list(v.rates_rad_s),
+            "rotors_rad_s": list(v.rotor_speeds_rad_s),
+            "rotor_energy_j": v.rotor_energy_j,
+            "wind": list(v.wind.accel(v.t_s - v.wind_start_s)) if v.wind_start_s is not None else [0.0] * 6,
+            "armed": self.ap.armed,
+            "mode": self.ap.nav_state,
+        }
+
+
+def _param_name(raw: object) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+class _Sum:
+    """Several axis models on one axis, added."""
+
+    def __init__(self, models: Sequence[AxisModel]) -> None:
+        self.models = list(models)
+
+    def value(self, t_s: float) -> float:
+        return sum(m.value(t_s) for m in self.models)
+
+    def advance(self, t_s: float, h_s: float) -> None:
+        for m in self.models:
+            m.advance(t_s, h_s)
+
+
+def wind_from_params(params: ParamTable, base: Mapping[str, AxisModel], rng: np.random.Generator) -> Wind:
+    """``base`` (from ``--wind``) plus the SIM_WIND_* sine and the SIM_TURB_* turbulence."""
+    per_axis: dict[str, list[AxisModel]] = {a: [m] for a, m in base.items()}
+    amp = params["SIM_WIND_AMP"]
+    if amp > 0.0:
+        sine = Sine(amp, params["SIM_WIND_FREQ"])
+        for i, axis in enumerate(AXES):
+            if int(params["SIM_WIND_AXES"]) & (1 << i):
+                per_axis.setdefault(axis, []).append(sine)
+    sigma = params["SIM_TURB_SIG"]
+    if sigma > 0.0:
+        for i, axis in enumerate(AXES):
+            if int(params["SIM_TURB_AXES"]) & (1 << i):
+                per_axis.setdefault(axis, []).append(Turbulence(sigma, params["SIM_TURB_TAU"], rng))
+    return Wind({a: (ms[0] if len(ms) == 1 else _Sum(ms)) for a, ms in per_axis.items()})
