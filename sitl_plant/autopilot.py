@@ -126,6 +126,7 @@ class Autopilot:
         self._took_off = False
         self.home_ned = self._pos_ned()
         self._hold = _Hold(self.home_ned, 0.0)
+        self._rtl_descending = False
         self._rate_state = fc.RateState()
         self._pos_state = fc.PosState()
         self._sat_pos = (False, False, False)
@@ -333,6 +334,7 @@ class Autopilot:
 
     def _enter(self, name: str) -> None:
         self._pos_state = fc.PosState()
+        self._rtl_descending = False
         pos = self._pos_ned()
         if name == "AUTO_TAKEOFF":
             pos = (pos[0], pos[1], self.home_ned[2] - TAKEOFF_ALT_M)
@@ -439,7 +441,7 @@ class Autopilot:
             self._landed_at_s = now
         if self.landed:
             self.landed_state = ON_GROUND
-        elif self.nav_state == "AUTO_LAND":
+        elif self.nav_state == "AUTO_LAND" or (self.nav_state == "AUTO_RTL" and self._rtl_descending):
             self.landed_state = LANDING
         elif self.nav_state == "AUTO_TAKEOFF":
             self.landed_state = TAKEOFF
@@ -468,10 +470,13 @@ class Autopilot:
             if abs(self._pos_ned()[2] - self._hold.pos[2]) < 0.2:
                 self._enter("AUTO_LOITER")
                 self._say(INFO, "Takeoff complete")
-        elif self.nav_state == "AUTO_RTL":
+        elif self.nav_state == "AUTO_RTL" and not self._rtl_descending:
             pos = self._pos_ned()
             if math.hypot(pos[0] - self.home_ned[0], pos[1] - self.home_ned[1]) < 1.0:
-                self._enter("AUTO_LAND")
+                # Home reached: Return lands there (PX4 stays in Return while it does).
+                self._rtl_descending = True
+                self._hold = _Hold((self.home_ned[0], self.home_ned[1], pos[2]), self._hold.yaw)
+                self._pos_state = fc.PosState()
 
     def _offboard_failsafe(self, now: float) -> None:
         p = self.params
@@ -492,7 +497,7 @@ class Autopilot:
         """Position setpoint (NaN: velocity only) and velocity feed-forward, NED."""
         s = self.nav_state
         hx, hy, hz = self._hold.pos
-        if s == "AUTO_LAND":
+        if s == "AUTO_LAND" or (s == "AUTO_RTL" and self._rtl_descending):
             return (hx, hy, math.nan), (0.0, 0.0, self.params["MPC_LAND_SPEED"])
         if s == "AUTO_RTL":
             pos = self._pos_ned()

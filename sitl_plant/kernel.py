@@ -211,6 +211,17 @@ def _offboard_rate_steps(x, n, h, rate_cmd, thrust, prm, gains, ctl, wind):  # n
     return done
 
 
+def warm_up() -> None:
+    """Compile (or load from numba's cache) before flying, so no step ever waits for it."""
+    if offboard_rate_steps is None:
+        return
+    x = np.zeros(18)
+    x[2] = 10.0
+    x[6] = 1.0
+    prm = np.array([0.65, 7.5e-3, 7.5e-3, 1.3e-2, 0.23, 3.13e-5, 7.5e-7, 6e-5, 400.0, 0.0, 0.02, 0.01, 0.01, 0.01, 9.81])
+    offboard_rate_steps(x, 1, 1e-3, np.zeros(3), 0.3, prm, np.zeros(19), np.zeros(CTL_SIZE), np.zeros((1, 3, 6)))
+
+
 if njit is not None:
     _derivative = njit(cache=True)(_derivative)
     _rk4 = njit(cache=True)(_rk4)

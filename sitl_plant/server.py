@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from sitl_plant import autopilot as apm
+from sitl_plant import autopilot as apm, kernel
 from sitl_plant.autopilot import AttitudeTarget, Autopilot, CommandResult
 from sitl_plant.disturbance import AxisModel, Sine, Turbulence, Wind, AXES
 from sitl_plant.link import Endpoint, UdpLink
@@ -111,6 +111,7 @@ class Plant:
             raise ValueError("at least one --mavlink endpoint is needed")
         self.config = config
         self.sysid = config.sysid
+        kernel.warm_up()
         self.params = ParamTable()
         self.params.set("MAV_SYS_ID", config.sysid)
         for name, value in config.params.items():
@@ -206,10 +207,15 @@ class Plant:
             return  # between ticks nothing is awaited: input is read while the gate waits
         speed = self.config.speedup if self.config.clock == "speedup" else 1.0
         target = self._wall0 + (self.vehicle.t_s + PHYSICS_DT_S) / speed
-        while not self._stop:
+        while not self._stop and not self._lockstep:
             left = target - time.monotonic()
-            self._poll(max(0.0, left))
-            if left <= 0.0 or self._lockstep:
+            if left > 0.002:
+                self._poll(left - 0.0015)  # epoll rounds its timeout up to whole milliseconds
+            elif left > 0.0:
+                self._poll(0.0)
+                time.sleep(min(left, 0.0002))  # finish the wait with sub-millisecond sleeps
+            else:
+                self._poll(0.0)
                 break
 
     def _steps_to_next_output(self) -> int:
@@ -244,7 +250,11 @@ class Plant:
         handler = self._handlers.get(t)
         if handler is None:
             return  # e.g. a GCS HEARTBEAT: nothing to answer
-        handler(self, link, msg)
+        try:
+            handler(self, link, msg)
+        except Exception:  # noqa: BLE001 - no message may stop the vehicle
+            self.stats.invalid += 1
+            log.exception("dropped a %s that could not be handled", t)
 
     def _target_ok(self, msg: MAVLinkMessage, allow_broadcast: bool) -> bool:
         ts, tc = msg.target_system, msg.target_component
@@ -339,8 +349,8 @@ class Plant:
     def _on_timesync(self, link: _Link, msg: MAVLinkMessage) -> None:
         if msg.tc1 != 0:
             return
-        link.send(mavlink.MAVLink_timesync_message(round(self.vehicle.t_s * 1e9), msg.ts1,
-                                                   msg.get_srcSystem(), msg.get_srcComponent()))
+        # pymavlink 2.4.50's TIMESYNC has no target fields (newer dialects add them).
+        link.send(mavlink.MAVLink_timesync_message(round(self.vehicle.t_s * 1e9), msg.ts1))
 
     # --- parameters -------------------------------------------------------------------
     def _param_value(self, name: str) -> MAVLinkMessage:
@@ -451,8 +461,10 @@ class Plant:
                     continue
                 nxt = link.next_due_ms.get(mid)
                 if nxt is None or now >= nxt - 1e-9:
+                    # Each stream runs on a grid of its period counted from boot, so streams
+                    # of one rate share their time_boot_ms (a companion pairs them by it).
                     period = 1000.0 / rate
-                    link.next_due_ms[mid] = now + period if nxt is None or nxt + period <= now else nxt + period
+                    link.next_due_ms[mid] = (math.floor(now / period + 1e-9) + 1) * period
                     if mid == ATTITUDE_ID:
                         attitude_due = True
                     elif mid == LOCAL_POSITION_ID:

@@ -1,0 +1,69 @@
+"""Lockstep: time advances only when the API link has answered the latest state."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from tests.sitl.plant_harness import PlantProcess, mavlink
+
+pytestmark = pytest.mark.sitl
+
+
+def scripted_flight(*extra: str, seconds_sim: float = 3.0) -> list[tuple]:
+    """Fly a fixed script in lockstep: a climb with a rate law computed from the state received."""
+    trail = []
+    with PlantProcess("--clock", "lockstep", "--wind", "paper", "--set", "SIM_TURB_SIG=0.3", "--set",
+                      "SIM_TURB_AXES=63", "--seed", "11", *extra) as plant:
+        api = plant.api
+        plant.stream_attitude(250.0)
+        armed_at = plant.offboard_and_arm(thrust=0.0)
+        api.setpoint(armed_at, 0.42)  # answer the tick the plant armed at
+        lpn = None
+        while True:
+            for m in api.recv(10.0):
+                if m.get_type() == "LOCAL_POSITION_NED":
+                    lpn = m
+                elif m.get_type() == "ATTITUDE" and m.time_boot_ms > armed_at:
+                    t = (m.time_boot_ms - armed_at) / 1000.0
+                    thrust = 0.42 if t < 1.5 else 0.3
+                    rates = (-2.0 * m.roll + 0.3 * math.sin(3.0 * t), -2.0 * m.pitch, -1.0 * m.yaw)
+                    api.setpoint(m.time_boot_ms, thrust, rates)
+                    if lpn is not None and lpn.time_boot_ms == m.time_boot_ms:
+                        trail.append((t, m.roll, m.pitch, m.yaw, m.rollspeed, lpn.x, lpn.y, lpn.z, lpn.vz))
+                    if t >= seconds_sim:
+                        return trail
+
+
+def test_same_inputs_and_seed_give_a_bit_identical_trajectory():
+    first = scripted_flight()
+    second = scripted_flight()
+    assert len(first) >= 700  # 250 Hz for ~3 s
+    assert first[-1][7] < -1.0  # it climbed (NED z is negative up)
+    assert first == second
+
+
+def test_a_different_seed_gives_a_different_trajectory():
+    assert scripted_flight(seconds_sim=1.0) != scripted_flight("--seed", "12", seconds_sim=1.0)
+
+
+def test_lockstep_waits_for_the_answer_then_falls_back_to_realtime():
+    with PlantProcess("--clock", "lockstep", "--lockstep-timeout", "0.5") as plant:
+        api = plant.api
+        plant.stream_attitude(250.0)
+        plant.offboard_and_arm()
+        answered = plant.fly(0.1, thrust=0.0)  # engage lockstep and run a few ticks
+        att = api.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms > answered.time_boot_ms)
+        # Do not answer this tick: nothing newer may come until the timeout.
+        waited_from = time.monotonic()
+        nxt = api.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms > att.time_boot_ms, 5.0)
+        assert time.monotonic() - waited_from >= 0.45
+        # Then it runs in realtime: about 250 states per second of wall time.
+        t_wall = time.monotonic()
+        later = api.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms >= nxt.time_boot_ms + 500, 5.0)
+        assert 0.35 < time.monotonic() - t_wall < 0.8
+        assert later.time_boot_ms > nxt.time_boot_ms
+        plant.stop()
+        assert "running in realtime" in plant.log()
