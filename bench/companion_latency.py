@@ -1,0 +1,142 @@
+"""Reaction latency of the companion: ATTITUDE received -> SET_ATTITUDE_TARGET sent.
+
+A scripted PX4-like autopilot (tests/sitl/fake_autopilot.py, in its own process)
+streams ATTITUDE and LOCAL_POSITION_NED over loopback UDP at the control rate in
+real time; the companion flies the paper's altitude step against it in this
+process and the distribution of the latency it measured on every controller step
+is printed (p50, p90, p99, max). Targets: p50 <= 100 us, p99 <= 1 ms at 250 Hz
+with telemetry on.
+
+Runs: telemetry off and on (companion.telemetry's ZenohTelemetry on a loopback
+session, plus the --trace JSON lines), each with the autopilot sleeping between
+messages (the companion's sendto then pays the kernel's wake-up of a process on
+the same machine) or awake (polling, as a flight controller on its own processor
+is), and the companion sleeping until data arrives (default) or busy-polling
+(--busy-poll). A profile of the hot path (decode, pairing, controller +
+actuation, encode) comes first.
+
+    python bench/companion_latency.py [--seconds S] [--rate HZ] [--controller NAME]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import multiprocessing as mp
+import sys
+import tempfile
+import timeit
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the scripted autopilot lives with the tests
+
+from companion import telemetry  # noqa: E402
+from companion.autopilots import PX4  # noqa: E402
+from companion.control.flight import CONTROLLER_NAMES  # noqa: E402
+from companion.loop import CompanionConfig, fly  # noqa: E402
+from companion.mavlink_io import MavlinkCodec, mavlink  # noqa: E402
+from companion.mission_file import Mission, from_mapping  # noqa: E402
+from companion.tick import Counters, FlightComputer, StateAligner  # noqa: E402
+
+
+def _autopilot(conn, seconds: float, spin: bool) -> None:
+    from tests.sitl.fake_autopilot import FakeAutopilot, wait_until
+
+    with FakeAutopilot("px4", heartbeat_hz=1.0, land_time_ms=300, spin=spin) as fake:
+        fake.position_ned = [0.0, 0.0, -5.0]
+        conn.send(fake.companion_endpoint)
+        wait_until(lambda: conn.poll(), seconds + 60.0, "the end of the flight")
+
+
+def _mission(seconds: float, rate_hz: float) -> Mission:
+    return from_mapping({"name": "latency", "timing": {"duration_s": seconds, "control_rate_hz": rate_hz},
+                         "reference": {"z": [{"kind": "step", "at_s": 0.0, "value": 5.0}]}}, "<bench>")
+
+
+def profile(mission: Mission, controller: str) -> None:
+    """Mean cost of each hot-path stage, hot (back-to-back calls)."""
+    n = 20000
+    tx = mavlink.MAVLink(None, 1, 1)
+    codec = MavlinkCodec(1, 191)
+    att = tx.attitude_encode(1000, 0.01, 0.02, 0.03, 0.1, 0.2, 0.3).pack(tx)
+    lpn = tx.local_position_ned_encode(1000, 0.1, 0.2, -1.0, 0.0, 0.0, -0.5).pack(tx)
+    counters = Counters()
+    aligner = StateAligner(mission.timing.control_rate_hz, counters)
+    aligner.position(codec.decode(lpn, True)[0])
+    att_msg = codec.decode(att, True)[0]
+
+    def align():
+        aligner._last_attitude_ms = None  # the same message again, as if new
+        return aligner.attitude(att_msg)
+
+    params = dict(PX4.optional_params, MPC_THR_HOVER=0.32)
+    computer = FlightComputer(mission, controller, 0.32, PX4.rate_loop(params, mission.torque_scale_n_m), counters)
+    tick = align()
+    stages = {
+        "decode ATTITUDE": lambda: codec.decode(att, True),
+        "pair with LOCAL_POSITION_NED": align,
+        "controller + actuation + safety": lambda: computer.step(tick, 1.0, 0.004, 0.004, False),
+        "encode SET_ATTITUDE_TARGET": lambda: codec.set_attitude_target_rates(1000, 1, 1, (0.1, 0.2, 0.3), 0.5),
+    }
+    print(f"hot path ({controller}), mean of {n} calls:")
+    total = 0.0
+    for name, fn in stages.items():
+        us = timeit.timeit(fn, number=n) / n * 1e6
+        total += us
+        print(f"  {name:34s} {us:6.1f} us")
+    print(f"  {'total':34s} {total:6.1f} us  (+ one sendto)")
+
+
+def run(mission: Mission, controller: str, sink: telemetry.TelemetrySink, trace: Path | None,
+        busy_poll: bool, autopilot_spins: bool) -> dict[str, float]:
+    """Fly ``mission`` against the scripted autopilot; the latency distribution [us] and step count."""
+    parent, child = mp.Pipe()
+    proc = mp.get_context("spawn").Process(target=_autopilot, args=(child, mission.timing.total_s, autopilot_spins),
+                                           daemon=True)
+    proc.start()
+    try:
+        endpoint = parent.recv()
+        config = CompanionConfig(endpoint=endpoint, controller=controller, trace_path=trace, busy_poll=busy_poll)
+        report = fly(mission, config, sink)
+    finally:
+        parent.send("done")
+        proc.join(timeout=10.0)
+        if proc.is_alive():
+            proc.kill()
+    lat = report.latency_percentiles_us()
+    lat["steps"] = report.steps
+    return lat
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=10.0, help="mission duration per run (default 10)")
+    ap.add_argument("--rate", type=float, default=250.0, help="control rate (default 250 Hz)")
+    ap.add_argument("--controller", default="itsmc3", choices=CONTROLLER_NAMES)
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.ERROR)  # keep the table readable (stale-state warnings on a busy machine)
+    mission = _mission(args.seconds, args.rate)
+    profile(mission, args.controller)
+    print(f"\nreaction latency at {args.rate:g} Hz, {args.seconds:g} s per run (us):")
+    print(f"  {'autopilot':9s} {'companion':10s} {'telemetry':9s} {'steps':>6s} {'p50':>7s} {'p90':>7s} {'p99':>7s} "
+          f"{'max':>7s}")
+    for spins, busy in ((False, False), (True, False), (True, True)):
+        for on in (False, True):
+            sink = telemetry.ZenohTelemetry(sysid=1, listen=["tcp/127.0.0.1:0"]) if on else telemetry.NullTelemetry()
+            with tempfile.TemporaryDirectory() as tmp:
+                try:
+                    r = run(mission, args.controller, sink, Path(tmp) / "trace.jsonl" if on else None, busy, spins)
+                finally:
+                    sink.close()
+            met = on and r["p50"] <= 100.0 and r["p99"] <= 1000.0
+            print(f"  {'awake' if spins else 'sleeps':9s} {'busy-poll' if busy else 'sleeps':10s} "
+                  f"{'on' if on else 'off':9s} {r['steps']:6d} {r['p50']:7.1f} {r['p90']:7.1f} {r['p99']:7.1f} "
+                  f"{r['max']:7.1f}{'  targets met' if met else ''}")
+    print("autopilot 'sleeps': it waits in select() between messages, so the companion's sendto pays for waking")
+    print("it (same machine); 'awake': it polls, as a flight controller on its own processor never needs waking.")
+    print("telemetry on = ZenohTelemetry (loopback) + --trace JSON lines; targets p50 <= 100 us, p99 <= 1000 us.")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,160 @@
+"""``companion``: fly a mission file on a PX4 or ArduPilot autopilot over MAVLink.
+
+    companion --connect ENDPOINT --mission FILE [--controller NAME]
+              [--autopilot auto|px4|ardupilot] [--rate HZ] [--sysid N] [--compid N]
+              [--trace FILE] [--zenoh-connect ENDPOINT]... [--zenoh-listen ENDPOINT]...
+              [--zenoh-config FILE] [--no-telemetry] [--busy-poll] [-v]
+
+ENDPOINT: udpin:HOST:PORT (default udpin:127.0.0.1:14540), udpout:HOST:PORT,
+tcp:HOST:PORT, serial:DEVICE[:BAUD].
+
+Exit status: 0 the mission was flown, the vehicle landed and disarmed (one summary
+line on stdout); 1 the mission failed or was aborted; 2 bad arguments, mission file
+or endpoint; 128+N stopped by signal N (SIGINT 130, SIGTERM 143) after landing.
+Whenever the status is not 0, stderr holds one line, ``companion: REASON``; log
+messages go to stderr too, only when asked: -v for warnings and progress, -vv
+for debugging.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+from companion.control.flight import CONTROLLER_NAMES
+from companion.errors import CompanionError, FlightAborted, InputError
+from companion.loop import CompanionConfig, FlightReport, StopRequest, fly
+from companion.mission_file import load
+from companion.telemetry import NullTelemetry, TelemetrySink
+
+log = logging.getLogger(__name__)
+
+EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
+
+
+def _positive_rate(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 < v <= 10000.0:
+        raise argparse.ArgumentTypeError(f"rate must be in (0, 10000] Hz, got {text}")
+    return v
+
+
+def _mav_id(text: str) -> int:
+    if not text.isdigit() or not 1 <= int(text) <= 255:
+        raise argparse.ArgumentTypeError(f"MAVLink id must be in 1..255, got {text!r}")
+    return int(text)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="companion", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--connect", default="udpin:127.0.0.1:14540", metavar="ENDPOINT",
+                   help="MAVLink endpoint of the autopilot (default %(default)s)")
+    p.add_argument("--mission", required=True, type=Path, metavar="FILE", help="scenario / mission file (TOML)")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, help="controller (default: the mission file's)")
+    p.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default="auto",
+                   help="autopilot family (default: detect from its HEARTBEAT)")
+    p.add_argument("--rate", type=_positive_rate, metavar="HZ",
+                   help="control rate (default: the mission file's timing.control_rate_hz, 250 Hz)")
+    p.add_argument("--sysid", type=_mav_id, default=1, help="own MAVLink system id (default %(default)s)")
+    p.add_argument("--compid", type=_mav_id, default=191, help="own MAVLink component id (default %(default)s)")
+    p.add_argument("--trace", type=Path, metavar="FILE", help="write every step sample as one JSON line")
+    p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE", help="Zenoh configuration file")
+    p.add_argument("--no-telemetry", action="store_true", help="publish no telemetry")
+    p.add_argument("--busy-poll", action="store_true",
+                   help="poll the link without sleeping: lower, steadier reaction latency for one busy CPU core")
+    p.add_argument("-v", "--verbose", action="count", default=0,
+                   help="log warnings and progress to stderr (-vv: debug); by default only errors")
+    return p
+
+
+def make_sink(args: argparse.Namespace) -> TelemetrySink:
+    """The telemetry sink the options ask for: ZenohTelemetry when available, else NullTelemetry."""
+    if args.no_telemetry:
+        return NullTelemetry()
+    from companion import telemetry
+
+    zenoh_cls = getattr(telemetry, "ZenohTelemetry", None)
+    if zenoh_cls is None:
+        log.warning("Zenoh telemetry is not available in this installation: telemetry off")
+        return NullTelemetry()
+    asked = bool(args.zenoh_connect or args.zenoh_listen or args.zenoh_config)
+    try:
+        return zenoh_cls(sysid=args.sysid, connect=args.zenoh_connect, listen=args.zenoh_listen,
+                         config_file=str(args.zenoh_config) if args.zenoh_config else None)
+    except Exception as exc:
+        if asked:
+            raise InputError(f"cannot start Zenoh telemetry: {exc}") from None
+        log.warning("cannot start Zenoh telemetry (%s): telemetry off", exc)
+        return NullTelemetry()
+
+
+def _summary(report: FlightReport) -> str:
+    lat = report.latency_percentiles_us()
+    c = report.counters
+    return (f"mission {report.mission} completed with {report.controller} on {report.autopilot}: "
+            f"{report.steps} steps, latency p50 {lat['p50']:.0f} us p99 {lat['p99']:.0f} us, "
+            f"dropped {c.stale} stale / {c.out_of_order_attitude + c.out_of_order_position} out of order / "
+            f"{report.bad_frames} bad frames, replaced {c.nonfinite_state + c.nonfinite_command} non-finite")
+
+
+def _reason(text: str) -> None:
+    """The one line on stderr that says why the companion stopped."""
+    print("companion: " + " ".join(text.split()), file=sys.stderr)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the companion; returns the exit status (see the module doc)."""
+    args = _parser().parse_args(argv)
+    level = (logging.ERROR, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
+    logging.basicConfig(level=level, format="companion: %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    stop = StopRequest()
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            name = signal.Signals(signum).name
+            previous[signum] = signal.signal(signum, lambda n, _f, name=name: stop.request(name, n))
+    sink: TelemetrySink = NullTelemetry()
+    try:
+        mission = load(args.mission)
+        sink = make_sink(args)
+        config = CompanionConfig(endpoint=args.connect, autopilot=args.autopilot, sysid=args.sysid,
+                                 compid=args.compid, controller=args.controller, rate_hz=args.rate,
+                                 trace_path=args.trace, busy_poll=args.busy_poll)
+        report = fly(mission, config, sink, stop)
+    except InputError as exc:
+        _reason(str(exc))
+        return EXIT_INPUT
+    except FlightAborted as exc:
+        _reason(exc.reason)
+        return 128 + stop.signum if stop.count and stop.signum else EXIT_FAILED
+    except CompanionError as exc:
+        _reason(str(exc))
+        return EXIT_FAILED
+    finally:
+        sink.close()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    print(_summary(report))
+    return EXIT_OK
+
+
+def entry() -> None:
+    """Console-script entry point."""
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()

@@ -1,0 +1,518 @@
+"""The control loop and the flight procedure (runtime layer).
+
+The tick is ATTITUDE. On each one the loop pairs it with the latest
+LOCAL_POSITION_NED (``companion.tick.StateAligner``), and sends exactly one
+SET_ATTITUDE_TARGET (type_mask 128: body rates and thrust) to the autopilot whose
+``time_boot_ms`` is the ATTITUDE's own (the lockstep echo of docs/protocol.md).
+What it sends depends on the phase:
+
+=============  ===============================================================
+``waiting``    nothing (until the first paired state after setup)
+``preflight``  idle (thrust 0, rates 0): streamed before the mode change, as
+               MAVSDK does, and while arming
+``mission``    the controller's setpoint; mission time t = 0 at the first
+               ATTITUDE after the arm command was ACCEPTED, t from time_boot_ms
+``landing``    hover (hover thrust, rates 0) until the land mode shows, then
+               idle; idle throughout if the mission never started
+``stopped``    nothing
+=============  ===============================================================
+
+Hover rather than idle until the land mode shows, because until the autopilot
+has switched, a setpoint still acts and zero thrust would drop the vehicle.
+
+The setpoint is sent first; the telemetry sample, the ``--trace`` line and any
+event follow, so that telemetry never adds to the reaction latency (ATTITUDE
+received -> SET_ATTITUDE_TARGET sent, ``timing.latency_us`` in the sample).
+
+Safety: stale ticks (no paired position) and non-finite states or commands get
+the safe command (hover in the mission, idle otherwise) instead of the
+controller's; the tilt limit levels the vehicle (``companion.safety``). No fresh
+state for 3 control periods of wall-clock time (simulated time may stop): the
+safe command is sent every period; after ``stale_timeout_s`` the mission is
+aborted and the vehicle landed. Autopilot HEARTBEAT lost, the mode changed by
+someone else, or the vehicle disarmed: the loop stops commanding at once. A first
+SIGINT/SIGTERM (:class:`StopRequest`) lands, a second one stops at once.
+
+:func:`fly` runs a whole mission and returns a :class:`FlightReport` or raises
+``FlightAborted`` naming the reason:
+
+1. wait for the autopilot's HEARTBEAT, read its parameters (hover thrust, rate
+   loop, setpoint timeout), build the controller;
+2. ArduPilot: set GUID_OPTIONS bit 3 (other bits kept) so ``thrust`` is thrust;
+3. SET_MESSAGE_INTERVAL: ATTITUDE and LOCAL_POSITION_NED at the control rate,
+   EXTENDED_SYS_STATE at 50 Hz (the landed flag);
+4. wait for the first paired state; idle setpoints stream from then on;
+5. the control mode (PX4 OFFBOARD, ArduPilot GUIDED_NOGPS), confirmed from
+   HEARTBEAT; from then on a HEARTBEAT in another mode stops the flight;
+6. arm (ArduPilot: retried until ACCEPTED); the mission starts at the next
+   ATTITUDE, so the vehicle leaves the ground long before ArduPilot's
+   DISARM_DELAY (10 s) would disarm it; a disarm during the mission stops it;
+7. after warmup_s + duration_s of mission time: the land mode (PX4 AUTO_LAND,
+   NAV_LAND if refused; ArduPilot LAND), landed (EXTENDED_SYS_STATE ON_GROUND),
+   and the autopilot's own disarm (a disarm command if it does not come).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from companion import safety
+from companion.actuation import ActuationError, Setpoint
+from companion.autopilots import ARDUPILOT, GUID_OPTIONS_THRUST_AS_THRUST
+from companion.control.common import GainError
+from companion.errors import CompanionError, FlightAborted, InputError, LinkError, SessionError
+from companion.link import open_link
+from companion.mavlink_io import (
+    MSG_ATTITUDE,
+    MSG_EXTENDED_SYS_STATE,
+    MSG_LOCAL_POSITION_NED,
+    TYPE_MASK_RATES_THRUST,
+    Message,
+)
+from companion.mission_file import Mission
+from companion.session import (
+    ACCEPTED,
+    CMD_ARM_DISARM,
+    LANDED_ON_GROUND,
+    AutopilotLost,
+    CommandFailed,
+    ModeTakenOver,
+    Session,
+    SessionTimeouts,
+    VehicleDisarmed,
+)
+from companion.telemetry import NullTelemetry, TelemetrySink
+from companion.tick import Counters, FlightComputer, StateAligner, Tick, finite_measurement, step_sample
+
+log = logging.getLogger(__name__)
+
+WAITING, PREFLIGHT, MISSION, LANDING, STOPPED = "waiting", "preflight", "mission", "landing", "stopped"
+STALE_PERIODS = 3.0
+"""Control periods without a fresh state before the safe command is sent."""
+
+
+class StopRequest:
+    """Set from a signal handler: the first request lands, a second one stops at once."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.reason = ""
+        self.signum = 0
+
+    def request(self, reason: str, signum: int = 0) -> None:
+        self.count += 1
+        self.reason = reason
+        self.signum = signum
+
+
+class Interrupted(CompanionError):
+    """A stop was requested (first request: land)."""
+
+
+class StopNow(CompanionError):
+    """A second stop was requested: stop commanding at once."""
+
+
+class StateLost(SessionError):
+    """No fresh state for longer than the stale timeout."""
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    """How to reach the autopilot and fly the mission."""
+
+    endpoint: str = "udpin:127.0.0.1:14540"
+    autopilot: str = "auto"
+    """``auto``, ``px4`` or ``ardupilot``."""
+    sysid: int = 1
+    compid: int = 191
+    controller: str | None = None
+    """Controller name; None: the mission file's."""
+    rate_hz: float | None = None
+    """Control rate [Hz]; None: the mission file's timing.control_rate_hz."""
+    trace_path: str | Path | None = None
+    """Write every step sample as one JSON line here."""
+    stale_timeout_s: float = 1.0
+    """Abort (and land) after this long [s, wall] without a fresh state in flight."""
+    state_timeout_s: float = 10.0
+    """Wait this long [s] for the first paired ATTITUDE and LOCAL_POSITION_NED."""
+    busy_poll: bool = False
+    """Poll the link without sleeping (Session.busy_poll): lower latency, one busy core."""
+    landed_state_rate_hz: float = 50.0
+    """EXTENDED_SYS_STATE rate requested (landed flag of the rate-loop model)."""
+    timeouts: SessionTimeouts = SessionTimeouts()
+
+
+@dataclass
+class FlightReport:
+    """What a completed flight reports."""
+
+    mission: str
+    controller: str
+    autopilot: str
+    steps: int
+    """Controller steps flown."""
+    counters: Counters
+    bad_frames: int
+    latencies_us: list[float] = field(repr=False)
+    """Reaction latency of every controller step [us]."""
+
+    def latency_percentiles_us(self) -> dict[str, float]:
+        """p50, p90, p99 and max of the reaction latency [us] (NaN without steps)."""
+        xs = sorted(self.latencies_us)
+        if not xs:
+            return {"p50": math.nan, "p90": math.nan, "p99": math.nan, "max": math.nan}
+
+        def q(p: float) -> float:
+            return xs[min(len(xs) - 1, int(p * len(xs)))]
+
+        return {"p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "max": xs[-1]}
+
+
+class ControlLoop:
+    """The session's message handler: ticks, phases, safety watchdog, telemetry."""
+
+    def __init__(self, session: Session, mission: Mission, controller: str, rate_hz: float,
+                 sink: TelemetrySink, trace: IO[str] | None, stop: StopRequest, stale_timeout_s: float,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.session = session
+        self.mission = mission
+        self.controller = controller
+        self.rate_hz = rate_hz
+        self.period_s = 1.0 / rate_hz
+        self.sink = sink
+        self.trace = trace
+        self.stop = stop
+        self.stale_timeout_s = stale_timeout_s
+        self.clock = clock
+        self.counters = Counters()
+        self.aligner = StateAligner(rate_hz, self.counters)
+        self.computer: FlightComputer | None = None
+        self.phase = WAITING
+        self.has_state = False
+        self.mission_done = False
+        self.land_confirmed = False
+        self.flown = False
+        """Whether the mission started (the companion took the vehicle off the ground)."""
+        self.arm_accepted = False
+        """Whether the autopilot ACCEPTED the companion's arm command."""
+        self.steps = 0
+        self.setpoints_sent = 0
+        self.latencies_us: list[float] = []
+        self._stops_seen = 0
+        self._arming = False
+        self._t0_ms = 0
+        self._prev_step_ms: int | None = None
+        self._last_ms = 0
+        self._last_fresh = -math.inf
+        self._next_safe = 0.0
+        self._stale_reported = False
+        self._tilt_active = False
+        self._saturated = [False, False, False, False]
+        self._landed_state: int | None = None
+        self._seq = 0
+        self._total_s = mission.timing.total_s
+        self._announce_start = False
+
+    # -- the tick ----------------------------------------------------------------------
+
+    def on_attitude(self, msg: Message, rx_ns: int) -> None:
+        tick = self.aligner.attitude(msg)
+        if tick is None or self.phase == STOPPED:
+            return
+        t_ms = tick.time_boot_ms
+        self._last_ms = t_ms
+        phase = self.phase
+        if phase == WAITING:
+            if self.computer is None or not finite_measurement(tick.measurement):
+                return
+            self.phase = phase = PREFLIGHT
+            self.has_state = True
+        if phase == PREFLIGHT and self.arm_accepted:
+            self._start_mission(t_ms)
+            phase = MISSION
+        if phase == MISSION:
+            t_s = (t_ms - self._t0_ms) * 1e-3
+            if t_s < self._total_s - 0.5 * self.period_s:
+                self._mission_step(tick, t_s, rx_ns)
+                return
+            self.phase = LANDING
+            self.mission_done = True
+            self._send(self._safe_command(), t_ms)
+            self._end_mission(t_ms, t_s)
+        else:
+            self._send(self._safe_command(), t_ms)
+        if finite_measurement(tick.measurement):
+            self._last_fresh = self.clock()
+
+    def _mission_step(self, tick: Tick, t_s: float, rx_ns: int) -> None:
+        computer = self.computer
+        assert computer is not None
+        t_ms = tick.time_boot_ms
+        prev = self._prev_step_ms
+        dt_s = (t_ms - prev) * 1e-3 if prev is not None else 0.0
+        res = computer.step(tick, t_s, dt_s, self.period_s, self._landed())
+        self._send(res.setpoint, t_ms)
+        latency_us = (time.perf_counter_ns() - rx_ns) * 1e-3
+        # Everything below happens after the setpoint left.
+        if self._announce_start:
+            self._announce_start = False
+            self._event("mission_start", t_ms, f"{self.mission.name} with {self.controller}",
+                        scenario=self.mission.name, controller=self.controller, warmup_s=self.mission.timing.warmup_s,
+                        duration_s=self.mission.timing.duration_s, control_rate_hz=self.rate_hz)
+        if res.replaced not in ("stale", "nonfinite_state"):
+            self._last_fresh = self.clock()
+        if res.replaced:
+            if res.replaced != "stale":
+                self._safety_event(res.replaced, t_ms)
+            return
+        self._prev_step_ms = t_ms
+        self.steps += 1
+        self.latencies_us.append(latency_us)
+        sample = step_sample(self._seq, t_ms, t_s, MISSION, tick.measurement, res, TYPE_MASK_RATES_THRUST,
+                             dt_s, latency_us)
+        self._seq += 1
+        if self.trace is not None:
+            self.trace.write(json.dumps(sample) + "\n")
+        self._publish_step(sample)
+        if res.tilt_limited != self._tilt_active:
+            self._tilt_active = res.tilt_limited
+            if res.tilt_limited:
+                log.warning("tilt beyond %.2f rad: levelling", computer.model.tilt_max_rad)
+                self._event("saturation", t_ms, "tilt_limit")
+        for i, ch in enumerate(res.command.channels):  # type: ignore[union-attr]
+            sat = ch.u != ch.u_unsat
+            if sat != self._saturated[i]:
+                self._saturated[i] = sat
+                if sat:
+                    self._event("saturation", t_ms, ("z", "roll", "pitch", "yaw")[i])
+
+    def _send(self, sp: Setpoint, t_ms: int) -> None:
+        s = self.session
+        assert s.target is not None
+        s.send_setpoint(s.codec.set_attitude_target_rates(t_ms, s.target[0], s.target[1], sp.rates_frd_rad_s,
+                                                          sp.thrust_norm))
+        self.setpoints_sent += 1
+
+    def _safe_command(self) -> Setpoint:
+        """Hover while the vehicle may be in the air under the companion's control, else idle."""
+        flying = self.phase == MISSION or (self.phase == LANDING and self.flown and not self.land_confirmed)
+        return self.computer.hover if flying and self.computer is not None else safety.IDLE
+
+    def _landed(self) -> bool:
+        if self._landed_state is None:
+            return not self.session.armed
+        return self._landed_state == LANDED_ON_GROUND
+
+    def _start_mission(self, t_ms: int) -> None:
+        assert self.computer is not None
+        self.computer.start()
+        self.flown = True
+        self._t0_ms = t_ms
+        self._prev_step_ms = None
+        self.phase = MISSION
+        self._announce_start = True
+        log.info("mission %s started (%s, %g s)", self.mission.name, self.controller, self.mission.timing.total_s)
+
+    def _end_mission(self, t_ms: int, t_s: float) -> None:
+        log.info("mission %s flown (%d steps, t = %.3f s): landing", self.mission.name, self.steps, t_s)
+        self._event("mission_end", t_ms, f"{self.steps} steps", steps=self.steps)
+
+    # -- other messages ----------------------------------------------------------------
+
+    def on_position(self, msg: Message) -> None:
+        self.aligner.position(msg)
+
+    def on_extended_sys_state(self, msg: Message) -> None:
+        self._landed_state = msg.landed_state
+
+    def on_command_ack(self, command: int, result: int) -> None:
+        if command == CMD_ARM_DISARM and self._arming and result == ACCEPTED:
+            self._arming = False
+            self.arm_accepted = True
+
+    def on_autopilot_event(self, kind: str, detail: str) -> None:
+        self._event(kind, self._last_ms, detail)
+
+    def expect_arm(self) -> None:
+        """The next ACCEPTED arm command starts the mission at the following tick."""
+        self._arming = True
+
+    # -- watchdog ----------------------------------------------------------------------
+
+    def housekeeping(self, now: float) -> float:
+        if self.stop.count > self._stops_seen:
+            self._stops_seen = self.stop.count
+            if self.stop.count > 1:
+                raise StopNow(f"stopped by a second {self.stop.reason}")
+            if self.phase != LANDING:
+                raise Interrupted(f"interrupted by {self.stop.reason}")
+        if self.phase not in (PREFLIGHT, MISSION, LANDING):
+            return math.inf
+        quiet = now - self._last_fresh
+        limit = STALE_PERIODS * self.period_s
+        if quiet <= limit:
+            if self._stale_reported:
+                self._stale_reported = False
+                log.info("fresh state again")
+                self._event("stale_state", self._last_ms, "recovered")
+            return self._last_fresh + limit
+        if not self._stale_reported:
+            self._stale_reported = True
+            log.warning("no fresh state for %.0f ms: sending the safe command", quiet * 1e3)
+            self._event("stale_state", self._last_ms, f"no fresh state for {quiet * 1e3:.0f} ms")
+        if self.phase in (PREFLIGHT, MISSION) and quiet > self.stale_timeout_s:
+            raise StateLost(f"no fresh ATTITUDE/LOCAL_POSITION_NED for {quiet:.1f} s")
+        if now >= self._next_safe:
+            self._next_safe = now + self.period_s
+            self._send(self._safe_command(), self._last_ms)
+        return now + self.period_s
+
+    # -- telemetry ---------------------------------------------------------------------
+
+    def _safety_event(self, what: str, t_ms: int) -> None:
+        n = self.counters.nonfinite_state if what == "nonfinite_state" else self.counters.nonfinite_command
+        if n == 1 or n % 250 == 0:  # the first, then one a second at 250 Hz
+            log.warning("%s (%d so far): hover command sent instead", what.replace("_", " "), n)
+            self._event("safety", t_ms, f"{what}: hover command sent", count=n)
+
+    def _publish_step(self, sample: dict[str, Any]) -> None:
+        try:
+            self.sink.step(sample)
+        except Exception as exc:  # a telemetry failure must never stop the flight
+            self._telemetry_failed(exc)
+
+    def _event(self, kind: str, t_ms: int, detail: str, **fields: Any) -> None:
+        try:
+            self.sink.event(kind, t_ms, detail, **fields)
+        except Exception as exc:
+            self._telemetry_failed(exc)
+
+    def _telemetry_failed(self, exc: Exception) -> None:
+        log.error("telemetry failed (%s); continuing without it", exc)
+        self.sink = NullTelemetry()
+
+
+class _Flight:
+    def __init__(self, session: Session, mission: Mission, config: CompanionConfig, sink: TelemetrySink,
+                 trace: IO[str] | None, stop: StopRequest) -> None:
+        self.s = session
+        self.mission = mission
+        self.config = config
+        self.controller = config.controller or mission.controller
+        self.rate_hz = config.rate_hz or mission.timing.control_rate_hz
+        self.loop = ControlLoop(session, mission, self.controller, self.rate_hz, sink, trace, stop,
+                                config.stale_timeout_s)
+        session.handler = self.loop
+        session.busy_poll = config.busy_poll
+
+    def run(self) -> FlightReport:
+        try:
+            self._prepare()
+            self._take_off()
+            self.s.wait_for(lambda: self.loop.mission_done, math.inf)
+            self._land()
+        except (ModeTakenOver, AutopilotLost, VehicleDisarmed, StopNow, LinkError) as exc:
+            self.loop.phase = STOPPED
+            raise FlightAborted(f"{exc}; stopped commanding", landed=False) from None
+        except (Interrupted, SessionError) as exc:
+            raise self._abort(str(exc)) from None
+        self.loop.phase = STOPPED
+        ap = self.s.autopilot
+        return FlightReport(self.mission.name, self.controller, ap.name if ap else "", self.loop.steps,
+                            self.loop.counters, self.s.codec.bad_frames, self.loop.latencies_us)
+
+    def _prepare(self) -> None:
+        s, loop = self.s, self.loop
+        ap = s.wait_autopilot()
+        params = s.read_params(ap.required_params, ap.optional_params)
+        hover = params[ap.hover_param]
+        try:
+            loop.computer = FlightComputer(self.mission, self.controller, hover,
+                                           ap.rate_loop(params, self.mission.torque_scale_n_m), loop.counters)
+        except (ActuationError, GainError) as exc:
+            raise SessionError(f"cannot fly with the autopilot's parameters ({ap.hover_param}={hover:g}): {exc}") from None
+        keep_alive = ap.setpoint_timeout_s(params)
+        if loop.period_s * STALE_PERIODS >= 0.5 * keep_alive:
+            raise SessionError(f"control rate {self.rate_hz:g} Hz is too slow for the autopilot's setpoint timeout "
+                               f"of {keep_alive:g} s (need > {2.0 * STALE_PERIODS / keep_alive:g} Hz)")
+        if ap is ARDUPILOT:
+            options = int(params["GUID_OPTIONS"])
+            if not options & GUID_OPTIONS_THRUST_AS_THRUST:
+                s.set_param("GUID_OPTIONS", options | GUID_OPTIONS_THRUST_AS_THRUST)
+        s.set_message_interval(MSG_ATTITUDE, self.rate_hz, "ATTITUDE")
+        s.set_message_interval(MSG_LOCAL_POSITION_NED, self.rate_hz, "LOCAL_POSITION_NED")
+        try:
+            s.set_message_interval(MSG_EXTENDED_SYS_STATE, self.config.landed_state_rate_hz, "EXTENDED_SYS_STATE")
+        except CommandFailed as exc:
+            log.warning("%s: the landed flag comes from arming alone", exc)
+        t = self.config.state_timeout_s
+        if not s.wait_for(lambda: loop.has_state, t):
+            c = loop.counters
+            raise SessionError(f"no ATTITUDE with a LOCAL_POSITION_NED within 1.5 control periods arrived in {t:g} s "
+                               f"(stale ticks {c.stale}, out of order {c.out_of_order_attitude})")
+
+    def _take_off(self) -> None:
+        s, loop = self.s, self.loop
+        ap = s.autopilot
+        assert ap is not None
+        s.tick_period_s = loop.period_s
+        s.set_mode(ap.control_mode)
+        s.guard_mode = ap.control_mode
+        loop.expect_arm()
+        s.arm()
+        if not s.wait_for(lambda: s.armed, s.timeouts.mode_confirm_s):
+            raise CommandFailed("COMPONENT_ARM_DISARM(arm) accepted but HEARTBEAT still shows disarmed")
+        s.guard_armed = True
+
+    def _land(self) -> None:
+        s, loop = self.s, self.loop
+        loop.phase = LANDING
+        s.land()
+        loop.land_confirmed = True
+        s.wait_landed_and_disarmed()
+        loop.phase = STOPPED
+
+    def _abort(self, reason: str) -> FlightAborted:
+        s = self.s
+        if not (s.armed or self.loop.arm_accepted):
+            self.loop.phase = STOPPED
+            return FlightAborted(reason, landed=False)
+        log.warning("%s: landing", reason)
+        try:
+            self._land()
+        except (SessionError, StopNow, LinkError) as exc:
+            self.loop.phase = STOPPED
+            return FlightAborted(f"{reason}; landing failed: {exc}", landed=False)
+        return FlightAborted(f"{reason}; landed", landed=True)
+
+
+def fly(mission: Mission, config: CompanionConfig = CompanionConfig(), sink: TelemetrySink | None = None,
+        stop: StopRequest | None = None) -> FlightReport:
+    """Fly ``mission`` with the autopilot at ``config.endpoint``.
+
+    Returns the report of a completed mission (flown, landed, disarmed). Raises
+    ``InputError`` for a malformed endpoint, ``LinkError`` when the link cannot
+    open, ``FlightAborted`` (with the reason and whether the vehicle was landed)
+    otherwise.
+    """
+    link = open_link(config.endpoint)
+    try:
+        trace = open(config.trace_path, "w", encoding="utf-8") if config.trace_path else None
+    except OSError as exc:
+        link.close()
+        raise InputError(f"{config.trace_path}: cannot write the trace: {exc.strerror or exc}") from None
+    try:
+        session = Session(link, config.sysid, config.compid, config.autopilot, config.timeouts)
+        return _Flight(session, mission, config, sink or NullTelemetry(), trace, stop or StopRequest()).run()
+    finally:
+        link.close()
+        if trace is not None:
+            trace.close()

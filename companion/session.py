@@ -1,0 +1,508 @@
+"""The session with the autopilot over one MAVLink link (runtime layer).
+
+The companion is a MAVLink component of its own (sysid 1, compid 191 =
+MAV_COMP_ID_ONBOARD_COMPUTER by default) and sends HEARTBEAT at 1 Hz as
+MAV_TYPE_ONBOARD_CONTROLLER with autopilot INVALID. It locks on to the first
+autopilot HEARTBEAT (compid 1, autopilot != INVALID), tells PX4 from ArduPilot by
+its autopilot field (or as told), and from then on listens to that component
+only.
+
+Everything is single-threaded: :meth:`Session.pump` receives what arrived
+within a timeout and dispatches it; waits (for an ACK, a parameter, a mode)
+pump while they wait, so the control loop, attached as the session's
+:class:`MessageHandler`, keeps answering every ATTITUDE meanwhile.
+
+Commands (COMMAND_LONG) wait for the COMMAND_ACK of the same command from the
+autopilot, are sent again on timeout (``confirmation`` counting up) and fail with
+a message naming the command and the autopilot's answer. Modes are confirmed
+from HEARTBEAT custom_mode, not from the ACK alone. While setpoints stream
+(:attr:`Session.tick_period_s` set), commands are held until the next tick and
+sent just before its setpoint (at most two control periods or 50 ms late, then
+alone): a lockstep autopilot then handles them at the simulated time of that
+tick, which makes a run reproducible.
+
+Guards raise at once from :meth:`Session.pump` when the autopilot's HEARTBEAT
+stops (:class:`AutopilotLost`), shows another mode than :attr:`Session.guard_mode`
+(:class:`ModeTakenOver`) or shows the vehicle disarmed while
+:attr:`Session.guard_armed` (:class:`VehicleDisarmed`).
+
+All timeouts are wall-clock seconds (simulated time may stop).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from companion import autopilots
+from companion.autopilots import Autopilot, Mode
+from companion.errors import SessionError
+from companion.link import Link
+from companion.mavlink_io import (
+    MSG_ATTITUDE,
+    MSG_COMMAND_ACK,
+    MSG_EXTENDED_SYS_STATE,
+    MSG_HEARTBEAT,
+    MSG_LOCAL_POSITION_NED,
+    MSG_PARAM_VALUE,
+    MSG_STATUSTEXT,
+    MavlinkCodec,
+    Message,
+    mavlink,
+    result_name,
+)
+
+log = logging.getLogger(__name__)
+
+MAV_TYPE_ONBOARD_CONTROLLER = mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+MAV_COMP_ID_ONBOARD_COMPUTER = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+AUTOPILOT_COMPID = 1
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
+UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+LANDED_ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+CMD_ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+CMD_DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+CMD_NAV_LAND = mavlink.MAV_CMD_NAV_LAND
+CMD_SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+_STATE_CRITICAL = mavlink.MAV_STATE_CRITICAL
+COMMAND_HOLD_MIN_S = 0.05
+"""A command held for the next tick goes out alone after this long [s] at most."""
+_AUTOPILOT_CHOICES = ("auto", "px4", "ardupilot")
+
+
+class HeartbeatTimeout(SessionError):
+    """No autopilot HEARTBEAT arrived in time."""
+
+
+class AutopilotLost(SessionError):
+    """The autopilot's HEARTBEAT stopped."""
+
+
+class CommandFailed(SessionError):
+    """A command was refused or never acknowledged."""
+
+
+class NoAck(CommandFailed):
+    """A command got no COMMAND_ACK after every attempt."""
+
+
+class ModeTakenOver(SessionError):
+    """The autopilot left the mode the companion flies in (a pilot, another client or a failsafe)."""
+
+
+class VehicleDisarmed(SessionError):
+    """The autopilot disarmed while the companion was flying."""
+
+
+@dataclass(frozen=True)
+class SessionTimeouts:
+    """Wall-clock timeouts [s] and attempt counts of the session."""
+
+    heartbeat_wait_s: float = 10.0
+    """Wait this long for the autopilot's first HEARTBEAT."""
+    heartbeat_loss_s: float = 3.0
+    """The autopilot is lost after this long without its HEARTBEAT."""
+    ack_timeout_s: float = 0.5
+    command_attempts: int = 4
+    param_timeout_s: float = 0.5
+    param_attempts: int = 4
+    mode_confirm_s: float = 2.5
+    """Wait this long for HEARTBEAT to show a mode the autopilot accepted."""
+    arm_retry_s: float = 60.0
+    """ArduPilot refuses to arm while it settles after boot: keep trying this long."""
+    arm_retry_interval_s: float = 1.0
+    land_timeout_s: float = 60.0
+    """From the land command to landed (EXTENDED_SYS_STATE ON_GROUND) or disarmed."""
+    disarm_wait_s: float = 5.0
+    """After landing, wait this long for the autopilot's own disarm before sending one."""
+
+
+class MessageHandler(Protocol):
+    """What the session hands to the control loop."""
+
+    def on_attitude(self, msg: Message, rx_ns: int) -> None:
+        """An ATTITUDE from the autopilot; ``rx_ns`` is time.perf_counter_ns() at its arrival."""
+
+    def on_position(self, msg: Message) -> None: ...
+
+    def on_extended_sys_state(self, msg: Message) -> None: ...
+
+    def on_command_ack(self, command: int, result: int) -> None: ...
+
+    def on_autopilot_event(self, kind: str, detail: str) -> None:
+        """Mode and arming changes, failsafes and STATUSTEXT warnings seen from the autopilot."""
+
+    def housekeeping(self, now: float) -> float:
+        """Called on every pump with the wall clock [s]; returns when it wants the next call."""
+
+
+class Session:
+    """MAVLink session with one autopilot over ``link``.
+
+    ``autopilot`` is ``auto`` (detect from HEARTBEAT), ``px4`` or ``ardupilot``.
+    """
+
+    def __init__(self, link: Link, sysid: int = 1, compid: int = MAV_COMP_ID_ONBOARD_COMPUTER,
+                 autopilot: str = "auto", timeouts: SessionTimeouts = SessionTimeouts(),
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if autopilot not in _AUTOPILOT_CHOICES:
+            raise ValueError(f"autopilot must be one of {', '.join(_AUTOPILOT_CHOICES)}, got {autopilot!r}")
+        self.link = link
+        self.codec = MavlinkCodec(sysid, compid)
+        self.timeouts = timeouts
+        self.handler: MessageHandler | None = None
+        self.autopilot: Autopilot | None = None
+        self.target: tuple[int, int] | None = None
+        """(sysid, compid) of the autopilot once its HEARTBEAT arrived."""
+        self.custom_mode: int | None = None
+        self.armed = False
+        self.system_status: int | None = None
+        self.landed_state: int | None = None
+        """EXTENDED_SYS_STATE landed_state, None until one arrives."""
+        self.params: dict[str, float] = {}
+        self.param_types: dict[str, int] = {}
+        self.guard_mode: Mode | None = None
+        self.guard_armed = False
+        self.tick_period_s: float | None = None
+        self.busy_poll = False
+        """Poll the link without ever sleeping: lower and steadier reaction latency
+        (the process stays on its CPU, caches warm) for one busy CPU core."""
+        self._forced = autopilot
+        self._clock = clock
+        self._acks: dict[int, Any] = {}
+        self._outbox: list[bytes] = []
+        self._outbox_since = 0.0
+        self._last_tick = -math.inf
+        self._last_heartbeat = -math.inf
+        self._next_own_heartbeat = clock()
+        self._wake = math.inf
+
+    # -- receiving -------------------------------------------------------------------
+
+    def pump(self, timeout_s: float) -> None:
+        """Receive for up to ``timeout_s`` [s] and dispatch what arrived; run the guards.
+
+        With :attr:`busy_poll` it only polls, without blocking, and returns at once:
+        the caller's wait loop then spins.
+        """
+        now = self._clock()
+        self._housekeeping(now)
+        wait = 0.0 if self.busy_poll else min(timeout_s, self._next_own_heartbeat - now, self._wake - now)
+        data = self.link.recv(wait if wait > 0.0 else 0.0)
+        if data is None:
+            return
+        rx_ns = time.perf_counter_ns()
+        for msg in self.codec.decode(data, self.link.datagram):
+            self._dispatch(msg, rx_ns)
+
+    def _housekeeping(self, now: float) -> None:
+        if now >= self._next_own_heartbeat:
+            hb = self.codec.heartbeat(MAV_TYPE_ONBOARD_CONTROLLER, autopilots.MAV_AUTOPILOT_INVALID)
+            if self.link.send(hb):
+                self._next_own_heartbeat = now + 1.0
+            else:
+                self._next_own_heartbeat = now + 0.05  # udpin: no peer yet
+        if self.target is not None and now - self._last_heartbeat > self.timeouts.heartbeat_loss_s:
+            raise AutopilotLost(f"autopilot HEARTBEAT lost: none for {now - self._last_heartbeat:.1f} s")
+        if self._outbox and now - self._outbox_since > self._hold_s():
+            self._flush_outbox()
+        self._wake = self.handler.housekeeping(now) if self.handler is not None else math.inf
+
+    def _dispatch(self, msg: Message, rx_ns: int) -> None:
+        mid = msg.get_msgId()  # not msg.id: some messages (HIGHRES_IMU) have a field of that name
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if src != self.target:
+            if mid == MSG_HEARTBEAT and self.target is None:
+                self._consider_autopilot(msg)
+            return
+        handler = self.handler
+        if mid == MSG_ATTITUDE:
+            if handler is not None:
+                handler.on_attitude(msg, rx_ns)
+        elif mid == MSG_LOCAL_POSITION_NED:
+            if handler is not None:
+                handler.on_position(msg)
+        elif mid == MSG_HEARTBEAT:
+            self._on_heartbeat(msg)
+        elif mid == MSG_EXTENDED_SYS_STATE:
+            self.landed_state = msg.landed_state
+            if handler is not None:
+                handler.on_extended_sys_state(msg)
+        elif mid == MSG_COMMAND_ACK:
+            if msg.target_system in (0, self.codec.sysid) and msg.target_component in (0, self.codec.compid):
+                self._acks[msg.command] = msg
+                if handler is not None:
+                    handler.on_command_ack(msg.command, msg.result)
+        elif mid == MSG_PARAM_VALUE:
+            name = msg.param_id.decode(errors="replace") if isinstance(msg.param_id, bytes) else msg.param_id
+            name = name.rstrip("\x00")
+            assert self.autopilot is not None
+            self.params[name] = self.autopilot.decode_param(msg.param_value, msg.param_type)
+            self.param_types[name] = msg.param_type
+        elif mid == MSG_STATUSTEXT:
+            text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else msg.text
+            text = text.rstrip("\x00")
+            level = logging.WARNING if msg.severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO
+            log.log(level, "autopilot: %s", text)
+            if level == logging.WARNING and handler is not None:
+                handler.on_autopilot_event("failsafe" if "failsafe" in text.lower() else "statustext", text)
+
+    def _consider_autopilot(self, msg: Message) -> None:
+        if msg.get_srcComponent() != AUTOPILOT_COMPID or msg.autopilot == autopilots.MAV_AUTOPILOT_INVALID:
+            return
+        detected = autopilots.detect(msg.autopilot)
+        if self._forced == "auto":
+            if detected is None:
+                raise SessionError(f"unsupported autopilot (HEARTBEAT autopilot {msg.autopilot}); "
+                                   "choose one with --autopilot px4 or --autopilot ardupilot")
+            chosen = detected
+        else:
+            chosen = autopilots.AUTOPILOTS[self._forced]
+            if detected is not chosen:
+                log.warning("HEARTBEAT says autopilot %d, flying it as %s as told", msg.autopilot, chosen.name)
+        self.autopilot = chosen
+        self.target = (msg.get_srcSystem(), AUTOPILOT_COMPID)
+        log.info("autopilot %s found: sysid %d compid %d", chosen.name, *self.target)
+        self._on_heartbeat(msg)
+
+    def _on_heartbeat(self, msg: Message) -> None:
+        assert self.autopilot is not None
+        self._last_heartbeat = self._clock()
+        armed = bool(msg.base_mode & autopilots.MAV_MODE_FLAG_SAFETY_ARMED)
+        mode = msg.custom_mode
+        handler = self.handler
+        if mode != self.custom_mode:
+            name = self.autopilot.mode_name(mode)
+            if self.custom_mode is not None:
+                log.info("autopilot mode: %s", name)
+            self.custom_mode = mode
+            if handler is not None:
+                handler.on_autopilot_event("mode", name)
+        if armed != self.armed:
+            self.armed = armed
+            log.info("autopilot %s", "armed" if armed else "disarmed")
+            if handler is not None:
+                handler.on_autopilot_event("arming", "armed" if armed else "disarmed")
+        if msg.system_status != self.system_status:
+            self.system_status = msg.system_status
+            if msg.system_status == _STATE_CRITICAL and handler is not None:
+                handler.on_autopilot_event("failsafe", "system_status CRITICAL")
+        if self.guard_mode is not None and not self.autopilot.is_mode(mode, self.guard_mode):
+            guard, self.guard_mode = self.guard_mode, None
+            raise ModeTakenOver(f"autopilot left {guard.name} for {self.autopilot.mode_name(mode)}: "
+                                "another client, a pilot or a failsafe took control")
+        if self.guard_armed and not armed:
+            self.guard_armed = False
+            raise VehicleDisarmed("autopilot disarmed the vehicle during the mission")
+
+    # -- sending ---------------------------------------------------------------------
+
+    def send_setpoint(self, data: bytes) -> None:
+        """Send a setpoint now, after any command held for this tick."""
+        if self._outbox:
+            self._flush_outbox()
+        self._last_tick = self._clock()
+        self.link.send(data)
+
+    def _send_command(self, data: bytes) -> None:
+        now = self._clock()
+        if self.tick_period_s is not None and now - self._last_tick < self._hold_s():
+            if not self._outbox:
+                self._outbox_since = now
+            self._outbox.append(data)
+        else:
+            self.link.send(data)
+
+    def _hold_s(self) -> float:
+        """How long a command may wait for the next tick [s]: two control periods, at least 50 ms."""
+        return max(2.0 * (self.tick_period_s or 0.0), COMMAND_HOLD_MIN_S)
+
+    def _flush_outbox(self) -> None:
+        for data in self._outbox:
+            self.link.send(data)
+        self._outbox.clear()
+
+    # -- waiting ---------------------------------------------------------------------
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        """Pump until ``predicate()`` holds (True) or ``timeout_s`` [s] passed (False)."""
+        deadline = self._clock() + timeout_s
+        while not predicate():
+            now = self._clock()
+            if now >= deadline:
+                return False
+            self.pump(deadline - now)
+        return True
+
+    def wait_autopilot(self) -> Autopilot:
+        """Wait for the autopilot's HEARTBEAT; HeartbeatTimeout after ``heartbeat_wait_s``."""
+        t = self.timeouts.heartbeat_wait_s
+        if not self.wait_for(lambda: self.autopilot is not None, t):
+            raise HeartbeatTimeout(f"no autopilot HEARTBEAT on {self.link.endpoint.text} within {t:g} s")
+        assert self.autopilot is not None
+        return self.autopilot
+
+    @property
+    def mode_name(self) -> str:
+        """The autopilot's current mode as HEARTBEAT shows it."""
+        if self.autopilot is None or self.custom_mode is None:
+            return "unknown"
+        return self.autopilot.mode_name(self.custom_mode)
+
+    def in_mode(self, mode: Mode) -> bool:
+        return (self.autopilot is not None and self.custom_mode is not None
+                and self.autopilot.is_mode(self.custom_mode, mode))
+
+    # -- commands --------------------------------------------------------------------
+
+    def command(self, command: int, params: tuple[float, ...], label: str) -> int:
+        """Send COMMAND_LONG ``command`` and return the MAV_RESULT of its ACK.
+
+        Retries on timeout (``command_attempts``); IN_PROGRESS extends the wait.
+        NoAck names ``label`` when no ACK ever came.
+        """
+        assert self.target is not None
+        t = self.timeouts
+        self._acks.pop(command, None)
+        for attempt in range(t.command_attempts):
+            self._send_command(self.codec.command_long(*self.target, command, params, confirmation=attempt))
+            deadline = self._clock() + t.ack_timeout_s
+            while True:
+                ack = self._acks.pop(command, None)
+                if ack is not None:
+                    if ack.result != IN_PROGRESS:
+                        return ack.result
+                    deadline = self._clock() + t.ack_timeout_s
+                now = self._clock()
+                if now >= deadline:
+                    break
+                self.pump(deadline - now)
+            log.warning("%s: no COMMAND_ACK within %g s (attempt %d of %d)", label, t.ack_timeout_s,
+                        attempt + 1, t.command_attempts)
+        raise NoAck(f"{label}: no COMMAND_ACK from the autopilot after {t.command_attempts} attempts")
+
+    def command_ok(self, command: int, params: tuple[float, ...], label: str) -> None:
+        """:meth:`command`, failing unless the autopilot ACCEPTED it."""
+        result = self.command(command, params, label)
+        if result != ACCEPTED:
+            raise CommandFailed(f"{label} refused: {result_name(result)}")
+
+    def set_message_interval(self, msg_id: int, rate_hz: float, label: str) -> None:
+        """Ask the autopilot to stream message ``msg_id`` at ``rate_hz`` [Hz]."""
+        self.command_ok(CMD_SET_MESSAGE_INTERVAL, (float(msg_id), 1e6 / rate_hz),
+                        f"SET_MESSAGE_INTERVAL({label}, {rate_hz:g} Hz)")
+
+    def set_mode(self, mode: Mode) -> None:
+        """DO_SET_MODE, confirmed from HEARTBEAT; sent again while the mode does not show."""
+        assert self.autopilot is not None
+        label = f"DO_SET_MODE({mode.name})"
+        attempts = self.autopilot.mode_attempts
+        for attempt in range(attempts):
+            try:
+                self.command_ok(CMD_DO_SET_MODE, self.autopilot.set_mode_params(mode, self.armed), label)
+            except NoAck:
+                if attempt == attempts - 1:
+                    raise
+                continue
+            if self.wait_for(lambda: self.in_mode(mode), self.timeouts.mode_confirm_s):
+                return
+            log.warning("%s accepted but HEARTBEAT still shows %s (attempt %d of %d)", label, self.mode_name,
+                        attempt + 1, attempts)
+        raise CommandFailed(f"{label} accepted but HEARTBEAT still shows {self.mode_name} after {attempts} attempts")
+
+    def arm(self) -> None:
+        """Arm; on ArduPilot keep trying until ACCEPTED (refused while it settles after boot)."""
+        assert self.autopilot is not None
+        label = "COMPONENT_ARM_DISARM(arm)"
+        if not self.autopilot.arm_until_accepted:
+            self.command_ok(CMD_ARM_DISARM, (1.0,), label)
+            return
+        t = self.timeouts
+        deadline = self._clock() + t.arm_retry_s
+        while True:
+            result = self.command(CMD_ARM_DISARM, (1.0,), label)
+            if result == ACCEPTED:
+                return
+            if result == UNSUPPORTED or self._clock() + t.arm_retry_interval_s > deadline:
+                raise CommandFailed(f"{label} refused: {result_name(result)} (tried for {t.arm_retry_s:g} s)")
+            log.info("%s refused (%s); trying again", label, result_name(result))
+            self.wait_for(lambda: False, t.arm_retry_interval_s)
+
+    def disarm(self) -> None:
+        self.command_ok(CMD_ARM_DISARM, (0.0,), "COMPONENT_ARM_DISARM(disarm)")
+
+    def land(self) -> None:
+        """Switch to the autopilot's land mode (PX4: AUTO_LAND, falling back to NAV_LAND; ArduPilot: LAND)."""
+        ap = self.autopilot
+        assert ap is not None
+        self.guard_mode = None
+        self.guard_armed = False
+        try:
+            self.set_mode(ap.land_mode)
+        except CommandFailed as exc:
+            if ap is not autopilots.PX4:
+                raise
+            log.warning("%s; trying NAV_LAND", exc)
+            self.command_ok(CMD_NAV_LAND, (), "NAV_LAND")
+            if not self.wait_for(lambda: self.in_mode(ap.land_mode), self.timeouts.mode_confirm_s):
+                raise CommandFailed(f"NAV_LAND accepted but HEARTBEAT still shows {self.mode_name}") from None
+
+    def wait_landed_and_disarmed(self) -> None:
+        """Wait for landed (or disarmed), then for the autopilot's disarm; disarm if it does not."""
+        t = self.timeouts
+        if not self.wait_for(lambda: not self.armed or self.landed_state == LANDED_ON_GROUND, t.land_timeout_s):
+            raise SessionError(f"landing not confirmed within {t.land_timeout_s:g} s (vehicle still armed and "
+                               f"not on the ground, mode {self.mode_name})")
+        if self.wait_for(lambda: not self.armed, t.disarm_wait_s):
+            return
+        log.info("landed but still armed after %g s: disarming", t.disarm_wait_s)
+        self.disarm()
+        if not self.wait_for(lambda: not self.armed, t.mode_confirm_s):
+            raise CommandFailed("COMPONENT_ARM_DISARM(disarm) accepted but HEARTBEAT still shows armed")
+
+    # -- parameters ------------------------------------------------------------------
+
+    def read_params(self, required: Sequence[str], optional: Mapping[str, float]) -> dict[str, float]:
+        """Read parameters by name (PARAM_REQUEST_READ, retried). A missing ``required`` one is
+        an error; a missing ``optional`` one takes the value given, with a warning."""
+        assert self.target is not None
+        t = self.timeouts
+        names = list(required) + [n for n in optional if n not in required]
+        for n in names:
+            self.params.pop(n, None)
+        missing = names
+        for _ in range(t.param_attempts):
+            for n in missing:
+                self._send_command(self.codec.param_request_read(*self.target, n))
+            self.wait_for(lambda: all(n in self.params for n in missing), t.param_timeout_s)
+            missing = [n for n in missing if n not in self.params]
+            if not missing:
+                break
+        lost = [n for n in required if n not in self.params]
+        if lost:
+            raise SessionError(f"autopilot did not answer PARAM_REQUEST_READ for {', '.join(lost)} "
+                               f"after {t.param_attempts} attempts")
+        defaulted = [n for n in missing if n not in required]
+        if defaulted:
+            log.warning("autopilot has no %s: using %s", ", ".join(defaulted),
+                        ", ".join(f"{n}={optional[n]:g}" for n in defaulted))
+        return {n: self.params.get(n, optional.get(n, math.nan)) for n in names}
+
+    def set_param(self, name: str, value: float) -> None:
+        """PARAM_SET with the type the autopilot reported, confirmed by its PARAM_VALUE echo."""
+        assert self.target is not None
+        t = self.timeouts
+        ptype = self.param_types.get(name, mavlink.MAV_PARAM_TYPE_REAL32)
+        for _ in range(t.param_attempts):
+            encoded = self.autopilot.encode_param(value, ptype) if self.autopilot else float(value)
+            self._send_command(self.codec.param_set(*self.target, name, encoded, ptype))
+            if self.wait_for(lambda: self.params.get(name) == value, t.param_timeout_s):
+                log.info("%s set to %g", name, value)
+                return
+        raise SessionError(f"PARAM_SET {name}={value:g}: the autopilot did not confirm the new value "
+                           f"after {t.param_attempts} attempts (it reports {self.params.get(name)!r})")
