@@ -3,6 +3,12 @@
     mission list                         the bundled scenarios
     mission paper [--path ideal] [--out DIR]
     mission run FILE... [--path ideal] [--controller NAME] [--out DIR]
+    mission analyze [--sysid N] [--out FILE.json] [--until-mission-end] [--timeout S] [ZENOH]
+    mission record --out FILE.mcap [--until-mission-end] [--timeout S] [ZENOH]
+    mission dashboard [--host 127.0.0.1] [--port 8765] [--snapshot FILE.png] [--sysid N] [ZENOH]
+    mission snapshot --out FILE.png [--sysid N] [--timeout S] [ZENOH]
+
+ZENOH: --zenoh-connect ENDPOINT, --zenoh-listen ENDPOINT (repeatable), --zenoh-config FILE.json5
 """
 
 from __future__ import annotations
@@ -93,6 +99,39 @@ def _parser() -> argparse.ArgumentParser:
     common(rp)
     rp.add_argument("files", nargs="+", help="scenario TOML files or bundled names")
     rp.add_argument("--controller", choices=CONTROLLER_NAMES, help="override the scenario's controller")
+
+    def zenoh(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
+                        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+        sp.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                        help="Zenoh endpoint to listen on (repeatable)")
+        sp.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 configuration file")
+
+    def ending(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--until-mission-end", action="store_true", help="stop after the companion's mission_end")
+        sp.add_argument("--timeout", type=float, metavar="S", help="stop after S seconds")
+
+    ap = sub.add_parser("analyze", help="a run's metrics live from Zenoh telemetry")
+    ap.add_argument("--sysid", type=int, default=1, help="vehicle to analyse (default 1)")
+    ap.add_argument("--out", type=Path, help="write the final metrics, counts and gaps as JSON")
+    ending(ap)
+    zenoh(ap)
+    recp = sub.add_parser("record", help="record every telemetry sample to MCAP")
+    recp.add_argument("--out", type=Path, required=True, help="MCAP file to write")
+    ending(recp)
+    zenoh(recp)
+    dp = sub.add_parser("dashboard", help="relay telemetry to Foxglove; PNG snapshots on demand")
+    dp.add_argument("--host", default="127.0.0.1", help="WebSocket server address (default 127.0.0.1)")
+    dp.add_argument("--port", type=int, default=8765, help="WebSocket server port (default 8765)")
+    dp.add_argument("--snapshot", type=Path, help="PNG file written on SIGUSR1")
+    dp.add_argument("--sysid", type=int, default=1, help="vehicle of the SIGUSR1 snapshot (default 1)")
+    dp.add_argument("--timeout", type=float, metavar="S", help="stop after S seconds")
+    zenoh(dp)
+    sp_ = sub.add_parser("snapshot", help="fetch a PNG of a running dashboard's plots")
+    sp_.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    sp_.add_argument("--sysid", type=int, default=1, help="vehicle (default 1)")
+    sp_.add_argument("--timeout", type=float, default=5.0, metavar="S", help="give up after S seconds (default 5)")
+    zenoh(sp_)
     return p
 
 
@@ -101,6 +140,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
     try:
+        if args.command in ("analyze", "record", "dashboard", "snapshot"):
+            return _telemetry_command(args)
         if args.command == "list":
             for path in bundled():
                 s = load(path)
@@ -121,6 +162,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         write_outputs(results, scenarios, args.out)
         return 0
     except ScenarioError as exc:
+        print(f"mission: {exc}", file=sys.stderr)
+        return 2
+
+
+def _telemetry_command(args: argparse.Namespace) -> int:
+    """Dispatch of the Zenoh subcommands (imported here: they load Zenoh, Foxglove, matplotlib)."""
+    from companion.telemetry import TelemetryError
+    from mission.analyze import options_from
+
+    opts = options_from(args.zenoh_connect, args.zenoh_listen, args.zenoh_config)
+    try:
+        if getattr(args, "timeout", None) is not None and args.timeout <= 0:
+            raise TelemetryError("--timeout must be > 0")
+        if args.command == "analyze":
+            from mission import analyze
+            return analyze.run(args.sysid, opts, args.out, args.until_mission_end, args.timeout)
+        if args.command == "record":
+            from mission import record
+            return record.run(args.out, opts, args.until_mission_end, args.timeout)
+        from mission import dashboard
+        if args.command == "dashboard":
+            return dashboard.run(opts, args.host, args.port, args.snapshot, args.sysid, args.timeout)
+        return dashboard.fetch_snapshot(opts, args.sysid, args.out, args.timeout)
+    except (TelemetryError, OSError) as exc:
         print(f"mission: {exc}", file=sys.stderr)
         return 2
 

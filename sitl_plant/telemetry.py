@@ -16,12 +16,15 @@ is the plant's time_boot_ms, the clock the companion's step samples carry, so a
 subscriber aligns the two by it. ``rotor_energy_j`` is the cumulative mechanical
 energy the rotors delivered since the plant started [J]; ``wind`` the disturbance
 accelerations being applied: world x, y, z [m/s^2] then body roll, pitch, yaw
-[rad/s^2]; ``mode`` the emulated autopilot's mode name.
+[rad/s^2] (zeros while the air is calm); ``mode`` the emulated autopilot's mode name.
 
-Use :func:`truth_from_vehicle` (or :func:`truth_sample` from plain values) to build
-the dict and :meth:`PlantTelemetry.truth` to publish it; ``truth()`` never blocks:
-it queues the dict for a background thread that encodes and puts it (queue full:
-the oldest sample is dropped and counted; puts use ``CongestionControl.BLOCK``).
+Once per control tick, when the tick's ATTITUDE goes out, the plant calls
+``telemetry.truth(truth_from_vehicle(vehicle, time_boot_ms, armed, mode))`` with
+that ATTITUDE's time_boot_ms (or builds the dict from plain values with
+:func:`truth_sample`). ``truth()`` never blocks: it queues the dict, which belongs
+to the publisher from then on, for a background thread that encodes and puts it
+(queue full: the new sample is dropped and counted; puts use
+``CongestionControl.BLOCK``, as the companion's publisher does).
 
 The companion's ``companion.telemetry`` owns the key space and documents every key;
 this package may not import it, so :func:`session_config` here repeats the
@@ -32,11 +35,12 @@ scouting off that listens on ``tcp/127.0.0.1:7448`` and connects to the companio
 
 from __future__ import annotations
 
-import collections
 import json
 import logging
 import math
+import queue
 import threading
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -108,19 +112,22 @@ def truth_from_vehicle(v: Vehicle, t_boot_ms: int, armed: bool, mode: str) -> di
                         v.rotor_speeds_rad_s, v.rotor_energy_j, wind, armed, mode)
 
 
+def _finite(v: Any) -> Any:
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
 def _encode(value: dict[str, Any]) -> bytes:
+    """JSON bytes of a (flat) truth sample, non-finite floats as null."""
     try:
         return json.dumps(value, allow_nan=False).encode()
     except ValueError:
-        clean = {k: ([None if isinstance(x, float) and not math.isfinite(x) else x for x in v]
-                     if isinstance(v, list) else (None if isinstance(v, float) and not math.isfinite(v) else v))
-                 for k, v in value.items()}
+        clean = {k: [_finite(x) for x in v] if isinstance(v, list) else _finite(v) for k, v in value.items()}
         return json.dumps(clean, allow_nan=False).encode()
 
 
 def session_config(connect: Sequence[str] = (), listen: Sequence[str] = (),
                    config_file: str | None = None) -> zenoh.Config:
-    """Peer, multicast scouting off, the plant's loopback defaults; or the file/endpoints given.
+    """As ``companion.telemetry.session_config`` with the plant's loopback defaults.
 
     Raises ValueError for an unreadable file or a malformed endpoint.
     """
@@ -129,7 +136,7 @@ def session_config(connect: Sequence[str] = (), listen: Sequence[str] = (),
             conf = zenoh.Config.from_file(str(config_file))
         else:
             conf = zenoh.Config()
-            conf.insert_json5("mode", '"peer"')
+            conf.insert_json5("mode", '"client"' if len(connect) == 1 and not listen else '"peer"')
             conf.insert_json5("scouting/multicast/enabled", "false")
         if connect or listen or not config_file:
             use_defaults = not (connect or listen)
@@ -144,7 +151,8 @@ class PlantTelemetry:
     """Publishes truth samples on ``uav/<sysid>/plant/truth`` without blocking the caller.
 
     Raises ValueError for a bad configuration and RuntimeError if the session
-    cannot be opened. ``queue_size``: samples held before the oldest is dropped.
+    cannot be opened. ``queue_size``: samples that may wait for the publishing
+    thread; beyond, new ones are dropped and counted.
     """
 
     def __init__(self, sysid: int, connect: Sequence[str] = (), listen: Sequence[str] = (),
@@ -157,22 +165,19 @@ class PlantTelemetry:
         self._pub = self._session.declare_publisher(
             truth_key(sysid), encoding=zenoh.Encoding.APPLICATION_JSON,
             congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
-        self._queue: collections.deque[dict[str, Any]] = collections.deque(maxlen=queue_size)
+        self._queue: queue.SimpleQueue[dict[str, Any] | None] = queue.SimpleQueue()
+        self._queue_size = queue_size
         self._seq = 0
+        self._closing = False
         self.published = 0
         """Samples put on Zenoh."""
+        self.dropped = 0
+        """Samples dropped: the queue was full, or they were still unsent at close."""
         self.bad = 0
         """Samples that could not be encoded or put."""
-        self._wake = threading.Event()
-        self._closing = False
         self._thread = threading.Thread(target=self._drain, name="plant-truth", daemon=True)
         self._thread.start()
         log.info("truth telemetry on %s", truth_key(sysid))
-
-    @property
-    def dropped(self) -> int:
-        """Samples lost to queue overflow (or still queued when closed)."""
-        return self._seq - self.published - self.bad - len(self._queue)
 
     def truth(self, sample: dict[str, Any]) -> None:
         """Queue one truth sample (it gets the next ``seq``); returns at once."""
@@ -180,22 +185,26 @@ class PlantTelemetry:
             return
         sample["seq"] = self._seq
         self._seq += 1
-        self._queue.append(sample)
-        if not self._wake.is_set():
-            self._wake.set()
+        if self._queue.qsize() >= self._queue_size:
+            self.dropped += 1
+            return
+        self._queue.put(sample)
 
     def _drain(self) -> None:
-        while True:
-            self._wake.wait()
-            self._wake.clear()
-            while self._queue:
+        while (sample := self._queue.get()) is not None:
+            time.sleep(2e-4)  # let the plant's loop reach its next wait first, as the companion's publisher does
+            while sample is not None:
                 try:
-                    self._pub.put(_encode(self._queue.popleft()))
+                    self._pub.put(_encode(sample))
                     self.published += 1
                 except (TypeError, ValueError, zenoh.ZError) as exc:
                     self.bad += 1
                     log.warning("truth sample not published: %s", exc)
-            if self._closing:
+                try:
+                    sample = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+            if sample is None:
                 return
 
     def monitors(self, timeout_s: float = 1.0) -> list[str]:
@@ -208,8 +217,9 @@ class PlantTelemetry:
         if self._closing:
             return
         self._closing = True
-        self._wake.set()
+        self._queue.put(None)
         self._thread.join(flush_timeout_s)
-        self._queue.clear()
+        if self._thread.is_alive():
+            self.dropped = self._seq - self.published - self.bad
         log.info("truth telemetry closed: %d published, %d dropped, %d bad", self.published, self.dropped, self.bad)
         self._session.close()
