@@ -13,9 +13,11 @@ until the next sample, so integrals over u are exact sums). Definitions:
                    unit is N^2 s for thrust, N^2 m^2 s for torque, not joules)
 ``control_tv``     total variation sum |u_k - u_(k-1)|, the chattering index
 ``settling_time_s`` time from the window start after which |e| stays within 2 %
-                   of the reference's excursion max |r - x_0|; None if never
+                   of the reference's excursion max |r - x_0|; None if never, or
+                   if the excursion is below 1e-3 (nothing to settle from)
 ``overshoot``      for a constant reference only: largest excursion past it in
                    the direction of travel, as a fraction of |r - x_0|; else None
+                   (also for an excursion below 1e-3)
 ``rotor_energy_j`` mechanical energy the rotors delivered over the window,
                    integral of sum k_m Omega_i^3 dt [J], from the plant
 =================  =============================================================
@@ -66,6 +68,7 @@ def compute(
     rotor_energy_j: float | None = None,
     ss_fraction: float = 0.2,
     settle_band: float = 0.02,
+    min_excursion: float = 1e-3,
 ) -> Metrics:
     """Metrics of one channel over the samples given (see the module docstring)."""
     n = len(t)
@@ -88,7 +91,7 @@ def compute(
 
     excursion = max(abs(ri - x[0]) for ri in r)
     settling: float | None = None
-    if excursion > 0.0:
+    if excursion >= min_excursion:
         band = settle_band * excursion
         last_out = None
         for k in range(n - 1, -1, -1):
@@ -101,7 +104,7 @@ def compute(
             settling = t[last_out + 1] - t[0]
 
     overshoot: float | None = None
-    if excursion > 0.0 and all(ri == r[0] for ri in r):
+    if excursion >= min_excursion and all(ri == r[0] for ri in r):
         direction = 1.0 if r[0] > x[0] else -1.0
         overshoot = max(0.0, max((xi - r[0]) * direction for xi in x)) / excursion
     return Metrics(rms, ss_error, ss_abs_max, energy, tv, settling, overshoot, rotor_energy_j)

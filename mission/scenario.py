@@ -19,6 +19,8 @@ A scenario file holds (all tables but ``reference`` optional)::
     mass_kg = 0.1
     [model]                            # the controller's belief (companion VehicleModel fields);
                                        # defaults follow the nominal vehicle
+    [actuation]                        # torque_scale_n_m = [r, p, y]: the autopilot's
+                                       # normalised torque 1 in N m; default from the vehicle
     [wind]                             # {preset = "paper"} or per axis, see sitl_plant.disturbance
     preset = "paper"
 
@@ -36,9 +38,7 @@ Every error names the file and the field.
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -47,9 +47,11 @@ from typing import Any
 
 import numpy as np
 
-from companion.control.common import GainError
-from companion.control.flight import CHANNELS, CONTROLLER_NAMES, FlightGains, VehicleModel
-from companion.references import ChannelReference, ReferenceError, segments_from_list
+from companion import mission_file
+from companion.control.flight import FlightGains, VehicleModel
+from companion.mission_file import Mission, MissionFileError
+from companion.references import ChannelReference
+from sitl_plant.allocation import torque_scale_n_m
 from sitl_plant.disturbance import DisturbanceError, Wind, wind_from_mapping
 from sitl_plant.params import ParameterError, QuadParams
 
@@ -79,7 +81,13 @@ class Timing:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario. Build with :func:`load` or :func:`from_mapping`."""
+    """A validated scenario. Build with :func:`load` or :func:`from_mapping`.
+
+    ``mission`` is the companion's part (controller, gains, model, references);
+    ``companion_doc`` the document the companion flies: the scenario with the
+    belief model and torque scale written out (derived from the nominal vehicle),
+    so that the in-process and full-stack paths fly the same controller.
+    """
 
     name: str
     source: str
@@ -89,24 +97,32 @@ class Scenario:
     timing: Timing
     vehicle: QuadParams
     uncertainty: dict[str, float]
-    model: VehicleModel
     wind_spec: dict[str, Any]
-    controller: str
-    gain_overrides: dict[str, dict[str, dict[str, object]]]
-    references: dict[str, ChannelReference] = field(repr=False)
-    raw: dict[str, Any] = field(repr=False, compare=False)
+    mission: Mission = field(repr=False)
+    companion_doc: dict[str, Any] = field(repr=False, compare=False)
 
     @property
     def true_vehicle(self) -> QuadParams:
         """The plant as flown: nominal parameters with the uncertainty applied."""
         return self.vehicle.with_uncertainty(self.uncertainty)
 
+    @property
+    def model(self) -> VehicleModel:
+        return self.mission.model
+
+    @property
+    def controller(self) -> str:
+        return self.mission.controller
+
+    @property
+    def references(self) -> dict[str, ChannelReference]:
+        return self.mission.references
+
     def make_wind(self, rng: np.random.Generator) -> Wind:
         return wind_from_mapping(self.wind_spec, rng)
 
     def gains(self, controller: str | None = None) -> FlightGains:
-        name = controller or self.controller
-        return FlightGains.default(name, self.gain_overrides.get(name))
+        return self.mission.gains(controller)
 
 
 def model_from_params(p: QuadParams, overrides: Mapping[str, object] | None = None) -> VehicleModel:
@@ -116,6 +132,10 @@ def model_from_params(p: QuadParams, overrides: Mapping[str, object] | None = No
     torque up to l k_f Omega_hover^2 (half the differential thrust available at
     hover), yaw torque up to 2 k_m Omega_hover^2.
     """
+    return VehicleModel(**_model_values(p, overrides))
+
+
+def _model_values(p: QuadParams, overrides: Mapping[str, object] | None) -> dict[str, object]:
     t_max = p.max_thrust_n
     w_hover = p.hover_omega_rad_s**2
     values: dict[str, object] = dict(
@@ -136,7 +156,7 @@ def model_from_params(p: QuadParams, overrides: Mapping[str, object] | None = No
         torque_max_yaw_n_m=2.0 * p.km_n_m_s2 * w_hover,
     )
     values.update(overrides or {})
-    return VehicleModel(**values)
+    return values
 
 
 def _table(doc: Mapping[str, Any], key: str, where: str) -> dict[str, Any]:
@@ -146,25 +166,9 @@ def _table(doc: Mapping[str, Any], key: str, where: str) -> dict[str, Any]:
     return dict(value)
 
 
-def _number(value: object, where: str, positive: bool = False, allow_zero: bool = True) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{where} must be a finite number, got {value!r}")
-    if positive and (value < 0.0 or (value == 0.0 and not allow_zero)):
-        raise ScenarioError(f"{where} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
-    return float(value)
-
-
 def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     """Validate a parsed scenario document; ``source`` names it in errors."""
     where = source
-    known = {"name", "description", "primary_channel", "seed", "timing", "vehicle", "uncertainty",
-             "model", "wind", "controller", "reference"}
-    unknown = set(doc) - known
-    if unknown:
-        raise ScenarioError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
-    name = doc.get("name")
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_-]+", name):
-        raise ScenarioError(f"{where}: name must be a string of letters, digits, '-' or '_', got {name!r}")
     description = doc.get("description", "")
     if not isinstance(description, str):
         raise ScenarioError(f"{where}: description must be a string")
@@ -174,19 +178,6 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
     seed = doc.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ScenarioError(f"{where}: seed must be a non-negative integer, got {seed!r}")
-
-    t = _table(doc, "timing", where)
-    t_known = {f.name for f in dataclasses.fields(Timing)}
-    if set(t) - t_known:
-        raise ScenarioError(f"{where}: timing: unknown key(s) {', '.join(sorted(set(t) - t_known))}")
-    timing = Timing(**{k: _number(v, f"{where}: timing.{k}", positive=True, allow_zero=(k == "warmup_s"))
-                       for k, v in t.items()})
-    ratio = timing.physics_rate_hz / timing.control_rate_hz
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise ScenarioError(f"{where}: timing.physics_rate_hz must be a whole multiple of timing.control_rate_hz")
-    if timing.physics_rate_hz < 100.0:
-        raise ScenarioError(f"{where}: timing.physics_rate_hz must be >= 100 Hz")
-
     try:
         vehicle = QuadParams(**_table(doc, "vehicle", where))
     except TypeError as exc:
@@ -198,56 +189,35 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
         vehicle.with_uncertainty(uncertainty)
     except ParameterError as exc:
         raise ScenarioError(f"{where}: uncertainty: {exc}") from None
-    try:
-        model = model_from_params(vehicle, _table(doc, "model", where))
-    except TypeError as exc:
-        raise ScenarioError(f"{where}: model: {exc}") from None
-    except GainError as exc:
-        raise ScenarioError(f"{where}: model: {exc}") from None
-
     wind_spec = _table(doc, "wind", where)
     try:
         wind_from_mapping(wind_spec, np.random.default_rng(seed))
     except DisturbanceError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
 
-    c = _table(doc, "controller", where)
-    if set(c) - {"name", "gains"}:
-        raise ScenarioError(f"{where}: controller: unknown key(s) {', '.join(sorted(set(c) - {'name', 'gains'}))}")
-    controller = c.get("name", "itsmc3")
-    if controller not in CONTROLLER_NAMES:
-        raise ScenarioError(f"{where}: controller.name must be one of {', '.join(CONTROLLER_NAMES)}, got {controller!r}")
-    gains_doc = c.get("gains", {})
-    if not isinstance(gains_doc, Mapping):
-        raise ScenarioError(f"{where}: controller.gains must be a table")
-    overrides: dict[str, dict[str, dict[str, object]]] = {}
-    for cname, per_channel in gains_doc.items():
-        if cname not in CONTROLLER_NAMES:
-            raise ScenarioError(f"{where}: controller.gains.{cname}: unknown controller (known: {', '.join(CONTROLLER_NAMES)})")
-        if not isinstance(per_channel, Mapping) or not all(isinstance(v, Mapping) for v in per_channel.values()):
-            raise ScenarioError(f"{where}: controller.gains.{cname} must hold one table per channel")
-        overrides[cname] = {ch: dict(v) for ch, v in per_channel.items()}
-        try:
-            FlightGains.default(cname, overrides[cname])
-        except GainError as exc:
-            raise ScenarioError(f"{where}: controller.gains.{cname}: {exc}") from None
+    # The companion's part, with the belief derived from the nominal vehicle made explicit.
+    companion_doc = dict(doc)
+    companion_doc["model"] = _model_values(vehicle, _table(doc, "model", where))
+    actuation = _table(doc, "actuation", where)
+    actuation.setdefault("torque_scale_n_m", list(torque_scale_n_m(vehicle)))
+    companion_doc["actuation"] = actuation
+    try:
+        mission = mission_file.from_mapping(companion_doc, source)
+    except MissionFileError as exc:
+        raise ScenarioError(str(exc)) from None
 
-    refs_doc = _table(doc, "reference", where)
-    if "z" not in refs_doc:
-        raise ScenarioError(f"{where}: reference.z is required")
-    unknown_ch = set(refs_doc) - set(CHANNELS)
-    if unknown_ch:
-        raise ScenarioError(f"{where}: reference: unknown channel(s) {', '.join(sorted(unknown_ch))} (channels: {', '.join(CHANNELS)})")
-    references: dict[str, ChannelReference] = {}
-    for ch in CHANNELS:
-        try:
-            segs = segments_from_list(refs_doc[ch], f"reference.{ch}") if ch in refs_doc else []
-        except ReferenceError as exc:
-            raise ScenarioError(f"{where}: {exc}") from None
-        references[ch] = ChannelReference(segs)
+    physics = _table(doc, "timing", where).get("physics_rate_hz", 1000.0)
+    if isinstance(physics, bool) or not isinstance(physics, (int, float)) or not math.isfinite(physics) \
+            or physics < 100.0:
+        raise ScenarioError(f"{where}: timing.physics_rate_hz must be a number >= 100, got {physics!r}")
+    mt = mission.timing
+    timing = Timing(mt.warmup_s, mt.duration_s, mt.control_rate_hz, float(physics))
+    ratio = timing.physics_rate_hz / timing.control_rate_hz
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ScenarioError(f"{where}: timing.physics_rate_hz must be a whole multiple of timing.control_rate_hz")
 
     return Scenario(
-        name=name,
+        name=mission.name,
         source=source,
         description=description,
         primary_channel=primary,
@@ -255,12 +225,9 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
         timing=timing,
         vehicle=vehicle,
         uncertainty={k: float(v) for k, v in uncertainty.items()},
-        model=model,
         wind_spec=wind_spec,
-        controller=controller,
-        gain_overrides=overrides,
-        references=references,
-        raw=dict(doc),
+        mission=mission,
+        companion_doc=companion_doc,
     )
 
 

@@ -123,6 +123,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, EndpointError, ParameterError, DisturbanceError) as exc:
         print(f"sitl-plant: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # the Zenoh session could not open
+        print(f"sitl-plant: cannot publish truth: {exc}", file=sys.stderr)
+        return 2
 
     def on_signal(signum: int, frame: object) -> None:
         log.info("signal %d: shutting down", signum)

@@ -34,6 +34,7 @@ from sitl_plant.link import Endpoint, UdpLink
 from sitl_plant.mavlink_io import DatagramDecoder, Encoder, InputStats, MAVLinkMessage, mavlink
 from sitl_plant.messages import DEFAULT_RATES_HZ, REQUEST_ONLY, STREAMS, MessageFactory
 from sitl_plant.parameters import INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, ParamTable
+from sitl_plant.telemetry import truth_from_vehicle
 from sitl_plant.params import ParameterError
 from sitl_plant.vehicle import Vehicle
 
@@ -487,20 +488,8 @@ class Plant:
                 link.flush()
 
     def truth(self) -> dict[str, Any]:
-        """The true state for analysis (paper frame), one sample."""
-        v = self.vehicle
-        return {
-            "t_boot_ms": self.time_ms,
-            "position_m": list(v.position_m),
-            "velocity_m_s": list(v.velocity_m_s),
-            "euler_rad": list(v.euler_rad),
-            "rates_rad_s": list(v.rates_rad_s),
-            "rotors_rad_s": list(v.rotor_speeds_rad_s),
-            "rotor_energy_j": v.rotor_energy_j,
-            "wind": list(v.wind.accel(v.t_s - v.wind_start_s)) if v.wind_start_s is not None else [0.0] * 6,
-            "armed": self.ap.armed,
-            "mode": self.ap.nav_state,
-        }
+        """The true state for analysis (paper frame), one sample (schema: :mod:`sitl_plant.telemetry`)."""
+        return truth_from_vehicle(self.vehicle, self.time_ms, self.ap.armed, self.ap.nav_state)
 
 
 def _param_name(raw: object) -> str:

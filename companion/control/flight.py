@@ -52,11 +52,11 @@ class VehicleModel:
     jr_kg_m2: float = 6.0e-5
     drag_z_n_s_m: float = 0.01
     gravity_m_s2: float = 9.81
-    thrust_min_n: float = 0.5
-    thrust_max_n: float = 18.0
-    torque_max_roll_n_m: float = 0.35
-    torque_max_pitch_n_m: float = 0.35
-    torque_max_yaw_n_m: float = 0.07
+    thrust_min_n: float = 0.5008
+    thrust_max_n: float = 18.03
+    torque_max_roll_n_m: float = 0.3667
+    torque_max_pitch_n_m: float = 0.3667
+    torque_max_yaw_n_m: float = 0.0764
     tilt_max_rad: float = 1.0
     """Largest tilt for which thrust is tilt-compensated (1/cos); beyond, held at this."""
 

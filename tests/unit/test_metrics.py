@@ -43,6 +43,8 @@ def test_settling_and_overshoot_are_undefined_where_they_mean_nothing():
     assert m.settling_time_s is None  # the last sample is still outside the band
     flat = metrics.compute(t, [0.0] * 4, [0.0] * 4, [0.0] * 4)
     assert flat.settling_time_s is None and flat.overshoot is None
+    held = metrics.compute(t, [5.00001, 5.00003, 4.99998, 5.0], [5.0] * 4, [0.0] * 4)  # a hold, not a step
+    assert held.settling_time_s is None and held.overshoot is None
 
 
 def test_bad_series_are_rejected():

@@ -54,3 +54,19 @@ def test_missing_file_and_unknown_name():
         load("/nonexistent/x.toml")
     with pytest.raises(ScenarioError, match=r"no such scenario file or bundled scenario \(bundled: .*paper-z-step"):
         find("paper-z-stepp")
+
+
+def test_companion_defaults_describe_the_nominal_simulated_vehicle():
+    """A companion flown without a [model] believes the vehicle the plant simulates by default."""
+    import dataclasses
+
+    from companion.control.flight import VehicleModel
+    from companion.mission_file import DEFAULT_TORQUE_SCALE_N_M
+    from mission.scenario import model_from_params
+    from sitl_plant.allocation import torque_scale_n_m
+    from sitl_plant.params import QuadParams
+
+    derived = dataclasses.asdict(model_from_params(QuadParams()))
+    for name, value in dataclasses.asdict(VehicleModel()).items():
+        assert value == pytest.approx(derived[name], rel=2e-3), name
+    assert DEFAULT_TORQUE_SCALE_N_M == pytest.approx(torque_scale_n_m(QuadParams()), rel=2e-3)

@@ -1,0 +1,150 @@
+"""Many runs, in parallel, with progress; the first failure stops them all (runtime).
+
+Ideal-path runs are pure computation and go to a process pool; full-stack runs
+are mostly waiting on their child processes and go to a thread pool, each with
+its own :class:`~mission.processes.ProcessGroup`. Whatever happens (a failed
+process, SIGINT/SIGTERM, an exception), every child of every run is stopped
+before :func:`run_all` returns or raises.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from collections.abc import Sequence
+from concurrent.futures import FIRST_EXCEPTION, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from mission.inprocess import RunResult, fly_ideal
+from mission.processes import ProcessGroup, Stopped
+from mission.scenario import Scenario, load
+from mission.sitl import fly_sitl
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Job:
+    scenario: Scenario
+    controller: str
+    path: str
+    """``ideal`` or ``sitl``."""
+
+    @property
+    def label(self) -> str:
+        return f"{self.scenario.name} {self.controller} ({self.path})"
+
+
+class RunFailed(RuntimeError):
+    """A run failed; the message names the run and, for a process, its name, exit code and log."""
+
+
+def _fly_ideal(source: str, controller: str) -> RunResult:
+    return fly_ideal(load(source), controller)
+
+
+class _Progress:
+    def __init__(self, total: int, out: IO[str]) -> None:
+        self.total = total
+        self.done = 0
+        self.out = out
+        self.start = time.monotonic()
+        self.lock = threading.Lock()
+
+    def started(self, job: Job) -> None:
+        with self.lock:
+            print(f"[{self.done + 1}/{self.total}] {job.label}: flying", file=self.out, flush=True)
+
+    def finished(self, job: Job, wall_s: float | None = None) -> None:
+        """Report ``job`` done (``wall_s``: how long it took, when known)."""
+        with self.lock:
+            self.done += 1
+            elapsed = time.monotonic() - self.start
+            left = elapsed / self.done * (self.total - self.done)
+            took = ""
+            if wall_s:
+                took = f" in {wall_s:.1f} s ({job.scenario.timing.total_s / wall_s:.0f}x real time)"
+            print(f"[{self.done}/{self.total}] {job.label}: done{took}; {elapsed:.0f} s elapsed, ~{left:.0f} s left",
+                  file=self.out, flush=True)
+
+
+def run_all(jobs: Sequence[Job], out_dir: Path, workers: int, out: IO[str]) -> list[RunResult]:
+    """Fly every job; full-stack runs keep their logs, trace and MCAP in ``out_dir/runs/``."""
+    progress = _Progress(len(jobs), out)
+    stop = threading.Event()
+    groups: set[ProcessGroup] = set()
+    groups_lock = threading.Lock()
+
+    def track(group: ProcessGroup | None, holder: list[ProcessGroup]) -> None:
+        with groups_lock:
+            if group is None:
+                for g in holder:
+                    groups.discard(g)
+            else:
+                holder.append(group)
+                groups.add(group)
+
+    def sitl_job(job: Job) -> RunResult:
+        if stop.is_set():
+            raise Stopped("stopped before it started")
+        progress.started(job)
+        t0 = time.monotonic()
+        holder: list[ProcessGroup] = []
+        run_dir = out_dir / "runs" / f"{job.scenario.name}-{job.controller}"
+        try:
+            res = fly_sitl(job.scenario, job.controller, run_dir, lambda g: track(g, holder), stop)
+        except Stopped:
+            raise
+        except Exception as exc:
+            raise RunFailed(f"{job.label} failed: {exc}\n(logs in {run_dir})") from exc
+        progress.finished(job, time.monotonic() - t0)
+        return res
+
+    def on_signal(signum: int, frame: object) -> None:
+        log.warning("signal %d: stopping every run", signum)
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    results: list[RunResult] = []
+    try:
+        ideal = [j for j in jobs if j.path == "ideal"]
+        sitl = [j for j in jobs if j.path == "sitl"]
+        if ideal:
+            with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+                futs = [(j, pool.submit(_fly_ideal, j.scenario.source, j.controller)) for j in ideal]
+                for j, f in futs:
+                    results.append(f.result())
+                    progress.finished(j)
+        if sitl:
+            with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+                futures: list[Future[RunResult]] = [pool.submit(sitl_job, j) for j in sitl]
+                done, pending = wait(futures, return_when=FIRST_EXCEPTION)
+                failed = next((f for f in done if f.exception() is not None), None)
+                if failed is not None or stop.is_set():
+                    stop.set()
+                    for f in pending:
+                        f.cancel()
+                    wait(pending)
+                    _stop_groups(groups, groups_lock)
+                    exc = failed.exception() if failed is not None else None
+                    if exc is not None and not isinstance(exc, Stopped):
+                        raise exc
+                    raise Stopped("stopped by a signal")
+                results += [f.result() for f in futures]
+    finally:
+        stop.set()
+        _stop_groups(groups, groups_lock)
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return results
+
+
+def _stop_groups(groups: set[ProcessGroup], lock: threading.Lock) -> None:
+    with lock:
+        live = list(groups)
+    for g in live:
+        g.stop_all()

@@ -1,0 +1,185 @@
+"""The "sitl" path: a scenario flown through the whole stack, one process each (runtime).
+
+Per run, on loopback with free ports:
+
+1. ``mission analyze`` and ``mission record`` listen on their own Zenoh TCP
+   endpoints (embedded peers, no router, multicast scouting off);
+2. ``sitl-plant --clock lockstep`` simulates the scenario's true vehicle (nominal
+   parameters with the uncertainty, as SIM_* parameters) in the scenario's wind,
+   and publishes its true state to both subscribers;
+3. ``companion`` flies the scenario's mission file (with the belief model written
+   out, see :class:`mission.scenario.Scenario`) over MAVLink, publishing every
+   control step to both subscribers, then lands.
+
+The run's metrics are the analysis subscriber's, computed from telemetry alone;
+the figure's time series is the companion's own trace. The MCAP log stays in the
+run's folder. A process that fails stops the run with its name, exit code and
+the last lines of its log; every process is stopped whatever happens.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from mission.inprocess import RunResult
+from mission.metrics import METRIC_NAMES, Metrics
+from mission.processes import ProcessFailed, ProcessGroup, free_port
+from mission.scenario import Scenario
+from mission.trace import Trace
+from sitl_plant.parameters import SIM_FIELDS
+
+log = logging.getLogger(__name__)
+
+PLANT_PHYSICS_HZ = 1000.0
+STARTUP_TIMEOUT_S = 60.0
+MIN_REALTIME_FACTOR = 2.0
+"""A run slower than this (simulated seconds per wall second) is taken as hung."""
+FAILSAFE_LANDING_TIMEOUT_S = 60.0
+"""After the companion fails, how long the plant may take to land by its failsafe [s of wall time]."""
+
+
+class SitlError(RuntimeError):
+    """A full-stack run could not be set up or did not complete."""
+
+
+def wind_cli_spec(spec: dict[str, Any]) -> str:
+    """The ``sitl-plant --wind`` argument equivalent to a scenario's [wind] table."""
+    if not spec:
+        return "none"
+    if "preset" in spec:
+        return f"paper:{float(spec.get('amplitude', 0.5))!r}"
+    order = {
+        "constant": ["magnitude"],
+        "sine": ["amplitude", "frequency_hz", "phase_rad", "offset"],
+        "gust": ["magnitude", "start_s", "duration_s", "rise_s"],
+        "turbulence": ["sigma", "tau_s"],
+    }
+    items = []
+    for axis, sub in spec.items():
+        names = order[sub["kind"]]
+        defaults = {"phase_rad": 0.0, "offset": 0.0, "rise_s": 0.0}
+        args = [repr(float(sub.get(n, defaults.get(n, 0.0)))) for n in names]
+        items.append(f"{axis}={sub['kind']}:{':'.join(args)}")
+    return ",".join(items)
+
+
+def plant_params(scenario: Scenario) -> list[str]:
+    """``--set`` arguments that make the plant simulate the scenario's true vehicle."""
+    true = scenario.true_vehicle
+    out = []
+    for name, fld in SIM_FIELDS.items():
+        out += ["--set", f"{name}={getattr(true, fld)!r}"]
+    return out
+
+
+def _await_failsafe_landing(group: ProcessGroup, stop: threading.Event | None) -> str:
+    """With the companion gone, give the plant's failsafe time to land the vehicle; say how it ended."""
+    plant = group.children["plant"]
+    end = time.monotonic() + FAILSAFE_LANDING_TIMEOUT_S
+    while time.monotonic() < end and not (stop is not None and stop.is_set()):
+        text = plant.log_path.read_text(encoding="utf-8", errors="replace")
+        if "Disarmed by landing" in text:
+            failsafe = "Failsafe activated" in text
+            return ("the plant's failsafe landed and disarmed the vehicle" if failsafe
+                    else "the vehicle landed and disarmed")
+        if plant.popen.poll() is not None:
+            return f"the plant exited too (code {plant.popen.returncode})"
+        time.sleep(0.1)
+    return f"the vehicle had not landed {FAILSAFE_LANDING_TIMEOUT_S:g} s after the companion stopped"
+
+
+def _read_metrics(path: Path) -> dict[str, Metrics]:
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    metrics = doc.get("metrics", {})
+    out = {}
+    for ch in ("z", "roll"):
+        m = metrics.get(ch)
+        if not isinstance(m, dict):
+            raise SitlError(f"{path}: the analysis has no metrics for channel {ch!r}")
+        out[ch] = Metrics(*(m.get(k) for k in METRIC_NAMES))
+    return out
+
+
+def read_trace(path: Path) -> Trace:
+    """The companion's ``--trace`` file as a :class:`Trace` (mission time, x, r, u per step)."""
+    trace = Trace()
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            s = json.loads(line)
+            st, ref = s["state"], s["ref"]
+            trace.append(
+                s["t_mission_s"],
+                {"z": st["z_m"], "roll": st["roll_rad"], "pitch": st["pitch_rad"], "yaw": st["yaw_rad"]},
+                {c: ref[c][0] for c in ("z", "roll", "pitch", "yaw")},
+                tuple(s["u"]),
+                None,
+            )
+    return trace
+
+
+def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
+             on_group: Callable[[ProcessGroup | None], None] | None = None,
+             stop: threading.Event | None = None) -> RunResult:
+    """Fly ``scenario`` with ``controller`` through the full stack, logs and results in ``run_dir``.
+
+    ``on_group`` is told the run's process group (and None when it is done), so a
+    caller can stop it from another thread; ``stop`` aborts the run when set.
+    """
+    if scenario.timing.physics_rate_hz != PLANT_PHYSICS_HZ:
+        raise SitlError(f"{scenario.source}: timing.physics_rate_hz must be {PLANT_PHYSICS_HZ:g} on the sitl path "
+                        "(the plant's physics rate)")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    mission_path = run_dir / "mission.toml"
+    mission_path.write_text(tomli_w.dumps(scenario.companion_doc), encoding="utf-8")
+    api = free_port(socket.SOCK_DGRAM)
+    z_analyze = free_port(socket.SOCK_STREAM)
+    z_record = free_port(socket.SOCK_STREAM)
+    listen_a, listen_r = f"tcp/127.0.0.1:{z_analyze}", f"tcp/127.0.0.1:{z_record}"
+    budget_s = STARTUP_TIMEOUT_S + (scenario.timing.total_s + 30.0) / MIN_REALTIME_FACTOR
+    py = sys.executable
+    with ProcessGroup(run_dir) as group:
+        if on_group:
+            on_group(group)
+        try:
+            group.start("analyze", [py, "-m", "mission", "analyze", "--until-mission-end", "--out",
+                                    str(run_dir / "metrics.json"), "--zenoh-listen", listen_a,
+                                    "--timeout", f"{budget_s:.0f}"], expect_exit=True)
+            group.start("record", [py, "-m", "mission", "record", "--until-mission-end", "--out",
+                                   str(run_dir / "telemetry.mcap"), "--zenoh-listen", listen_r,
+                                   "--timeout", f"{budget_s:.0f}"], expect_exit=True)
+            group.wait_for_log("analyze", "analyzing", STARTUP_TIMEOUT_S)
+            group.wait_for_log("record", "recording", STARTUP_TIMEOUT_S)
+            group.start("plant", [py, "-m", "sitl_plant", "--clock", "lockstep", "--mavlink",
+                                  f"udpout:127.0.0.1:{api}", "--seed", str(scenario.seed),
+                                  "--wind", wind_cli_spec(scenario.wind_spec), *plant_params(scenario),
+                                  "--zenoh-truth", "--zenoh-connect", listen_a, "--zenoh-connect", listen_r])
+            group.start("companion", [py, "-m", "companion", "--connect", f"udpin:127.0.0.1:{api}",
+                                      "--mission", str(mission_path), "--controller", controller,
+                                      "--trace", str(run_dir / "trace.jsonl"), "-v",
+                                      "--zenoh-connect", listen_a, "--zenoh-connect", listen_r], expect_exit=True)
+            try:
+                group.wait("companion", budget_s, stop)
+            except ProcessFailed as exc:
+                if exc.name != "companion":
+                    raise
+                raise ProcessFailed(exc.name, exc.returncode, exc.log_tail,
+                                    f"{exc}\n{_await_failsafe_landing(group, stop)}") from None
+            group.wait("analyze", 30.0, stop)
+            group.wait("record", 30.0, stop)
+        finally:
+            if on_group:
+                on_group(None)
+    metrics = _read_metrics(run_dir / "metrics.json")
+    trace = read_trace(run_dir / "trace.jsonl")
+    return RunResult(scenario.name, controller, "sitl", trace, metrics, scenario.timing.warmup_s)
+
