@@ -9,6 +9,16 @@ message id is counted in :attr:`MavlinkCodec.bad_frames` and dropped; decoding
 never raises. On datagram links a partial frame left at the end of a datagram
 is dropped (and counted) too, so that it cannot swallow the next datagram.
 
+On datagram links a datagram of whole unsigned MAVLink 2 frames takes a fast
+path: frames are split by their length byte and decoded one by one
+(pymavlink's ``decode``, CRC checked); a codec made with ``handled`` (the
+session's: :data:`HANDLED`) skips the other message ids unread, which spares
+decoding the autopilot's other streams every tick. Anything else goes through
+pymavlink's parser.
+
+Every packed message takes the next sequence number, as pymavlink's ``send``
+does (autopilots count link loss from gaps in it).
+
 Note on SET_ATTITUDE_TARGET: pymavlink 2.4.50's ``common`` has no ``thrust_body``
 extension; ``thrust`` (normalised 0..1) is the field that exists and the one
 PX4 and ArduPilot read unless ``type_mask`` bit 32 asks for ``thrust_body``.
@@ -39,6 +49,10 @@ MSG_STATUSTEXT = mavlink.MAVLINK_MSG_ID_STATUSTEXT
 TYPE_MASK_RATES_THRUST = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 """SET_ATTITUDE_TARGET type_mask 128: attitude ignored, body rates and thrust used."""
 
+HANDLED = frozenset({MSG_HEARTBEAT, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_EXTENDED_SYS_STATE, MSG_COMMAND_ACK,
+                     MSG_PARAM_VALUE, MSG_STATUSTEXT})
+"""The message ids the companion reads; others are skipped on the fast path."""
+
 _NO_ATTITUDE = (1.0, 0.0, 0.0, 0.0)
 
 
@@ -59,20 +73,27 @@ def command_name(command: int) -> str:
 class MavlinkCodec:
     """Encoder and decoder of one link, sending as ``sysid``/``compid``."""
 
-    def __init__(self, sysid: int, compid: int) -> None:
+    def __init__(self, sysid: int, compid: int, handled: frozenset[int] | None = None) -> None:
+        """``handled``: the message ids the fast path decodes (None: every id)."""
         if not (1 <= sysid <= 255 and 1 <= compid <= 255):
             raise ValueError(f"MAVLink ids must be in 1..255, got sysid {sysid}, compid {compid}")
         self.sysid = sysid
         self.compid = compid
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self._mav.robust_parsing = True
+        self.handled = handled
         self.bad_frames = 0
         """Frames dropped since the codec was made."""
 
     # -- decoding -----------------------------------------------------------------
 
     def decode(self, data: bytes, datagram: bool) -> list[Message]:
-        """The good messages in ``data``; bad frames are counted and dropped."""
+        """The good messages in ``data`` (on the fast path, those ``handled``);
+        bad frames are counted and dropped."""
+        if datagram:
+            fast = self._split_v2(data)
+            if fast is not None:
+                return fast
         mav = self._mav
         out: list[Message] = []
         try:
@@ -92,6 +113,33 @@ class MavlinkCodec:
             self._reset()
         return out
 
+    def _split_v2(self, data: bytes) -> list[Message] | None:
+        """Whole unsigned MAVLink 2 frames, the handled ids decoded; None for anything else."""
+        frames = []
+        i, n = 0, len(data)
+        while i < n:
+            if n - i < 12 or data[i] != mavlink.PROTOCOL_MARKER_V2 or data[i + 2] & 0x01:
+                return None
+            end = i + 12 + data[i + 1]
+            if end > n:
+                return None
+            if self.handled is None or (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) in self.handled:
+                frames.append(data[i:end])
+            i = end
+        out = []
+        for f in frames:
+            try:
+                out.append(self._mav.decode(bytearray(f)))
+            except Exception:  # noqa: BLE001 - e.g. a bad CRC: the full parser counts it
+                return None
+        return out
+
+    def _pack(self, msg: Message) -> bytes:
+        mav = self._mav
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        return buf
+
     def _reset(self) -> None:
         self._mav.buf = bytearray()
         self._mav.buf_index = 0
@@ -101,19 +149,19 @@ class MavlinkCodec:
 
     def heartbeat(self, mav_type: int, autopilot: int, base_mode: int = 0, custom_mode: int = 0,
                   system_status: int = mavlink.MAV_STATE_ACTIVE) -> bytes:
-        return self._mav.heartbeat_encode(mav_type, autopilot, base_mode, custom_mode, system_status, 3).pack(self._mav)
+        return self._pack(self._mav.heartbeat_encode(mav_type, autopilot, base_mode, custom_mode, system_status, 3))
 
     def command_long(self, target_system: int, target_component: int, command: int,
                      params: tuple[float, ...], confirmation: int = 0) -> bytes:
         """COMMAND_LONG; ``params`` holds param1.. (missing ones are 0)."""
         p = tuple(params) + (0.0,) * (7 - len(params))
-        return self._mav.command_long_encode(target_system, target_component, command, confirmation, *p).pack(self._mav)
+        return self._pack(self._mav.command_long_encode(target_system, target_component, command, confirmation, *p))
 
     def param_request_read(self, target_system: int, target_component: int, name: str) -> bytes:
-        return self._mav.param_request_read_encode(target_system, target_component, name.encode(), -1).pack(self._mav)
+        return self._pack(self._mav.param_request_read_encode(target_system, target_component, name.encode(), -1))
 
     def param_set(self, target_system: int, target_component: int, name: str, value: float, param_type: int) -> bytes:
-        return self._mav.param_set_encode(target_system, target_component, name.encode(), value, param_type).pack(self._mav)
+        return self._pack(self._mav.param_set_encode(target_system, target_component, name.encode(), value, param_type))
 
     def set_attitude_target_rates(self, time_boot_ms: int, target_system: int, target_component: int,
                                   rates_frd_rad_s: tuple[float, float, float], thrust: float) -> bytes:
@@ -123,6 +171,6 @@ class MavlinkCodec:
         r0, r1, r2 = rates_frd_rad_s
         if not (math.isfinite(r0) and math.isfinite(r1) and math.isfinite(r2) and math.isfinite(thrust)):
             raise ValueError(f"non-finite setpoint: rates {rates_frd_rad_s}, thrust {thrust}")
-        return self._mav.set_attitude_target_encode(
+        return self._pack(self._mav.set_attitude_target_encode(
             time_boot_ms & 0xFFFFFFFF, target_system, target_component, TYPE_MASK_RATES_THRUST,
-            _NO_ATTITUDE, r0, r1, r2, thrust).pack(self._mav)
+            _NO_ATTITUDE, r0, r1, r2, thrust))

@@ -43,6 +43,7 @@ from companion.autopilots import Autopilot, Mode
 from companion.errors import SessionError
 from companion.link import Link
 from companion.mavlink_io import (
+    HANDLED,
     MSG_ATTITUDE,
     MSG_COMMAND_ACK,
     MSG_EXTENDED_SYS_STATE,
@@ -153,7 +154,7 @@ class Session:
         if autopilot not in _AUTOPILOT_CHOICES:
             raise ValueError(f"autopilot must be one of {', '.join(_AUTOPILOT_CHOICES)}, got {autopilot!r}")
         self.link = link
-        self.codec = MavlinkCodec(sysid, compid)
+        self.codec = MavlinkCodec(sysid, compid, HANDLED)
         self.timeouts = timeouts
         self.handler: MessageHandler | None = None
         self.autopilot: Autopilot | None = None
@@ -342,6 +343,7 @@ class Session:
     def wait_autopilot(self) -> Autopilot:
         """Wait for the autopilot's HEARTBEAT; HeartbeatTimeout after ``heartbeat_wait_s``."""
         t = self.timeouts.heartbeat_wait_s
+        log.info("waiting for an autopilot HEARTBEAT on %s", self.link.endpoint.text)
         if not self.wait_for(lambda: self.autopilot is not None, t):
             raise HeartbeatTimeout(f"no autopilot HEARTBEAT on {self.link.endpoint.text} within {t:g} s")
         assert self.autopilot is not None

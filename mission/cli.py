@@ -1,8 +1,8 @@
 """``mission``: scenarios, the paper's experiments and the runner.
 
     mission list                         the bundled scenarios
-    mission paper [--path ideal] [--out DIR]
-    mission run FILE... [--path ideal] [--controller NAME] [--out DIR]
+    mission paper [--path both|sitl|ideal] [--out DIR]
+    mission run FILE... [--path both|sitl|ideal] [--controller NAME] [--out DIR]
     mission analyze [--sysid N] [--out FILE.json] [--until-mission-end] [--timeout S] [ZENOH]
     mission record --out FILE.mcap [--until-mission-end] [--timeout S] [ZENOH]
     mission dashboard [--host 127.0.0.1] [--port 8765] [--snapshot FILE.png] [--sysid N] [ZENOH]
@@ -17,46 +17,17 @@ import argparse
 import logging
 import os
 import sys
-import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from companion.control.flight import CONTROLLER_NAMES
 from mission import report
-from mission.inprocess import RunResult, fly_ideal
+from mission.inprocess import RunResult
+from mission.processes import Stopped
+from mission.runner import Job, RunFailed, run_all
 from mission.scenario import PAPER_SCENARIOS, Scenario, ScenarioError, bundled, find, load
 
 log = logging.getLogger(__name__)
-
-
-def _fly(job: tuple[str, str]) -> RunResult:
-    source, controller = job
-    return fly_ideal(load(source), controller)
-
-
-def run_jobs(scenarios: Sequence[Scenario], controllers: Sequence[str], jobs: int, out=sys.stderr) -> list[RunResult]:
-    """Fly every scenario with every controller on the ideal path, ``jobs`` at a time."""
-    work = [(s.source, c) for s in scenarios for c in controllers]
-    results: list[RunResult] = []
-    start = time.monotonic()
-    if jobs <= 1 or len(work) == 1:
-        it = map(_fly, work)
-        pool = None
-    else:
-        pool = ProcessPoolExecutor(max_workers=jobs)
-        it = pool.map(_fly, work)
-    try:
-        for n, res in enumerate(it, 1):
-            results.append(res)
-            elapsed = time.monotonic() - start
-            left = elapsed / n * (len(work) - n)
-            print(f"[{n}/{len(work)}] {res.scenario} {res.controller} ({res.path}) done; "
-                  f"{elapsed:.1f} s elapsed, ~{left:.0f} s left", file=out, flush=True)
-    finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
-    return results
 
 
 def write_outputs(results: Sequence[RunResult], scenarios: Sequence[Scenario], out_dir: Path) -> None:
@@ -86,8 +57,10 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("list", help="list the bundled scenarios")
 
     def common(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--path", choices=("ideal",), default="ideal",
-                        help="ideal: controller output applied directly to the dynamics, in process")
+        sp.add_argument("--path", choices=("both", "sitl", "ideal"), default="both",
+                        help="sitl: through the full stack (sitl-plant in lockstep, companion, telemetry "
+                             "subscribers; one process each on loopback); ideal: the controller's U1..U4 applied "
+                             "directly to the dynamics, in process; both (default)")
         sp.add_argument("--out", type=Path, default=Path("results"), help="output folder (default: results)")
         sp.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel (default: cores)")
 
@@ -150,20 +123,26 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.jobs < 1:
             raise ScenarioError("--jobs must be >= 1")
+        paths = ("sitl", "ideal") if args.path == "both" else (args.path,)
         if args.command == "paper":
             scenarios = [find(n) for n in _split(args.scenarios, PAPER_SCENARIOS, "scenario")]
             controllers = _split(args.controllers, CONTROLLER_NAMES, "controller")
-            results = run_jobs(scenarios, controllers, args.jobs)
+            jobs = [Job(s, c, p) for p in paths for s in scenarios for c in controllers]
         else:
             scenarios = [find(f) for f in args.files]
-            results = []
-            for s in scenarios:
-                results += run_jobs([s], [args.controller or s.controller], 1)
+            jobs = [Job(s, args.controller or s.controller, p) for p in paths for s in scenarios]
+        results = run_all(jobs, args.out, args.jobs, sys.stderr)
         write_outputs(results, scenarios, args.out)
         return 0
     except ScenarioError as exc:
         print(f"mission: {exc}", file=sys.stderr)
         return 2
+    except RunFailed as exc:
+        print(f"mission: {exc}", file=sys.stderr)
+        return 1
+    except Stopped:
+        print("mission: stopped; every process of every run was stopped", file=sys.stderr)
+        return 130
 
 
 def _telemetry_command(args: argparse.Namespace) -> int:

@@ -12,8 +12,8 @@ Per run, on loopback with free ports:
    control step to both subscribers, then lands.
 
 The run's metrics are the analysis subscriber's, computed from telemetry alone;
-the figure's time series is the companion's own trace. The MCAP log stays in the
-run's folder. A process that fails stops the run with its name, exit code and
+the figure's time series is read back from the recorder's MCAP log, which stays
+in the run's folder. A process that fails stops the run with its name, exit code and
 the last lines of its log; every process is stopped whatever happens.
 """
 
@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import tomli_w
+from mcap.reader import make_reader
 
 from mission.inprocess import RunResult
 from mission.metrics import METRIC_NAMES, Metrics
@@ -44,6 +45,7 @@ PLANT_PHYSICS_HZ = 1000.0
 STARTUP_TIMEOUT_S = 60.0
 MIN_REALTIME_FACTOR = 2.0
 """A run slower than this (simulated seconds per wall second) is taken as hung."""
+STEP_TOPIC = "/uav/1/companion/step"
 FAILSAFE_LANDING_TIMEOUT_S = 60.0
 """After the companion fails, how long the plant may take to land by its failsafe [s of wall time]."""
 
@@ -111,11 +113,13 @@ def _read_metrics(path: Path) -> dict[str, Metrics]:
 
 
 def read_trace(path: Path) -> Trace:
-    """The companion's ``--trace`` file as a :class:`Trace` (mission time, x, r, u per step)."""
+    """The run's control steps, as recorded in its MCAP telemetry log, as a :class:`Trace`."""
     trace = Trace()
-    with open(path, encoding="utf-8") as f:
-        for line in f:
-            s = json.loads(line)
+    with open(path, "rb") as f:
+        for _, _, message in make_reader(f).iter_messages(topics=[STEP_TOPIC]):
+            s = json.loads(message.data)
+            if s.get("phase") != "mission" or s.get("t_mission_s") is None:
+                continue
             st, ref = s["state"], s["ref"]
             trace.append(
                 s["t_mission_s"],
@@ -159,14 +163,15 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
                                    "--timeout", f"{budget_s:.0f}"], expect_exit=True)
             group.wait_for_log("analyze", "analyzing", STARTUP_TIMEOUT_S)
             group.wait_for_log("record", "recording", STARTUP_TIMEOUT_S)
+            # The companion first, so that it hears the plant's first HEARTBEAT.
+            group.start("companion", [py, "-m", "companion", "--connect", f"udpin:127.0.0.1:{api}",
+                                      "--mission", str(mission_path), "--controller", controller, "-v",
+                                      "--zenoh-connect", listen_a, "--zenoh-connect", listen_r], expect_exit=True)
+            group.wait_for_log("companion", "waiting for an autopilot HEARTBEAT", STARTUP_TIMEOUT_S)
             group.start("plant", [py, "-m", "sitl_plant", "--clock", "lockstep", "--mavlink",
                                   f"udpout:127.0.0.1:{api}", "--seed", str(scenario.seed),
                                   "--wind", wind_cli_spec(scenario.wind_spec), *plant_params(scenario),
                                   "--zenoh-truth", "--zenoh-connect", listen_a, "--zenoh-connect", listen_r])
-            group.start("companion", [py, "-m", "companion", "--connect", f"udpin:127.0.0.1:{api}",
-                                      "--mission", str(mission_path), "--controller", controller,
-                                      "--trace", str(run_dir / "trace.jsonl"), "-v",
-                                      "--zenoh-connect", listen_a, "--zenoh-connect", listen_r], expect_exit=True)
             try:
                 group.wait("companion", budget_s, stop)
             except ProcessFailed as exc:
@@ -180,6 +185,6 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
             if on_group:
                 on_group(None)
     metrics = _read_metrics(run_dir / "metrics.json")
-    trace = read_trace(run_dir / "trace.jsonl")
+    trace = read_trace(run_dir / "telemetry.mcap")
     return RunResult(scenario.name, controller, "sitl", trace, metrics, scenario.timing.warmup_s)
 

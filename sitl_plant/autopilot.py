@@ -121,7 +121,7 @@ class Autopilot:
         self.arm_time_s: float | None = None
         self.landed = True
         self.landed_state = ON_GROUND
-        self._ground_since_s: float | None = 0.0
+        self._ground_since_s: float | None = -math.inf  # on the ground since forever
         self._landed_at_s: float | None = None
         self._took_off = False
         self.home_ned = self._pos_ned()

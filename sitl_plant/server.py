@@ -72,6 +72,8 @@ class _Link:
         self.encoder = Encoder(sysid, COMPID)
         self.rates_hz: dict[int, float] = dict(DEFAULT_RATES_HZ[mode])
         self.next_due_ms: dict[int, float] = {}
+        self.grid_origin_ms = 0.0
+        """Streams are due at origin + k * period (boot, or where lockstep engaged)."""
         self.next_any_ms = 0.0
         """No stream is due before this simulated time [ms]."""
 
@@ -270,6 +272,7 @@ class Plant:
         if link is self.api:
             if self.config.clock == "lockstep" and not self._lockstep and self._api_streams_attitude():
                 self._lockstep = True
+                self._rephase()
                 log.info("lockstep engaged at t=%d ms", self.time_ms)
             self._api_echo_ms = max(self._api_echo_ms, msg.time_boot_ms)
         sp = AttitudeTarget(msg.type_mask, tuple(msg.q), (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
@@ -278,6 +281,20 @@ class Plant:
             self.stats.accepted += 1
         else:
             self.stats.invalid += 1
+
+    def _rephase(self) -> None:
+        """Restart every stream's grid and the heartbeat at this instant.
+
+        Lockstep engages at a wall-clock-dependent simulated time; from here on
+        everything a companion sees is timed relative to this instant, so the same
+        companion gets the same run whenever it connected.
+        """
+        now = float(self.time_ms)
+        for link in self.links:
+            link.grid_origin_ms = now
+            link.next_due_ms = {mid: now for mid, rate in link.rates_hz.items() if rate > 0.0}
+            link.next_any_ms = now
+        self._next_heartbeat_ms = self.time_ms
 
     def _api_streams_attitude(self) -> bool:
         return self.api.rates_hz.get(ATTITUDE_ID, 0.0) > 0.0
@@ -462,10 +479,11 @@ class Plant:
                     continue
                 nxt = link.next_due_ms.get(mid)
                 if nxt is None or now >= nxt - 1e-9:
-                    # Each stream runs on a grid of its period counted from boot, so streams
-                    # of one rate share their time_boot_ms (a companion pairs them by it).
+                    # Each stream runs on a grid of its period from the link's origin, so
+                    # streams of one rate share their time_boot_ms (a companion pairs them by it).
                     period = 1000.0 / rate
-                    link.next_due_ms[mid] = (math.floor(now / period + 1e-9) + 1) * period
+                    o = link.grid_origin_ms
+                    link.next_due_ms[mid] = o + (math.floor((now - o) / period + 1e-9) + 1) * period
                     if mid == ATTITUDE_ID:
                         attitude_due = True
                     elif mid == LOCAL_POSITION_ID:

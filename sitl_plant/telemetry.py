@@ -105,11 +105,8 @@ def truth_sample(
 
 def truth_from_vehicle(v: Vehicle, t_boot_ms: int, armed: bool, mode: str) -> dict[str, Any]:
     """The truth sample of ``v`` now, with the wind it applies at its current time."""
-    t0 = v.wind_start_s
-    blowing = not v.wind.is_calm and t0 is not None and v.t_s >= t0
-    wind = v.wind.accel(v.t_s - t0) if blowing else (0.0,) * 6
     return truth_sample(t_boot_ms, v.position_m, v.velocity_m_s, v.euler_rad, v.rates_rad_s,
-                        v.rotor_speeds_rad_s, v.rotor_energy_j, wind, armed, mode)
+                        v.rotor_speeds_rad_s, v.rotor_energy_j, v.wind_now, armed, mode)
 
 
 def _finite(v: Any) -> Any:

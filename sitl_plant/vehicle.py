@@ -102,15 +102,31 @@ class Vehicle:
     def _wind_sample(self, step: int) -> tuple[dyn.Vec6, dyn.Vec6, dyn.Vec6]:
         """Disturbance at the start, middle and end of step number ``step``; advances the wind."""
         w = self.wind
-        t0 = self.wind_start_s
         h = self.dt_s
-        t = step * h
-        if w.is_calm or t0 is None or t < t0:
+        tw = None if w.is_calm else self._wind_time(step)
+        if tw is None:
             return dyn.NO_DISTURBANCE, dyn.NO_DISTURBANCE, dyn.NO_DISTURBANCE
-        tw = t - t0
         sample = (w.accel(tw), w.accel(tw + 0.5 * h), w.accel(tw + h))
         w.advance(tw, h)
         return sample
+
+    def _wind_time(self, step: int) -> float | None:
+        """The wind clock at step number ``step`` [s], or None before it starts.
+
+        Counted in whole steps since the wind started, so it is the same float
+        whenever (in simulated time) the wind was started.
+        """
+        t0 = self.wind_start_s
+        if t0 is None:
+            return None
+        k = step - round(t0 / self.dt_s)
+        return k * self.dt_s if k >= 0 else None
+
+    @property
+    def wind_now(self) -> tuple[float, float, float, float, float, float]:
+        """The disturbance accelerations at the current time (zeros before the wind starts)."""
+        tw = None if self.wind.is_calm else self._wind_time(self.steps)
+        return dyn.NO_DISTURBANCE if tw is None else self.wind.accel(tw)
 
     def wind_samples(self, n: int) -> np.ndarray:
         """The disturbance of the next ``n`` steps, shape (n, 3, 6), without consuming them.

@@ -69,3 +69,21 @@ def test_command_and_result_names():
 def test_ids_outside_mavlink_range_are_refused():
     with pytest.raises(ValueError, match="1..255"):
         MavlinkCodec(0, 191)
+
+
+def test_packed_messages_take_consecutive_sequence_numbers():
+    codec = MavlinkCodec(1, 191)
+    frames = [codec.heartbeat(18, 8), codec.command_long(1, 1, 400, (1.0,)),
+              codec.set_attitude_target_rates(5, 1, 1, (0.0, 0.0, 0.0), 0.3)]
+    assert [f[4] for f in frames] == [0, 1, 2]  # byte 4 of a MAVLink 2 frame is its seq
+
+
+def test_a_session_codec_decodes_only_what_the_companion_handles():
+    from companion.mavlink_io import HANDLED
+
+    tx = mavlink.MAVLink(None, 1, 1)
+    datagram = (mavlink.MAVLink_highres_imu_message(1, *([0.0] * 13), 0, 0).pack(tx)
+                + mavlink.MAVLink_attitude_message(7, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0).pack(tx))
+    msgs = MavlinkCodec(1, 191, HANDLED).decode(datagram, datagram=True)
+    assert [m.get_type() for m in msgs] == ["ATTITUDE"]
+    assert [m.get_type() for m in MavlinkCodec(1, 191).decode(datagram, datagram=True)] == ["HIGHRES_IMU", "ATTITUDE"]
