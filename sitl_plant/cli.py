@@ -138,8 +138,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if truth is not None:
             truth.close()
-    log.info("plant stopped at t=%.3f s; input %s; lockstep timeouts %d",
-             plant.vehicle.t_s, plant.stats.as_dict(), plant.lockstep_timeouts)
+    log.info("plant stopped at t=%.3f s; input %s; lockstep timeouts %d, superseded setpoints %d",
+             plant.vehicle.t_s, plant.stats.as_dict(), plant.lockstep_timeouts, plant.lockstep_superseded)
     return 0
 
 

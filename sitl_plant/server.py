@@ -136,6 +136,8 @@ class Plant:
         self._gate_ms: int | None = None
         self._api_echo_ms = -1
         self.lockstep_timeouts = 0
+        self.lockstep_superseded = 0
+        """Setpoints dropped in lockstep because they echoed a tick already answered."""
         self._wall0 = time.monotonic()
         self._next_heartbeat_ms = 0
 
@@ -270,6 +272,12 @@ class Plant:
         if not self._target_ok(msg, allow_broadcast=True):
             return
         if link is self.api:
+            if self._lockstep and msg.time_boot_ms <= self._api_echo_ms:
+                # Lockstep: the first answer to a tick is the one in force for the steps
+                # that follow it; a later one echoing an answered tick (a companion's
+                # wall-clock watchdog, say) would make the run depend on timing.
+                self.lockstep_superseded += 1
+                return
             if self.config.clock == "lockstep" and not self._lockstep and self._api_streams_attitude():
                 self._lockstep = True
                 self._rephase()
