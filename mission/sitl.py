@@ -133,11 +133,16 @@ def read_trace(path: Path) -> Trace:
 
 def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
              on_group: Callable[[ProcessGroup | None], None] | None = None,
-             stop: threading.Event | None = None) -> RunResult:
+             stop: threading.Event | None = None, zenoh_router: str | None = None,
+             companion_trace: bool = False) -> RunResult:
     """Fly ``scenario`` with ``controller`` through the full stack, logs and results in ``run_dir``.
 
     ``on_group`` is told the run's process group (and None when it is done), so a
     caller can stop it from another thread; ``stop`` aborts the run when set.
+    ``zenoh_router`` (an endpoint such as ``tcp/127.0.0.1:7447``): every process
+    reaches the others only through that router, instead of peer to peer.
+    ``companion_trace``: the companion also writes its own samples to
+    ``trace.jsonl`` (JSON lines), to compare with what telemetry delivered.
     """
     if scenario.timing.physics_rate_hz != PLANT_PHYSICS_HZ:
         raise SitlError(f"{scenario.source}: timing.physics_rate_hz must be {PLANT_PHYSICS_HZ:g} on the sitl path "
@@ -149,6 +154,12 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
     z_analyze = free_port(socket.SOCK_STREAM)
     z_record = free_port(socket.SOCK_STREAM)
     listen_a, listen_r = f"tcp/127.0.0.1:{z_analyze}", f"tcp/127.0.0.1:{z_record}"
+    if zenoh_router is None:
+        sub_a, sub_r = ["--zenoh-listen", listen_a], ["--zenoh-listen", listen_r]
+        pub = ["--zenoh-connect", listen_a, "--zenoh-connect", listen_r]
+    else:  # clients of the router, nothing else
+        sub_a = sub_r = pub = ["--zenoh-connect", zenoh_router]
+    trace = ["--trace", str(run_dir / "trace.jsonl")] if companion_trace else []
     budget_s = STARTUP_TIMEOUT_S + (scenario.timing.total_s + 30.0) / MIN_REALTIME_FACTOR
     py = sys.executable
     with ProcessGroup(run_dir) as group:
@@ -156,22 +167,22 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
             on_group(group)
         try:
             group.start("analyze", [py, "-m", "mission", "analyze", "--until-mission-end", "--out",
-                                    str(run_dir / "metrics.json"), "--zenoh-listen", listen_a,
-                                    "--timeout", f"{budget_s:.0f}"], expect_exit=True)
+                                    str(run_dir / "metrics.json"), *sub_a, "--timeout", f"{budget_s:.0f}"],
+                        expect_exit=True)
             group.start("record", [py, "-m", "mission", "record", "--until-mission-end", "--out",
-                                   str(run_dir / "telemetry.mcap"), "--zenoh-listen", listen_r,
-                                   "--timeout", f"{budget_s:.0f}"], expect_exit=True)
+                                   str(run_dir / "telemetry.mcap"), *sub_r, "--timeout", f"{budget_s:.0f}"],
+                        expect_exit=True)
             group.wait_for_log("analyze", "analyzing", STARTUP_TIMEOUT_S)
             group.wait_for_log("record", "recording", STARTUP_TIMEOUT_S)
             # The companion first, so that it hears the plant's first HEARTBEAT.
             group.start("companion", [py, "-m", "companion", "--connect", f"udpin:127.0.0.1:{api}",
                                       "--mission", str(mission_path), "--controller", controller, "-v",
-                                      "--zenoh-connect", listen_a, "--zenoh-connect", listen_r], expect_exit=True)
+                                      *trace, *pub], expect_exit=True)
             group.wait_for_log("companion", "waiting for an autopilot HEARTBEAT", STARTUP_TIMEOUT_S)
             group.start("plant", [py, "-m", "sitl_plant", "--clock", "lockstep", "--mavlink",
                                   f"udpout:127.0.0.1:{api}", "--seed", str(scenario.seed),
                                   "--wind", wind_cli_spec(scenario.wind_spec), *plant_params(scenario),
-                                  "--zenoh-truth", "--zenoh-connect", listen_a, "--zenoh-connect", listen_r])
+                                  "--zenoh-truth", *pub])
             try:
                 group.wait("companion", budget_s, stop)
             except ProcessFailed as exc:
