@@ -7,8 +7,10 @@ process and the distribution of the latency it measured on every controller step
 is printed (p50, p90, p99, max). Targets: p50 <= 100 us, p99 <= 1 ms at 250 Hz
 with telemetry on.
 
-Runs: telemetry off and on (companion.telemetry's ZenohTelemetry on a loopback
-session, plus the --trace JSON lines), each with the autopilot sleeping between
+Runs: telemetry off, on with no subscriber, and on with a slow subscriber (a
+separate process whose callback sleeps 5 ms per sample, so it can never keep up;
+companion.telemetry's ZenohTelemetry on a loopback session, plus the --trace JSON
+lines), each with the autopilot sleeping between
 messages (the companion's sendto then pays the kernel's wake-up of a process on
 the same machine) or awake (polling, as a flight controller on its own processor
 is), and the companion sleeping until data arrives (default) or busy-polling
@@ -23,8 +25,11 @@ from __future__ import annotations
 import argparse
 import logging
 import multiprocessing as mp
+import socket
+import subprocess
 import sys
 import tempfile
+import time
 import timeit
 from pathlib import Path
 
@@ -88,6 +93,37 @@ def profile(mission: Mission, controller: str) -> None:
     print(f"  {'total':34s} {total:6.1f} us  (+ one sendto)")
 
 
+SLOW_SUBSCRIBER = """
+import signal, sys, threading, time, zenoh
+conf = zenoh.Config()
+conf.insert_json5("scouting/multicast/enabled", "false")
+conf.insert_json5("connect/endpoints", '["tcp/127.0.0.1:%d"]' % int(sys.argv[1]))
+stop = threading.Event()
+signal.signal(signal.SIGTERM, lambda *_: stop.set())
+with zenoh.open(conf) as session:
+    sub = session.declare_subscriber("uav/**", lambda sample: time.sleep(0.005))
+    token = session.liveliness().declare_token("uav/monitor/slow/" + str(session.info.zid()))
+    stop.wait()
+"""
+
+
+def _free_tcp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _slow_subscriber(sink: telemetry.ZenohTelemetry, port: int) -> subprocess.Popen:
+    """A subscriber to uav/** that takes 5 ms per sample; returns once the publisher sees it."""
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_SUBSCRIBER, str(port)])
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        if any("/slow/" in k for k in sink.monitors(0.5)):
+            return proc
+    proc.kill()
+    raise SystemExit("the slow subscriber did not appear")
+
+
 def run(mission: Mission, controller: str, sink: telemetry.TelemetrySink, trace: Path | None,
         busy_poll: bool, autopilot_spins: bool) -> dict[str, float]:
     """Fly ``mission`` against the scripted autopilot; the latency distribution [us] and step count."""
@@ -122,20 +158,34 @@ def main() -> None:
     print(f"  {'autopilot':9s} {'companion':10s} {'telemetry':9s} {'steps':>6s} {'p50':>7s} {'p90':>7s} {'p99':>7s} "
           f"{'max':>7s}")
     for spins, busy in ((False, False), (True, False), (True, True)):
-        for on in (False, True):
-            sink = telemetry.ZenohTelemetry(sysid=1, listen=["tcp/127.0.0.1:0"]) if on else telemetry.NullTelemetry()
+        off = None
+        for mode in ("off", "on", "slow sub"):
+            port = _free_tcp_port()
+            sink = (telemetry.NullTelemetry() if mode == "off"
+                    else telemetry.ZenohTelemetry(sysid=1, listen=[f"tcp/127.0.0.1:{port}"]))
+            slow = _slow_subscriber(sink, port) if mode == "slow sub" else None
             with tempfile.TemporaryDirectory() as tmp:
                 try:
-                    r = run(mission, args.controller, sink, Path(tmp) / "trace.jsonl" if on else None, busy, spins)
+                    r = run(mission, args.controller, sink, Path(tmp) / "trace.jsonl" if mode != "off" else None,
+                            busy, spins)
                 finally:
                     sink.close()
-            met = on and r["p50"] <= 100.0 and r["p99"] <= 1000.0
+                    if slow is not None:
+                        slow.terminate()
+                        slow.wait(timeout=10)
+            met = mode != "off" and r["p50"] <= 100.0 and r["p99"] <= 1000.0
+            if off is None:
+                off = r
+                rel = ""
+            else:
+                rel = "  vs off: " + " ".join(f"{k} {100.0 * (r[k] / off[k] - 1.0):+.0f}%" for k in ("p50", "p90", "p99"))
             print(f"  {'awake' if spins else 'sleeps':9s} {'busy-poll' if busy else 'sleeps':10s} "
-                  f"{'on' if on else 'off':9s} {r['steps']:6d} {r['p50']:7.1f} {r['p90']:7.1f} {r['p99']:7.1f} "
-                  f"{r['max']:7.1f}{'  targets met' if met else ''}")
+                  f"{mode:9s} {r['steps']:6d} {r['p50']:7.1f} {r['p90']:7.1f} {r['p99']:7.1f} "
+                  f"{r['max']:7.1f}{rel}{'  targets met' if met else ''}")
     print("autopilot 'sleeps': it waits in select() between messages, so the companion's sendto pays for waking")
     print("it (same machine); 'awake': it polls, as a flight controller on its own processor never needs waking.")
-    print("telemetry on = ZenohTelemetry (loopback) + --trace JSON lines; targets p50 <= 100 us, p99 <= 1000 us.")
+    print("telemetry on = ZenohTelemetry (loopback) + --trace JSON lines; targets p50 <= 100 us, p99 <= 1000 us,")
+    print("and with telemetry on (slow or absent subscriber) within 10 % of telemetry off.")
 
 
 if __name__ == "__main__":
