@@ -34,6 +34,11 @@ def write_outputs(results: Sequence[RunResult], scenarios: Sequence[Scenario], o
     out_dir.mkdir(parents=True, exist_ok=True)
     primary = {s.name: s.primary_channel for s in scenarios}
     print(report.console_tables(results, primary))
+    checks = report.checks_table(results, primary)
+    if len(checks) > 1:
+        print("Headline checks of the corrected 3-ITSMC (itsmc3)")
+        print(report.format_text_table(checks))
+        print()
     report.write_results(results, out_dir)
     figures = report.write_figures(results, primary, out_dir)
     (out_dir / "report.md").write_text(report.markdown_report(results, primary, figures) + "\n", encoding="utf-8")

@@ -114,9 +114,43 @@ def format_text_table(rows: list[list[str]]) -> str:
 
 
 def format_markdown_table(rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(rows[0]) + " |", "|" + "|".join("---" for _ in rows[0]) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
-    return "\n".join(lines)
+    def row(cells: list[str]) -> str:
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+    return "\n".join([row(rows[0]), "|" + "|".join("---" for _ in rows[0]) + "|"] + [row(r) for r in rows[1:]])
+
+
+# What the project promises of the corrected 3-ITSMC, per path: steady-state max |e| in the step
+# scenarios, control total variation against conventional SMC, energy in the roll scenarios.
+SS_TARGETS = {"ideal": {"paper-z-step": 1e-4, "paper-roll-step": 1e-4},
+              "sitl": {"paper-z-step": 4.6e-4, "paper-roll-step": 1e-3}}
+TV_RATIO_TARGET = 0.05
+ENERGY_SCENARIOS = ("paper-roll-step", "paper-roll-sine")
+
+
+def checks_table(runs: Sequence[Run], primary: dict[str, str]) -> list[list[str]]:
+    """Rows (header first) of the headline checks of ``itsmc3`` that the runs allow."""
+    rows = [["check", "path", "value", "target", "result"]]
+    for path in ("sitl", "ideal"):
+        for scenario, target in SS_TARGETS[path].items():
+            r = _find(runs, scenario, path, "itsmc3")
+            if r:
+                ch = primary.get(scenario, "z")
+                v = r.metrics[ch].ss_abs_max
+                rows.append([f"steady-state max |e|, {scenario}", path, f"{v:.3g} {UNITS[ch][0]}",
+                             f"<= {target:g}", "met" if v <= target else "NOT met"])
+        for scenario in _scenarios(runs):
+            ours, smc = _find(runs, scenario, path, "itsmc3"), _find(runs, scenario, path, "smc")
+            if ours and smc:
+                ch = primary.get(scenario, "z")
+                ratio = ours.metrics[ch].control_tv / smc.metrics[ch].control_tv
+                rows.append([f"control TV / SMC's, {scenario}", path, f"{100.0 * ratio:.2f} %",
+                             f"<= {100.0 * TV_RATIO_TARGET:g} %", "met" if ratio <= TV_RATIO_TARGET else "NOT met"])
+                if scenario in ENERGY_SCENARIOS:
+                    e, es = ours.metrics[ch].energy, smc.metrics[ch].energy
+                    rows.append([f"control energy / SMC's, {scenario}", path, f"{e / es:.3g}", "< 1",
+                                 "met" if e < es else "NOT met"])
+    return rows
 
 
 def console_tables(runs: Sequence[Run], primary: dict[str, str]) -> str:
@@ -166,6 +200,9 @@ def markdown_report(runs: Sequence[Run], primary: dict[str, str], figures: dict[
         "rotors delivered. SS_error is the signed mean error over the last 20 % of the window.",
         "",
     ]
+    checks = checks_table(runs, primary)
+    if len(checks) > 1:
+        lines += ["## Headline checks of the corrected 3-ITSMC (`itsmc3`)", "", format_markdown_table(checks), ""]
     for scenario in _scenarios(runs):
         ch = primary.get(scenario, "z")
         n = TABLE_NUMBER.get(scenario)

@@ -67,7 +67,7 @@ class _Progress:
             left = elapsed / self.done * (self.total - self.done)
             took = ""
             if wall_s:
-                took = f" in {wall_s:.1f} s ({job.scenario.timing.total_s / wall_s:.0f}x real time)"
+                took = f" in {wall_s:.1f} s ({job.scenario.timing.total_s / wall_s:.1f}x real time)"
             print(f"[{self.done}/{self.total}] {job.label}: done{took}; {elapsed:.0f} s elapsed, ~{left:.0f} s left",
                   file=self.out, flush=True)
 
