@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -16,6 +17,9 @@ from tests.sitl.plant_harness import PlantProcess, free_udp_port, mavlink
 
 pytestmark = pytest.mark.sitl
 HERE = Path(__file__).parent
+# Installed beside this interpreter even when its virtualenv is not activated (as in CI).
+MAVPROXY = shutil.which("mavproxy.py", path=os.pathsep.join([str(Path(sys.executable).parent),
+                                                             os.environ.get("PATH", "")]))
 
 
 @pytest.mark.skipif(importlib.util.find_spec("mavsdk") is None, reason="the mavsdk package is not installed")
@@ -37,11 +41,11 @@ def test_mavsdk_discovers_reads_telemetry_arms_and_climbs_in_offboard():
         assert "Armed by external command" in plant.log()
 
 
-@pytest.mark.skipif(shutil.which("mavproxy.py") is None, reason="MAVProxy (mavproxy.py) is not installed")
+@pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy (mavproxy.py) is not installed")
 def test_mavproxy_on_the_gcs_link_sees_the_vehicle_its_mode_and_arming(tmp_path):
     port = free_udp_port()
     mavproxy = subprocess.Popen(
-        ["mavproxy.py", "--master", f"udpin:127.0.0.1:{port}", "--daemon", "--non-interactive",
+        [MAVPROXY, "--master", f"udpin:127.0.0.1:{port}", "--daemon", "--non-interactive",
          "--state-basedir", str(tmp_path)],
         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     out: list[str] = []
