@@ -167,3 +167,24 @@ def test_a_broken_scenario_file_fails_before_any_process_starts(tmp_path, capsys
     err = capsys.readouterr().err
     assert str(bad) in err and "reference.z[0].value must be a finite number" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("rate_hz", [250.0, 1000.0])
+def test_every_sample_of_a_60_s_lockstep_flight_reaches_analysis_and_recorder(tmp_path, rate_hz):
+    from mission.scenario import from_mapping
+
+    doc = {"name": "hover-60s", "timing": {"warmup_s": 0.0, "duration_s": 60.0, "control_rate_hz": rate_hz},
+           "wind": {"preset": "paper"},
+           "reference": {"z": [{"kind": "step", "at_s": 0.0, "value": 2.0}],
+                         "roll": [{"kind": "sine", "at_s": 5.0, "amplitude": 0.1, "frequency_hz": 0.2}]}}
+    run_dir = tmp_path / "run"
+    fly_sitl(from_mapping(doc, "<60 s>"), "itsmc3", run_dir)
+    expected = round(60.0 * rate_hz)
+    analysis = json.loads((run_dir / "metrics.json").read_text())
+    window = analysis["runs"][-1]["window"]
+    assert window["samples"] == window["expected"] == expected and window["missing"] == 0
+    assert analysis["gaps"]["step"]["missing"] == 0 and analysis["gaps"]["step"]["received"] == expected
+    with open(run_dir / "telemetry.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    counts = {c.topic: summary.statistics.channel_message_counts[c.id] for c in summary.channels.values()}
+    assert counts[STEP_TOPIC] == expected
