@@ -207,15 +207,19 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<mission>") -> Mission:
     )
 
 
-def load(path: str | Path) -> Mission:
-    """Read and validate a mission file."""
+def read_toml(path: str | Path, what: str = "mission file") -> dict[str, Any]:
+    """The TOML document in ``path``; MissionFileError naming the file (and ``what`` it is) otherwise."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise MissionFileError(f"{path}: cannot read mission file: {exc.strerror or exc}") from None
+        raise MissionFileError(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
     try:
-        doc = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise MissionFileError(f"{path}: not valid TOML: {exc}") from None
-    return from_mapping(doc, source=str(path))
+
+
+def load(path: str | Path) -> Mission:
+    """Read and validate a mission file."""
+    return from_mapping(read_toml(path), source=str(path))

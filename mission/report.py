@@ -16,21 +16,12 @@ import json
 import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Protocol
 
 from companion.control.flight import CONTROLLER_NAMES
-from mission.metrics import METRIC_NAMES, Metrics
+from mission.inprocess import RunResult as Run
+from mission.metrics import METRIC_NAMES
 from mission.scenario import PAPER_SCENARIOS
-from mission.trace import METRIC_CHANNELS, Trace
-
-
-class Run(Protocol):
-    scenario: str
-    controller: str
-    path: str
-    trace: Trace
-    metrics: dict[str, Metrics]
-    warmup_s: float
+from mission.trace import METRIC_CHANNELS
 
 
 # The paper's Tables 1-4 as printed: (RMS, SS_error, Energy) for SMC and 3-ITSMC.

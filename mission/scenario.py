@@ -39,7 +39,6 @@ Every error names the file and the field.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -233,15 +232,10 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
 
 def load(path: str | Path) -> Scenario:
     """Read and validate a scenario file."""
-    path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read scenario file: {exc.strerror or exc}") from None
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+        doc = mission_file.read_toml(path, "scenario file")
+    except MissionFileError as exc:
+        raise ScenarioError(str(exc)) from None
     return from_mapping(doc, source=str(path))
 
 

@@ -14,12 +14,14 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+
 from mission import cli
 from mission.metrics import METRIC_NAMES
 from mission.processes import ProcessFailed, free_port
 from mission.scenario import load
 from mission.sitl import STEP_TOPIC, fly_sitl
 from mission.trace import Trace
+from tests.sitl.zenoh_router import ROUTER
 
 pytestmark = pytest.mark.sitl
 
@@ -92,18 +94,6 @@ def test_the_analysis_of_telemetry_equals_the_companions_own_samples(tmp_path):
     assert window["complete"] and window["missing"] == 0
 
 
-ROUTER = """
-import signal, sys, threading, zenoh
-conf = zenoh.Config()
-conf.insert_json5("mode", '"router"')
-conf.insert_json5("scouting/multicast/enabled", "false")
-conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:%d"]' % int(sys.argv[1]))
-stop = threading.Event()
-signal.signal(signal.SIGTERM, lambda *_: stop.set())
-with zenoh.open(conf):
-    print("router up", flush=True)
-    stop.wait()
-"""
 
 
 def test_the_same_flight_through_a_router(tmp_path):

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.sitl.zenoh_router import ROUTER
+
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = [sys.executable, "-c", "from mission.cli import entry; entry()"]
 WARMUP_S = 8.0
@@ -365,18 +367,6 @@ def test_every_sample_reaches_analysis_and_recorder_and_metrics_match(procs, tmp
     check_complete(doc, pub, mcap_path)
 
 
-ROUTER = """
-import signal, sys, threading, zenoh
-conf = zenoh.Config()
-conf.insert_json5("mode", '"router"')
-conf.insert_json5("scouting/multicast/enabled", "false")
-conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:%d"]' % int(sys.argv[1]))
-stop = threading.Event()
-signal.signal(signal.SIGTERM, lambda *_: stop.set())
-with zenoh.open(conf):
-    print("router up", flush=True)
-    stop.wait()
-"""
 
 
 @pytest.mark.sitl
