@@ -219,7 +219,11 @@ class SerialLink:
     datagram = False
 
     def __init__(self, endpoint: Endpoint) -> None:
-        import serial  # pyserial; imported here so that UDP-only use does not need it
+        try:
+            import serial  # pyserial; imported here so that UDP-only use does not need it
+        except ImportError:
+            raise LinkError(f"{endpoint.text}: serial endpoints need the pyserial package "
+                            "(pip install pyserial)") from None
 
         self.endpoint = endpoint
         self._error = serial.SerialException
