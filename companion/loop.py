@@ -57,6 +57,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -94,6 +95,8 @@ from companion.tick import Counters, FlightComputer, StateAligner, Tick, finite_
 log = logging.getLogger(__name__)
 
 WAITING, PREFLIGHT, MISSION, LANDING, STOPPED = "waiting", "preflight", "mission", "landing", "stopped"
+BUSY_POLL_SWITCH_INTERVAL_S = 2e-4
+"""With busy polling, how soon another thread (the telemetry publisher) gets the interpreter [s]."""
 STALE_PERIODS = 3.0
 """Control periods without a fresh state before the safe command is sent."""
 
@@ -509,10 +512,16 @@ def fly(mission: Mission, config: CompanionConfig = CompanionConfig(), sink: Tel
     except OSError as exc:
         link.close()
         raise InputError(f"{config.trace_path}: cannot write the trace: {exc.strerror or exc}") from None
+    switch = sys.getswitchinterval()
+    if config.busy_poll:
+        # The polling loop holds the GIL nearly always; without this the telemetry thread
+        # would wait out the 5 ms default and then publish at any moment, across a tick.
+        sys.setswitchinterval(BUSY_POLL_SWITCH_INTERVAL_S)
     try:
         session = Session(link, config.sysid, config.compid, config.autopilot, config.timeouts)
         return _Flight(session, mission, config, sink or NullTelemetry(), trace, stop or StopRequest()).run()
     finally:
+        sys.setswitchinterval(switch)
         link.close()
         if trace is not None:
             trace.close()
