@@ -9,15 +9,16 @@ with telemetry on.
 
 Runs: telemetry off, on with no subscriber, and on with a slow subscriber (a
 separate process whose callback sleeps 5 ms per sample, so it can never keep up;
-companion.telemetry's ZenohTelemetry on a loopback session, plus the --trace JSON
-lines), each with the autopilot sleeping between
+companion.telemetry's ZenohTelemetry on a loopback session), interleaved
+over several rounds so that the machine's drift falls on all three alike, and
+the medians over rounds are reported. Each with the autopilot sleeping between
 messages (the companion's sendto then pays the kernel's wake-up of a process on
 the same machine) or awake (polling, as a flight controller on its own processor
 is), and the companion sleeping until data arrives (default) or busy-polling
 (--busy-poll). A profile of the hot path (decode, pairing, controller +
 actuation, encode) comes first.
 
-    python bench/companion_latency.py [--seconds S] [--rate HZ] [--controller NAME]
+    python bench/companion_latency.py [--seconds S] [--rounds N] [--rate HZ] [--controller NAME]
 """
 
 from __future__ import annotations
@@ -26,9 +27,9 @@ import argparse
 import logging
 import multiprocessing as mp
 import socket
+import statistics
 import subprocess
 import sys
-import tempfile
 import time
 import timeit
 from pathlib import Path
@@ -124,8 +125,23 @@ def _slow_subscriber(sink: telemetry.ZenohTelemetry, port: int) -> subprocess.Po
     raise SystemExit("the slow subscriber did not appear")
 
 
-def run(mission: Mission, controller: str, sink: telemetry.TelemetrySink, trace: Path | None,
-        busy_poll: bool, autopilot_spins: bool) -> dict[str, float]:
+def _one(mission: Mission, controller: str, mode: str, busy: bool, spins: bool) -> dict[str, float]:
+    """One run with telemetry ``off``, ``on`` (no subscriber) or with a ``slow sub``scriber."""
+    port = _free_tcp_port()
+    sink = telemetry.NullTelemetry() if mode == "off" else telemetry.ZenohTelemetry(
+        sysid=1, listen=[f"tcp/127.0.0.1:{port}"])
+    slow = _slow_subscriber(sink, port) if mode == "slow sub" else None
+    try:
+        return run(mission, controller, sink, busy, spins)
+    finally:
+        sink.close()
+        if slow is not None:
+            slow.terminate()
+            slow.wait(timeout=10)
+
+
+def run(mission: Mission, controller: str, sink: telemetry.TelemetrySink, busy_poll: bool,
+        autopilot_spins: bool) -> dict[str, float]:
     """Fly ``mission`` against the scripted autopilot; the latency distribution [us] and step count."""
     parent, child = mp.Pipe()
     proc = mp.get_context("spawn").Process(target=_autopilot, args=(child, mission.timing.total_s, autopilot_spins),
@@ -133,7 +149,7 @@ def run(mission: Mission, controller: str, sink: telemetry.TelemetrySink, trace:
     proc.start()
     try:
         endpoint = parent.recv()
-        config = CompanionConfig(endpoint=endpoint, controller=controller, trace_path=trace, busy_poll=busy_poll)
+        config = CompanionConfig(endpoint=endpoint, controller=controller, busy_poll=busy_poll)
         report = fly(mission, config, sink)
     finally:
         parent.send("done")
@@ -147,44 +163,37 @@ def run(mission: Mission, controller: str, sink: telemetry.TelemetrySink, trace:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seconds", type=float, default=10.0, help="mission duration per run (default 10)")
+    ap.add_argument("--seconds", type=float, default=4.0, help="mission duration per run (default 4)")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds of off / on / slow subscriber (default 5)")
     ap.add_argument("--rate", type=float, default=250.0, help="control rate (default 250 Hz)")
     ap.add_argument("--controller", default="itsmc3", choices=CONTROLLER_NAMES)
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)  # keep the table readable (stale-state warnings on a busy machine)
     mission = _mission(args.seconds, args.rate)
     profile(mission, args.controller)
-    print(f"\nreaction latency at {args.rate:g} Hz, {args.seconds:g} s per run (us):")
+    print(f"\nreaction latency at {args.rate:g} Hz, {args.rounds} interleaved rounds of {args.seconds:g} s per "
+          "configuration; medians over the rounds (us):")
     print(f"  {'autopilot':9s} {'companion':10s} {'telemetry':9s} {'steps':>6s} {'p50':>7s} {'p90':>7s} {'p99':>7s} "
           f"{'max':>7s}")
+    modes = ("off", "on", "slow sub")
     for spins, busy in ((False, False), (True, False), (True, True)):
-        off = None
-        for mode in ("off", "on", "slow sub"):
-            port = _free_tcp_port()
-            sink = (telemetry.NullTelemetry() if mode == "off"
-                    else telemetry.ZenohTelemetry(sysid=1, listen=[f"tcp/127.0.0.1:{port}"]))
-            slow = _slow_subscriber(sink, port) if mode == "slow sub" else None
-            with tempfile.TemporaryDirectory() as tmp:
-                try:
-                    r = run(mission, args.controller, sink, Path(tmp) / "trace.jsonl" if mode != "off" else None,
-                            busy, spins)
-                finally:
-                    sink.close()
-                    if slow is not None:
-                        slow.terminate()
-                        slow.wait(timeout=10)
-            met = mode != "off" and r["p50"] <= 100.0 and r["p99"] <= 1000.0
-            if off is None:
-                off = r
-                rel = ""
-            else:
-                rel = "  vs off: " + " ".join(f"{k} {100.0 * (r[k] / off[k] - 1.0):+.0f}%" for k in ("p50", "p90", "p99"))
+        results: dict[str, list[dict[str, float]]] = {m: [] for m in modes}
+        for rnd in range(args.rounds):
+            for mode in modes[rnd % 3:] + modes[:rnd % 3]:  # rotate the order, round by round
+                results[mode].append(_one(mission, args.controller, mode, busy, spins))
+        off = {k: statistics.median(r[k] for r in results["off"]) for k in ("p50", "p90", "p99", "max")}
+        for mode in modes:
+            med = {k: statistics.median(r[k] for r in results[mode]) for k in ("p50", "p90", "p99", "max")}
+            steps = sum(r["steps"] for r in results[mode])
+            rel = "" if mode == "off" else "  vs off: " + " ".join(
+                f"{k} {100.0 * (med[k] / off[k] - 1.0):+.0f}%" for k in ("p50", "p90", "p99"))
+            met = mode != "off" and med["p50"] <= 100.0 and med["p99"] <= 1000.0
             print(f"  {'awake' if spins else 'sleeps':9s} {'busy-poll' if busy else 'sleeps':10s} "
-                  f"{mode:9s} {r['steps']:6d} {r['p50']:7.1f} {r['p90']:7.1f} {r['p99']:7.1f} "
-                  f"{r['max']:7.1f}{rel}{'  targets met' if met else ''}")
+                  f"{mode:9s} {steps:6d} {med['p50']:7.1f} {med['p90']:7.1f} {med['p99']:7.1f} "
+                  f"{med['max']:7.1f}{rel}{'  targets met' if met else ''}")
     print("autopilot 'sleeps': it waits in select() between messages, so the companion's sendto pays for waking")
     print("it (same machine); 'awake': it polls, as a flight controller on its own processor never needs waking.")
-    print("telemetry on = ZenohTelemetry (loopback) + --trace JSON lines; targets p50 <= 100 us, p99 <= 1000 us,")
+    print("telemetry on = ZenohTelemetry on a loopback session; targets p50 <= 100 us, p99 <= 1000 us,")
     print("and with telemetry on (slow or absent subscriber) within 10 % of telemetry off.")
 
 
