@@ -53,6 +53,7 @@ from companion.references import ChannelReference
 from sitl_plant.allocation import torque_scale_n_m
 from sitl_plant.disturbance import DisturbanceError, Wind, wind_from_mapping
 from sitl_plant.params import ParameterError, QuadParams
+from sitl_plant.vehicle import check_step
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 PAPER_SCENARIOS = ("paper-z-step", "paper-z-sine", "paper-roll-step", "paper-roll-sine")
@@ -214,6 +215,12 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
     ratio = timing.physics_rate_hz / timing.control_rate_hz
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ScenarioError(f"{where}: timing.physics_rate_hz must be a whole multiple of timing.control_rate_hz")
+    for name, params in (("vehicle", vehicle), ("vehicle with uncertainty", vehicle.with_uncertainty(uncertainty))):
+        try:
+            check_step(params, 1.0 / timing.physics_rate_hz)
+        except ParameterError as exc:
+            raise ScenarioError(f"{where}: {name}: {exc} (raise vehicle.motor_tau_s or timing.physics_rate_hz)") \
+                from None
 
     return Scenario(
         name=mission.name,

@@ -131,7 +131,7 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("SIM_JR", _Q.jr_kg_m2, 0.0, 1.0, "Rotor inertia [kg m^2]"),
     _f("SIM_W_MAX", _Q.omega_max_rad_s, 1.0, 10000.0, "Max rotor speed [rad/s]"),
     _f("SIM_W_MIN", _Q.omega_min_rad_s, 0.0, 10000.0, "Min rotor speed while armed [rad/s]"),
-    _f("SIM_T_TAU", _Q.motor_tau_s, 1e-4, 1.0, "Rotor first-order time constant [s]"),
+    _f("SIM_T_TAU", _Q.motor_tau_s, 1e-3, 1.0, "Rotor first-order time constant [s], at least the 1 ms physics step"),
     _f("SIM_KDX", _Q.drag_x_n_s_m, 0.0, 100.0, "Translational drag, x [N s/m]"),
     _f("SIM_KDY", _Q.drag_y_n_s_m, 0.0, 100.0, "Translational drag, y [N s/m]"),
     _f("SIM_KDZ", _Q.drag_z_n_s_m, 0.0, 100.0, "Translational drag, z [N s/m]"),

@@ -24,10 +24,22 @@ import numpy as np
 
 from sitl_plant import dynamics as dyn
 from sitl_plant.disturbance import Wind
-from sitl_plant.params import QuadParams
+from sitl_plant.params import ParameterError, QuadParams
 
 
 _NO_COMMAND = (0.0, 0.0, 0.0, 0.0)
+
+
+def check_step(params: QuadParams, dt_s: float) -> None:
+    """Raise :class:`ParameterError` unless RK4 at step ``dt_s`` [s] integrates ``params``' rotor lag well.
+
+    The rotor speed is a first-order lag; classical RK4 is unstable on it for
+    ``dt_s / motor_tau_s`` above about 2.79 and inaccurate well before, so the step
+    may not exceed the rotor time constant.
+    """
+    if dt_s > params.motor_tau_s:
+        raise ParameterError(f"motor_tau_s ({params.motor_tau_s:g} s) must be at least the physics step "
+                             f"({dt_s:g} s): a shorter rotor lag makes the fixed-step integration diverge")
 
 
 class Vehicle:
@@ -43,9 +55,9 @@ class Vehicle:
     ) -> None:
         if not 0.0 < dt_s <= 0.01:
             raise ValueError(f"dt_s must be in (0, 0.01] s, got {dt_s}")
+        self.dt_s = dt_s
         self.params = params
         self.wind = wind or Wind()
-        self.dt_s = dt_s
         self.t_s = 0.0
         self.steps = 0
         self.wind_start_s = wind_start_s
@@ -60,6 +72,16 @@ class Vehicle:
         self.on_ground = self.x[dyn.Z] <= 0.0 and self.x[dyn.VZ] <= 0.0
         if self.on_ground:
             self._rest_on_ground(self.x)
+
+    @property
+    def params(self) -> QuadParams:
+        """The vehicle's physical parameters (checked against the step when set)."""
+        return self._params
+
+    @params.setter
+    def params(self, value: QuadParams) -> None:
+        check_step(value, self.dt_s)
+        self._params = value
 
     def step(self, omega_cmd: Sequence[float]) -> None:
         """Advance one step with rotor speed commands ``omega_cmd`` [rad/s] held."""

@@ -168,3 +168,21 @@ def test_bad_parameters_are_rejected_by_name():
 
 def test_calm_wind_default():
     assert Wind().is_calm and Wind().accel(1.0) == (0.0,) * 6
+
+
+def test_rotor_lag_shorter_than_the_step_is_refused_by_name():
+    # RK4 on the rotor lag diverges for dt / tau above ~2.79: refuse before flying, never blow up.
+    with pytest.raises(ParameterError, match="motor_tau_s .* at least the physics step"):
+        Vehicle(QuadParams(motor_tau_s=2e-4), dt_s=1e-3)
+    v = Vehicle(QuadParams(), dt_s=1e-3)
+    with pytest.raises(ParameterError, match="motor_tau_s"):
+        v.params = QuadParams(motor_tau_s=3e-4)
+
+
+def test_shortest_allowed_rotor_lag_stays_bounded():
+    p = QuadParams(motor_tau_s=1e-3)
+    v = Vehicle(p, dt_s=1e-3, state=dyn.initial_state((0.0, 0.0, 10.0), omega_rad_s=p.hover_omega_rad_s))
+    for _ in range(2000):
+        v.step((p.omega_max_rad_s, p.omega_min_rad_s, p.omega_max_rad_s, p.omega_min_rad_s))
+    assert all(math.isfinite(a) for a in v.x)
+    assert max(v.x[dyn.W1:dyn.W4 + 1]) <= p.omega_max_rad_s * (1.0 + 1e-9)

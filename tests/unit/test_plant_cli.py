@@ -13,6 +13,7 @@ from sitl_plant import cli
     (["--set", "SIM_MASS=-1"], "SIM_MASS: -1 is outside"),
     (["--set", "SIM_MASS=heavy"], "SIM_MASS: value 'heavy' is not a number"),
     (["--set", "SIM_W_MAX=50"], "not enough to lift"),
+    (["--set", "SIM_T_TAU=0.0002"], "SIM_T_TAU: 0.0002 is outside"),
     (["--wind", "z=storm:1"], "kind must be one of"),
     (["--wind", "paper:strong"], "--wind paper:AMP needs a number"),
     (["--params", "/nonexistent/params.txt"], "cannot read parameter file"),

@@ -29,6 +29,8 @@ def test_bundled_paper_scenarios_load():
         (VALID + "[timing]\nduration_s = -1.0\n", r"timing\.duration_s must be > 0"),
         (VALID + "[timing]\ncontrol_rate_hz = 300.0\n", r"whole multiple of timing\.control_rate_hz"),
         (VALID + "[vehicle]\nmass_kg = 0.0\n", r"vehicle\.mass_kg must be > 0"),
+        (VALID + "[vehicle]\nmotor_tau_s = 0.0002\n", r"vehicle: motor_tau_s \(0\.0002 s\) must be at least the physics step"),
+        (VALID + "[uncertainty]\nmotor_tau_s = -0.96\n", r"vehicle with uncertainty: motor_tau_s .* at least the physics step"),
         (VALID + "[vehicle]\nmass = 1.0\n", r"vehicle: .*unexpected keyword argument 'mass'"),
         (VALID + "[uncertainty]\nmass_kg = 2.0\n", r"uncertainty: .*fraction in \(-1, 1\)"),
         (VALID + '[wind]\npreset = "storm"\n', r"wind\.preset must be 'paper'"),
