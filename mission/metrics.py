@@ -2,7 +2,10 @@
 
 Inputs are the control-step samples of the measured window: time t_k [s], the
 measured output x_k, the reference r_k and the command u_k actually sent (held
-until the next sample, so integrals over u are exact sums). Definitions:
+until the next sample, so integrals over u are exact sums). The samples need not
+be evenly spaced: a real autopilot's stream comes with gaps (PX4's ATTITUDE at
+about 211 Hz when 250 Hz is asked, steps of 4 to 16 ms), and every definition
+below goes by the sample times, never by a sample count. Definitions:
 
 =================  =============================================================
 ``rms``            sqrt( sum e_k^2 dt_k / T ), e = x - r, over the whole window
@@ -22,8 +25,9 @@ until the next sample, so integrals over u are exact sums). Definitions:
                    integral of sum k_m Omega_i^3 dt [J], from the plant
 =================  =============================================================
 
-Sample weights dt_k are the gaps to the next sample (the last one repeats the
-previous gap), i.e. the zero-order hold the command really had.
+Sample weights dt_k are the gaps to the next sample, i.e. the zero-order hold the
+command really had; the last sample holds until ``end_s``, the window's end,
+when given (else for the previous gap). T is the sum of the weights.
 """
 
 from __future__ import annotations
@@ -53,11 +57,12 @@ class Metrics(NamedTuple):
         return dict(self._asdict())
 
 
-def _weights(t: Sequence[float]) -> list[float]:
+def _weights(t: Sequence[float], end_s: float | None) -> list[float]:
     gaps = [t[k + 1] - t[k] for k in range(len(t) - 1)]
     if any(g <= 0.0 for g in gaps):
         raise MetricsError("sample times must be strictly increasing")
-    return gaps + [gaps[-1]]
+    last = end_s - t[-1] if end_s is not None and end_s > t[-1] else gaps[-1]
+    return gaps + [last]
 
 
 def compute(
@@ -69,14 +74,19 @@ def compute(
     ss_fraction: float = 0.2,
     settle_band: float = 0.02,
     min_excursion: float = 1e-3,
+    end_s: float | None = None,
 ) -> Metrics:
-    """Metrics of one channel over the samples given (see the module docstring)."""
+    """Metrics of one channel over the samples given (see the module docstring).
+
+    ``t`` [s] strictly increasing, any spacing; ``end_s`` [s] the end of the
+    window the samples cover (the last sample's hold ends there), None: unknown.
+    """
     n = len(t)
     if n < 2:
         raise MetricsError(f"need at least 2 samples, got {n}")
     if not (len(x) == len(r) == len(u) == n):
         raise MetricsError(f"t, x, r, u must have equal lengths, got {n}, {len(x)}, {len(r)}, {len(u)}")
-    w = _weights(t)
+    w = _weights(t, end_s)
     e = [xi - ri for xi, ri in zip(x, r)]
     span = sum(w)
     rms = math.sqrt(sum(ei * ei * wi for ei, wi in zip(e, w)) / span)
