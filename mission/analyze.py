@@ -6,13 +6,42 @@ step samples and events and the plant's truth samples (keys and schemas in
 of step samples whose mission time ``t_mission_s`` increases, paired with the
 ``mission_start`` event whose ``t_boot_ms`` is nearest to the run's mission-time
 origin (``t_boot_ms - 1000 t_mission_s`` of its first sample); the event gives the
-measured window [warmup_s, warmup_s + duration_s). Each run's samples become a
-:class:`mission.trace.Trace` (t = t_mission_s, x and r per channel from ``state``
-and ``ref``, u = ``u``; rotor energy from the truth sample with the same
-``t_boot_ms``, else null) and its metrics are those of :mod:`mission.metrics`, so
-they equal the in-process metrics of the same samples exactly. The rotor energy at
-the window's end is the truth at the first sample past the window or, when the
-flight stopped there, at one control period after its last sample.
+measured window [warmup_s, warmup_s + duration_s). Each run gives two sets of metrics, both those of :mod:`mission.metrics` over the
+same window against the same reference and commands:
+
+* ``metrics_estimate``: what the vehicle believes. The step samples become a
+  :class:`mission.trace.Trace` (t = t_mission_s, x and r per channel from
+  ``state`` and ``ref``, u = ``u``; rotor energy from the truth sample with the
+  same ``t_boot_ms``, else null), so they equal the in-process metrics of the same
+  samples exactly. On a real autopilot, or ``sitl-plant --profile px4``, ``state``
+  is the autopilot's estimate, not the vehicle's true state.
+* ``metrics_truth``: what the vehicle did. The plant's truth samples matched to
+  the step samples by ``t_boot_ms`` (the plant publishes one per ATTITUDE it
+  sends, with that ATTITUDE's stamp), x from ``position_m[2]`` and ``euler_rad``,
+  r and u from the matched step samples. Null, with ``truth_error`` saying why,
+  when no truth sample matches (a plant without ``--zenoh-truth``, a real
+  autopilot); ``window.truth_matched`` counts the matched samples.
+
+The rotor energy at the window's end is the truth at the first sample past the
+window or, when the flight stopped there, at one step after its last sample.
+
+Step samples need not be evenly spaced (PX4 sends ATTITUDE, the companion's tick,
+at about 211 Hz with gaps of 8-16 ms when 250 Hz is asked): the metrics go by the
+sample times, and the window is *complete* when telemetry delivered every sample
+the companion sent for it, judged by seq numbers, not by a sample count: no seq
+missing inside the window, the samples just outside it (when there are any) next
+in seq, and where the run's data ends inside or at the window's edge, samples up
+to within :data:`WINDOW_EDGE_S` of that edge (and, at the end, up to the
+``last_step_seq`` of ``mission_end``). ``expected`` is the seq span of the
+window's samples, ``max_gap_s`` the longest time between two of them.
+
+Replaced ticks (the companion sent its safe command instead of the controller's,
+e.g. for a stale state) are read defensively: a step sample whose ``replaced``
+field is a non-empty string or true counts as replaced; ``mission_end`` may carry
+the companion's own count as ``replaced_ticks`` (an integer, or an object of
+integer counts per reason, summed). ``replaced_ticks`` gives ``in_window`` and
+``in_run`` (null when no sample carries the field: unknown) and ``reported``
+(null when ``mission_end`` has no count or was not received).
 
 Gaps are found by sequence number: step samples from 0 up to the highest seq seen
 (or the ``last_step_seq`` of ``mission_end``), events from 0, truth samples from 0;
@@ -26,15 +55,20 @@ of that, as for a long run at 1 kHz) the current run's metrics go out on
 ``uav/<sysid>/analysis/metrics``, a JSON object with the layout of ``--out``::
 
     {"sysid": 1, "final": false, "reason": null,
-     "metrics": {"z": {...}, "roll": {...}} or null,     (the last run's, as in "runs")
+     "metrics_estimate": {"z": {...}, "roll": {...}} or null,   (the last run's, as in "runs")
+     "metrics_truth": {"z": {...}, "roll": {...}} or null,
      "runs": [{"scenario", "controller", "warmup_s", "duration_s", "control_rate_hz",
                "t_mission_s",                      (latest sample's mission time)
-               "window": {"start_s", "end_s", "samples", "expected", "missing", "complete"},
-               "metrics": {"z": {"rms", "ss_error", "ss_abs_max", "energy", "control_tv",
-                                 "settling_time_s", "overshoot", "rotor_energy_j"},
-                           "roll": {...}} or null,
-               "metrics_error": null or "why there are no metrics",
-               "estimate_error_rms": {"z_m", "roll_rad", "samples"} or null}],
+               "window": {"start_s", "end_s", "samples", "expected", "missing", "first_s", "last_s",
+                          "max_gap_s", "truth_matched", "complete"},
+               "metrics_estimate": {"z": {"rms", "ss_error", "ss_abs_max", "energy", "control_tv",
+                                          "settling_time_s", "overshoot", "rotor_energy_j"},
+                                    "roll": {...}} or null,
+               "metrics_error": null or "why there are no estimate metrics",
+               "metrics_truth": {"z": {...}, "roll": {...}} or null,
+               "truth_error": null or "why there are no truth metrics",
+               "estimate_error_rms": {"z_m", "roll_rad", "samples"} or null,
+               "replaced_ticks": {"in_window", "in_run", "reported"}}],
      "samples": {"step", "event", "truth"},
      "gaps": {"step": {"received", "first_seq", "last_seq", "expected_last_seq", "missing",
                        "missing_ranges": [[first, last], ...], "late_start", "duplicates"},
@@ -80,13 +114,18 @@ END_GRACE_S = 2.0
 """How long to wait after ``mission_end`` for the samples it announces [s]."""
 MAX_RANGES = 20
 """Missing-seq ranges listed per stream (the count covers them all)."""
+WINDOW_EDGE_S = 0.05
+"""How far the first (last) sample may be from the window's start (end) where the run's data
+begins (ends) there, for the window to count as complete [s]: longer than any gap of PX4's or
+ArduPilot's ATTITUDE stream (16 ms), shorter than a lost stretch worth noticing."""
 
 METRICS_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "analysis.metrics",
     "type": "object",
     "properties": {"sysid": {"type": "integer"}, "final": {"type": "boolean"},
-                   "reason": {"type": ["string", "null"]}, "metrics": {"type": ["object", "null"]},
+                   "reason": {"type": ["string", "null"]}, "metrics_estimate": {"type": ["object", "null"]},
+                   "metrics_truth": {"type": ["object", "null"]},
                    "runs": {"type": "array"},
                    "samples": {"type": "object"}, "gaps": {"type": "object"}, "bad_input": {"type": "object"}},
 }
@@ -371,7 +410,11 @@ class SeqTracker:
 
 @dataclass
 class StepRow:
-    """What the analysis keeps of a step sample: x and r per channel, u = U1..U4."""
+    """What the analysis keeps of a step sample: x and r per channel, u = U1..U4.
+
+    ``replaced``: the sample says the controller's setpoint was replaced (None: it
+    does not say).
+    """
 
     seq: int
     t_boot_ms: int
@@ -379,15 +422,24 @@ class StepRow:
     x: dict[str, float]
     r: dict[str, float]
     u: tuple[float, float, float, float]
+    replaced: bool | None = None
 
 
 @dataclass
 class TruthRow:
-    """What the analysis keeps of a truth sample (the plant's cumulative rotor energy [J], z, roll)."""
+    """What the analysis keeps of a truth sample: the plant's cumulative rotor energy [J], the true
+    altitude [m, z up] and Euler angles [rad] (roll, pitch, yaw)."""
 
     rotor_energy_j: float
     z_m: float
     roll_rad: float
+    pitch_rad: float = math.nan
+    yaw_rad: float = math.nan
+
+    @property
+    def x(self) -> dict[str, float]:
+        """The true outputs per channel, as a Trace takes them."""
+        return {"z": self.z_m, "roll": self.roll_rad, "pitch": self.pitch_rad, "yaw": self.yaw_rad}
 
 
 def step_row(obj: dict[str, Any]) -> StepRow:
@@ -406,7 +458,32 @@ def step_row(obj: dict[str, Any]) -> StepRow:
         r[c] = _num(rc[0], f"ref.{c}")
     return StepRow(_int(_field(obj, "seq"), "seq"), _int(_field(obj, "t_boot_ms"), "t_boot_ms"),
                  None if t is None else _num(t, "t_mission_s"), x, r,
-                 (_num(u[0], "u"), _num(u[1], "u"), _num(u[2], "u"), _num(u[3], "u")))
+                 (_num(u[0], "u"), _num(u[1], "u"), _num(u[2], "u"), _num(u[3], "u")),
+                 _replaced_flag(obj))
+
+
+def _replaced_flag(obj: dict[str, Any]) -> bool | None:
+    """Whether a step sample says its setpoint was replaced; None if it has no ``replaced`` field."""
+    if "replaced" not in obj:
+        return None
+    v = obj["replaced"]
+    return v is True or (isinstance(v, str) and v != "")
+
+
+def replaced_count(event: dict[str, Any] | None) -> int | None:
+    """The replaced-tick count a ``mission_end`` event carries (``replaced_ticks``: an integer, or an
+    object of integer counts, summed); None if it carries none."""
+    if event is None:
+        return None
+    v = event.get("replaced_ticks")
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, int) and v >= 0:
+        return v
+    if isinstance(v, dict) and v and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0
+                                         for n in v.values()):
+        return sum(v.values())
+    return None
 
 
 def _vec3(obj: dict[str, Any], name: str) -> list[Any]:
@@ -418,10 +495,12 @@ def _vec3(obj: dict[str, Any], name: str) -> list[Any]:
 
 @dataclass
 class RunData:
-    """One run: its ``mission_start`` event (None if never seen) and its step samples in seq order."""
+    """One run: its ``mission_start`` event (None if never seen), its step samples in seq order and
+    its ``mission_end`` event (the next one after the start, by event seq; None if not seen)."""
 
     start: dict[str, Any] | None
     steps: list[StepRow] = field(default_factory=list)
+    end: dict[str, Any] | None = None
 
 
 class Analysis:
@@ -505,8 +584,10 @@ class Analysis:
 
     def _add_truth(self, obj: dict[str, Any]) -> None:
         t_boot = _int(_field(obj, "t_boot_ms"), "t_boot_ms")
+        euler = _vec3(obj, "euler_rad")
         row = TruthRow(_num(_field(obj, "rotor_energy_j"), "rotor_energy_j"),
-                     _num(_vec3(obj, "position_m")[2], "position_m"), _num(_vec3(obj, "euler_rad")[0], "euler_rad"))
+                       _num(_vec3(obj, "position_m")[2], "position_m"), _num(euler[0], "euler_rad"),
+                       _num(euler[1], "euler_rad"), _num(euler[2], "euler_rad"))
         seq = obj.get("seq")
         if seq is None or self.truth_seqs.add(_int(seq, "seq")):
             self._truth[t_boot] = row
@@ -517,7 +598,8 @@ class Analysis:
         """The runs received so far (see the module docstring), in order."""
         with self._lock:
             steps = [self._steps[s] for s in sorted(self._steps)]
-            starts = [e for _, e in sorted(self._events.items()) if e.get("kind") == "mission_start"]
+            events = [e for _, e in sorted(self._events.items())]
+        starts = [e for e in events if e.get("kind") == "mission_start"]
         segments: list[list[StepRow]] = []
         prev_t: float | None = None
         for row in steps:
@@ -537,6 +619,9 @@ class Analysis:
                 continue
             best = min(free, key=lambda r: abs(_origin_ms(r.steps[0]) - start["t_boot_ms"]))
             best.start = start
+        for run in runs:
+            if run.start is not None:
+                run.end = _end_of(events, run.start)
         runs.sort(key=lambda r: r.steps[0].seq if r.steps else math.inf)
         return runs
 
@@ -545,39 +630,51 @@ class Analysis:
             return dict(self._truth)
 
     def run_result(self, run: RunData, truth: dict[int, TruthRow] | None = None) -> dict[str, Any]:
-        """A run's entry of the document: window, metrics, estimate error."""
+        """A run's entry of the document: window, metrics of the estimate and of the truth, replaced ticks."""
         truth = self._truth_copy() if truth is None else truth
         start = run.start or {}
         out: dict[str, Any] = {k: start.get(k) for k in ("scenario", "controller", "warmup_s", "duration_s",
                                                          "control_rate_hz")}
         out["t_mission_s"] = run.steps[-1].t_mission_s if run.steps else None
-        out.update(window=None, metrics=None, metrics_error=None, estimate_error_rms=None)
+        out.update(window=None, metrics_estimate=None, metrics_error=None, metrics_truth=None, truth_error=None,
+                   estimate_error_rms=None)
+        flagged = [r.replaced for r in run.steps if r.replaced is not None]
+        out["replaced_ticks"] = {"in_window": None, "in_run": sum(flagged) if flagged else None,
+                                 "reported": replaced_count(run.end)}
         if run.start is None:
-            out["metrics_error"] = "no mission_start event received: the measured window is unknown"
+            out["metrics_error"] = out["truth_error"] = "no mission_start event received: the measured window is unknown"
             return out
         t0 = float(start["warmup_s"])
         t1 = t0 + float(start["duration_s"])
         trace = trace_of(run.steps, truth)
         i0, i1 = trace.window(t0, t1)
         rows = run.steps[i0:i1]
-        rate = start.get("control_rate_hz")
-        expected = round(float(start["duration_s"]) * float(rate)) if isinstance(rate, (int, float)) and rate else None
-        inside = (rows[-1].seq - rows[0].seq + 1 - len(rows)) if rows else 0
-        out["window"] = {"start_s": t0, "end_s": t1, "samples": len(rows), "expected": expected, "missing": inside,
-                         "complete": bool(rows) and inside == 0 and (expected is None or len(rows) == expected)}
+        end_seq = run.end.get("last_step_seq") if run.end is not None else None
+        out["window"] = window_report(run.steps, i0, i1, t0, t1, end_seq if isinstance(end_seq, int) else None)
+        matched = [row for row in rows if row.t_boot_ms in truth]
+        out["window"]["truth_matched"] = len(matched)
+        in_window = [r.replaced for r in rows if r.replaced is not None]
+        out["replaced_ticks"]["in_window"] = sum(in_window) if in_window else None
         end_energy = None
         if i1 == len(run.steps) and len(rows) >= 2:
             period_ms = rows[-1].t_boot_ms - rows[-2].t_boot_ms
             e = truth.get(rows[-1].t_boot_ms + period_ms)
             end_energy = e.rotor_energy_j if e is not None else None
         try:
-            m = trace.metrics(t0, t1, rotor_energy_end_j=end_energy)
-            out["metrics"] = {c: {k: _finite(v) for k, v in m[c].as_dict().items()} for c in METRIC_CHANNELS}
+            out["metrics_estimate"] = _metrics_doc(trace.metrics(t0, t1, rotor_energy_end_j=end_energy))
         except mx.MetricsError as exc:
             out["metrics_error"] = str(exc)
-        pairs = [(row, truth[row.t_boot_ms]) for row in rows if row.t_boot_ms in truth]
-        if pairs:
-            n = len(pairs)
+        if not matched:
+            out["truth_error"] = ("no truth sample has the t_boot_ms of a step sample in the window "
+                                  "(the plant publishes its truth with --zenoh-truth; a real autopilot has none)")
+        else:
+            try:
+                out["metrics_truth"] = _metrics_doc(truth_trace_of(run.steps, truth).metrics(
+                    t0, t1, rotor_energy_end_j=end_energy))
+            except mx.MetricsError as exc:
+                out["truth_error"] = str(exc)
+            n = len(matched)
+            pairs = [(row, truth[row.t_boot_ms]) for row in matched]
             out["estimate_error_rms"] = {
                 "z_m": _finite(math.sqrt(sum((r.x["z"] - t.z_m) ** 2 for r, t in pairs) / n)),
                 "roll_rad": _finite(math.sqrt(sum((r.x["roll"] - t.roll_rad) ** 2 for r, t in pairs) / n)),
@@ -598,13 +695,53 @@ class Analysis:
             bad = dict(self.bad)
         results = [self.run_result(r, truth) for r in chosen]
         return {"sysid": self.sysid, "final": final, "reason": reason,
-                "metrics": results[-1]["metrics"] if results else None, "runs": results,
+                "metrics_estimate": results[-1]["metrics_estimate"] if results else None,
+                "metrics_truth": results[-1]["metrics_truth"] if results else None, "runs": results,
                 "samples": counts, "gaps": gaps, "bad_input": bad}
 
 
 def _origin_ms(row: StepRow) -> float:
     """The plant time [ms] at which the run of ``row`` had mission time 0."""
     return row.t_boot_ms - 1000.0 * row.t_mission_s
+
+
+def _end_of(events: Sequence[dict[str, Any]], start: dict[str, Any]) -> dict[str, Any] | None:
+    """The ``mission_end`` that follows ``start`` in ``events`` (in seq order) before another mission_start."""
+    for e in events[events.index(start) + 1:]:
+        if e.get("kind") == "mission_start":
+            return None
+        if e.get("kind") == "mission_end":
+            return e
+    return None
+
+
+def window_report(steps: Sequence[StepRow], i0: int, i1: int, start_s: float, end_s: float,
+                  end_seq: int | None) -> dict[str, Any]:
+    """The ``window`` entry for the samples ``steps[i0:i1]`` of [start_s, end_s) (see the module docstring).
+
+    ``end_seq``: the ``last_step_seq`` of the run's ``mission_end`` (None if unknown).
+    """
+    rows = steps[i0:i1]
+    out: dict[str, Any] = {"start_s": start_s, "end_s": end_s, "samples": len(rows), "expected": None,
+                           "missing": 0, "first_s": None, "last_s": None, "max_gap_s": None, "truth_matched": 0,
+                           "complete": False}
+    if not rows:
+        return out
+    first, last = rows[0], rows[-1]
+    expected = last.seq - first.seq + 1
+    times = [r.t_mission_s for r in rows]
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    if i0 > 0:
+        head = steps[i0 - 1].seq == first.seq - 1
+    else:
+        head = first.t_mission_s - start_s <= WINDOW_EDGE_S
+    if i1 < len(steps):
+        tail = steps[i1].seq == last.seq + 1
+    else:
+        tail = end_s - last.t_mission_s <= WINDOW_EDGE_S and (end_seq is None or end_seq == last.seq)
+    out.update(expected=expected, missing=expected - len(rows), first_s=first.t_mission_s, last_s=last.t_mission_s,
+               max_gap_s=max(gaps) if gaps else None, complete=expected == len(rows) and head and tail)
+    return out
 
 
 def trace_of(steps: Iterable[StepRow], truth: dict[int, TruthRow]) -> Trace:
@@ -614,6 +751,21 @@ def trace_of(steps: Iterable[StepRow], truth: dict[int, TruthRow]) -> Trace:
         e = truth.get(row.t_boot_ms)
         trace.append(row.t_mission_s, row.x, row.r, row.u, e.rotor_energy_j if e is not None else None)
     return trace
+
+
+def truth_trace_of(steps: Iterable[StepRow], truth: dict[int, TruthRow]) -> Trace:
+    """The Trace of the truth at a run's step samples: x from the truth sample with the same t_boot_ms,
+    r and u from the step sample; steps without a matching truth sample are left out."""
+    trace = Trace()
+    for row in steps:
+        e = truth.get(row.t_boot_ms)
+        if e is not None:
+            trace.append(row.t_mission_s, e.x, row.r, row.u, e.rotor_energy_j)
+    return trace
+
+
+def _metrics_doc(m: dict[str, mx.Metrics]) -> dict[str, dict[str, float | None]]:
+    return {c: {k: _finite(v) for k, v in m[c].as_dict().items()} for c in METRIC_CHANNELS}
 
 
 def _finite(v: float | None) -> float | None:
@@ -635,12 +787,20 @@ def format_summary(doc: dict[str, Any]) -> str:
             exp = f"/{w['expected']}" if w["expected"] is not None else ""
             head += (f", window {w['start_s']:g}..{w['end_s']:g} s: {w['samples']}{exp} samples"
                      f"{', complete' if w['complete'] else ', INCOMPLETE'}")
+        if w is not None and w["max_gap_s"] is not None:
+            head += f", longest gap {1000.0 * w['max_gap_s']:.0f} ms"
         lines.append(head)
-        if run["metrics"] is None:
-            lines.append(f"  no metrics: {run['metrics_error']}")
-            continue
-        for ch, m in run["metrics"].items():
-            lines.append(f"  {ch:5s} " + "  ".join(f"{k} {_g(v)}" for k, v in m.items()))
+        rep = run["replaced_ticks"]
+        known = {k: v for k, v in rep.items() if v is not None}
+        lines.append("  replaced ticks: " + (", ".join(f"{v} {k.replace('_', ' ')}" for k, v in known.items())
+                                             if known else "unknown (not reported)"))
+        for label, key, error in (("estimate", "metrics_estimate", "metrics_error"),
+                                  ("truth", "metrics_truth", "truth_error")):
+            if run[key] is None:
+                lines.append(f"  {label}: no metrics: {run[error]}")
+                continue
+            for ch, m in run[key].items():
+                lines.append(f"  {label:8s} {ch:5s} " + "  ".join(f"{k} {_g(v)}" for k, v in m.items()))
         est = run["estimate_error_rms"]
         if est is not None:
             lines.append(f"  estimate vs truth rms: z {_g(est['z_m'])} m, roll {_g(est['roll_rad'])} rad "

@@ -24,6 +24,11 @@ A scenario file holds (all tables but ``reference`` optional)::
     [wind]                             # {preset = "paper"} or per axis, see sitl_plant.disturbance
     preset = "paper"
 
+    [plant]                            # the full-stack (sitl) path only
+    profile = "px4"                    # sitl-plant --profile: "px4" (PX4-like stream timing and
+                                       # estimator, the default) or "ideal" (exact streams,
+                                       # truth as the estimate)
+
     [controller]
     name = "itsmc3"                    # default when the runner is not told otherwise
     [controller.gains.itsmc3.z]        # per controller and channel gain overrides
@@ -56,6 +61,8 @@ from sitl_plant.params import ParameterError, QuadParams
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 PAPER_SCENARIOS = ("paper-z-step", "paper-z-sine", "paper-roll-step", "paper-roll-sine")
+PLANT_PROFILES = ("px4", "ideal")
+"""``sitl-plant --profile`` values; the first is the default."""
 
 
 class ScenarioError(ValueError):
@@ -98,6 +105,8 @@ class Scenario:
     uncertainty: dict[str, float]
     wind_spec: dict[str, Any]
     mission: Mission = field(repr=False)
+    plant_profile: str = PLANT_PROFILES[0]
+    """The realism profile the full-stack path flies (``sitl-plant --profile``)."""
     companion_doc: dict[str, Any] = field(repr=False, compare=False)
 
     @property
@@ -194,8 +203,10 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
     except DisturbanceError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
 
+    profile = _plant_profile(_table(doc, "plant", where), where)
+
     # The companion's part, with the belief derived from the nominal vehicle made explicit.
-    companion_doc = dict(doc)
+    companion_doc = {k: v for k, v in doc.items() if k != "plant"}
     companion_doc["model"] = _model_values(vehicle, _table(doc, "model", where))
     actuation = _table(doc, "actuation", where)
     actuation.setdefault("torque_scale_n_m", list(torque_scale_n_m(vehicle)))
@@ -227,7 +238,19 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
         wind_spec=wind_spec,
         mission=mission,
         companion_doc=companion_doc,
+        plant_profile=profile,
     )
+
+
+def _plant_profile(plant: dict[str, Any], where: str) -> str:
+    unknown = set(plant) - {"profile"}
+    if unknown:
+        raise ScenarioError(f"{where}: plant: unknown key(s) {', '.join(sorted(unknown))} (known: profile)")
+    profile = plant.get("profile", PLANT_PROFILES[0])
+    if profile not in PLANT_PROFILES:
+        raise ScenarioError(f"{where}: plant.profile must be one of {', '.join(map(repr, PLANT_PROFILES))}, "
+                            f"got {profile!r}")
+    return profile
 
 
 def load(path: str | Path) -> Scenario:

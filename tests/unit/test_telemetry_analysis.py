@@ -5,9 +5,10 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
-from mission.analyze import Analysis, MissionEndWatch, SeqTracker
+from mission.analyze import Analysis, MissionEndWatch, SeqTracker, format_summary
 from mission.trace import Trace
 
 RATE = 100.0
@@ -23,34 +24,62 @@ def step(seq: int, t_boot_ms: int, t: float | None, z: float, roll: float, u: li
             "channels": {}, "u": u, "setpoint": None, "timing": {"dt_s": 0.01, "latency_us": 100.0}}
 
 
-def flight(n: int = 400, boot0: int = 5000, first_seq: int = 0):
-    """(messages as (key, payload), the Trace the same floats make in process, end energy)."""
+def flight(n: int = 400, boot0: int = 5000, first_seq: int = 0, steps_ms=None, rate: float = RATE,
+           truth_dz: float = 1e-3, replaced=None, end_extra=None):
+    """(messages as (key, payload), the Trace the same floats make in process, end energy).
+
+    ``steps_ms``: the gaps between ticks [ms] (default: the period of ``rate``); ``truth_dz``: how far the
+    true altitude is above the estimate [m]; ``replaced``: seqs of mission samples flagged as replaced
+    (every sample then carries the ``replaced`` field); ``end_extra``: fields added to mission_end.
+    """
     msgs, trace = [], Trace()
-    period = round(1000 / RATE)
+    period = round(1000 / rate)
+    steps_ms = list(steps_ms) if steps_ms is not None else [period] * n
     for k in range(PRE):
         msgs.append(("uav/1/companion/step", step(first_seq + k, boot0 - (PRE - k) * period, None, 0.0, 0.0,
                                                   [6.4, 0.0, 0.0, 0.0])))
     start = {"seq": 0, "t_boot_ms": boot0, "kind": "mission_start", "detail": "", "last_step_seq": first_seq + PRE - 1,
-             "scenario": "s", "controller": "c", "warmup_s": 1.0, "duration_s": 2.0, "control_rate_hz": RATE}
+             "scenario": "s", "controller": "c", "warmup_s": 1.0, "duration_s": 2.0, "control_rate_hz": rate}
     msgs.append(("uav/1/companion/event", start))
     energy = 0.0
+    boot = boot0
     for k in range(n):
-        t = k / RATE
+        t = (boot - boot0) / 1000.0
         z = 5.0 * (1.0 - math.exp(-t)) + 0.01 * math.sin(7.0 * t)
         roll = -0.3 * (1.0 - math.exp(-(t - 1.0) * 3.0)) if t > 1.0 else 0.0
         u = [6.4 + math.cos(t), 0.01 * math.sin(3 * t), 0.0, 0.0]
-        s = step(first_seq + PRE + k, boot0 + k * period, t, z, roll, u)
+        s = step(first_seq + PRE + k, boot, t, z, roll, u)
+        if replaced is not None:
+            s["replaced"] = "stale" if s["seq"] in replaced else None
         msgs.append(("uav/1/companion/step", s))
-        msgs.append(("uav/1/plant/truth", {"seq": k, "t_boot_ms": boot0 + k * period, "position_m": [0, 0, z + 1e-3],
+        msgs.append(("uav/1/plant/truth", {"seq": k, "t_boot_ms": boot, "position_m": [0, 0, z + truth_dz],
                                            "euler_rad": [roll, 0, 0], "rotor_energy_j": energy}))
         trace.append(t, {"z": z, "roll": roll, "pitch": 0.0, "yaw": 0.0},
                      {c: s["ref"][c][0] for c in ("z", "roll", "pitch", "yaw")}, tuple(u), energy)
         energy += 0.37 + 0.001 * k
-    msgs.append(("uav/1/plant/truth", {"seq": n, "t_boot_ms": boot0 + n * period, "position_m": [0, 0, 0],
+        boot += steps_ms[k]
+    msgs.append(("uav/1/plant/truth", {"seq": n, "t_boot_ms": boot, "position_m": [0, 0, 0],
                                        "euler_rad": [0, 0, 0], "rotor_energy_j": energy}))
-    msgs.append(("uav/1/companion/event", {"seq": 1, "t_boot_ms": boot0 + n * period, "kind": "mission_end",
-                                           "detail": "", "last_step_seq": first_seq + PRE + n - 1}))
+    msgs.append(("uav/1/companion/event", {"seq": 1, "t_boot_ms": boot, "kind": "mission_end",
+                                           "detail": "", "last_step_seq": first_seq + PRE + n - 1,
+                                           **(end_extra or {})}))
     return msgs, trace, energy
+
+
+def truth_trace(trace: Trace, dz: float = 1e-3) -> Trace:
+    """The in-process Trace of the truth that :func:`flight` publishes beside ``trace``."""
+    out = Trace()
+    for k, t in enumerate(trace.t):
+        x = {c: trace.x[c][k] for c in trace.x}
+        x["z"] += dz
+        out.append(t, x, {c: trace.r[c][k] for c in trace.r}, trace.u[k], trace.rotor_energy_j[k])
+    return out
+
+
+def px4_like_steps_ms(n: int, seed: int = 3) -> list[int]:
+    """Tick gaps as PX4 delivers ATTITUDE when 250 Hz is asked: 4 ms mostly, 8, 12, 16 ms now and then."""
+    rng = np.random.default_rng(seed)
+    return [int(v) for v in rng.choice([4, 8, 12, 16], size=n, p=[0.84, 0.14, 0.014, 0.006])]
 
 
 def feed(a: Analysis, msgs) -> None:
@@ -65,12 +94,20 @@ def test_metrics_from_telemetry_equal_those_of_the_same_samples_in_process():
     doc = a.document(final=True, reason="mission_end")
     (run,) = doc["runs"]
     expected = trace.metrics(1.0, 3.0)
+    truth = truth_trace(trace).metrics(1.0, 3.0)
     for ch in ("z", "roll"):
-        assert run["metrics"][ch] == expected[ch].as_dict()  # the same floats through the same functions
-    assert doc["metrics"] == run["metrics"]
-    assert run["metrics"]["z"]["rotor_energy_j"] is not None
+        assert run["metrics_estimate"][ch] == expected[ch].as_dict()  # the same floats through the same functions
+        assert run["metrics_truth"][ch] == truth[ch].as_dict()
+    assert doc["metrics_estimate"] == run["metrics_estimate"] and doc["metrics_truth"] == run["metrics_truth"]
+    # The truth flew 1 mm above the estimate: its error is offset by that, the commands are the same.
+    assert run["metrics_truth"]["z"]["ss_error"] == pytest.approx(run["metrics_estimate"]["z"]["ss_error"] + 1e-3)
+    assert run["metrics_truth"]["z"]["energy"] == run["metrics_estimate"]["z"]["energy"]
+    assert run["metrics_estimate"]["z"]["rotor_energy_j"] is not None
     assert run["window"] == {"start_s": 1.0, "end_s": 3.0, "samples": 200, "expected": 200, "missing": 0,
+                             "first_s": 1.0, "last_s": 2.99, "max_gap_s": pytest.approx(0.01), "truth_matched": 200,
                              "complete": True}
+    assert run["truth_error"] is None and run["metrics_error"] is None
+    assert run["replaced_ticks"] == {"in_window": None, "in_run": None, "reported": None}  # nobody said: unknown
     assert run["estimate_error_rms"]["z_m"] == pytest.approx(1e-3)
     assert doc["gaps"]["step"]["missing"] == 0 and doc["samples"] == {"step": 405, "event": 2, "truth": 401}
     assert a.end.done()
@@ -81,7 +118,8 @@ def test_a_flight_that_stops_at_the_window_end_takes_the_last_truth_for_the_ener
     a = Analysis(1)
     feed(a, msgs)
     (run,) = a.document(final=True)["runs"]
-    assert run["metrics"]["z"]["rotor_energy_j"] == trace.metrics(1.0, 3.0, energy)["z"].rotor_energy_j
+    assert run["metrics_estimate"]["z"]["rotor_energy_j"] == trace.metrics(1.0, 3.0, energy)["z"].rotor_energy_j
+    assert run["window"]["complete"]  # the data ends at the window's end, with mission_end's last_step_seq
 
 
 def test_gaps_duplicates_and_late_start_are_reported_by_seq():
@@ -131,7 +169,7 @@ def test_null_values_give_null_metrics_not_a_crash():
             obj["u"][0] = None
     a = Analysis(1)
     feed(a, msgs)
-    m = a.document(final=True)["runs"][0]["metrics"]["z"]
+    m = a.document(final=True)["runs"][0]["metrics_estimate"]["z"]
     assert m["energy"] is None and m["rms"] is not None
 
 
@@ -148,12 +186,13 @@ def test_runs_pair_with_their_mission_start_and_missing_windows_are_explained():
     feed(a, second + first)  # order of arrival does not matter
     runs = a.document(final=True)["runs"]
     assert [r["scenario"] for r in runs] == ["s", "second"]
-    assert runs[1]["metrics"]["z"] == trace2.metrics(1.0, 3.0)["z"].as_dict()
+    assert runs[1]["metrics_estimate"]["z"] == trace2.metrics(1.0, 3.0)["z"].as_dict()
 
     a = Analysis(1)
     feed(a, [m for m in first if not m[0].endswith("event")])
     (run,) = a.document(final=True)["runs"]
-    assert run["metrics"] is None and "mission_start" in run["metrics_error"]
+    assert run["metrics_estimate"] is None and "mission_start" in run["metrics_error"]
+    assert run["metrics_truth"] is None
     assert a.needs_history()
 
 
@@ -175,3 +214,77 @@ def test_seq_tracker_and_mission_end_watch():
     assert not w.done()  # the plant's truth has not caught up with the end yet
     w.note_truth(1000)
     assert w.done() and w.last_step_seq == 12
+
+
+def test_a_px4_like_irregular_stream_is_complete_by_seq_not_by_a_sample_count():
+    steps_ms = px4_like_steps_ms(900)
+    msgs, trace, _ = flight(n=900, steps_ms=steps_ms, rate=250.0)
+    a = Analysis(1)
+    feed(a, msgs)
+    (run,) = a.document(final=True)["runs"]
+    w = run["window"]
+    in_window = sum(1 for t in trace.t if 1.0 - 1e-6 <= t < 3.0 - 1e-6)
+    assert w["samples"] == w["expected"] == in_window < 0.9 * 2.0 * 250.0  # ~211 Hz, not the 250 asked
+    assert w["missing"] == 0 and w["complete"] and w["truth_matched"] == in_window
+    assert 0.008 <= w["max_gap_s"] <= 0.016 + 1e-9
+    expected, truth = trace.metrics(1.0, 3.0), truth_trace(trace).metrics(1.0, 3.0)
+    for ch in ("z", "roll"):
+        assert run["metrics_estimate"][ch] == expected[ch].as_dict()
+        assert run["metrics_truth"][ch] == truth[ch].as_dict()
+
+
+def test_a_sample_lost_just_inside_the_window_edge_makes_it_incomplete():
+    msgs, _, _ = flight()
+    first_in_window = PRE + 100  # t = 1.0 s
+    a = Analysis(1)
+    feed(a, [m for m in msgs if not (m[0].endswith("step") and m[1]["seq"] == first_in_window)])
+    w = a.document(final=True)["runs"][0]["window"]
+    assert w["missing"] == 0 and w["samples"] == w["expected"] == 199  # nothing missing between its samples...
+    assert not w["complete"]  # ...but the one before them is not the seq before theirs
+
+
+def test_a_flight_that_stopped_inside_the_window_is_incomplete():
+    msgs, _, _ = flight()
+    a = Analysis(1)
+    # The companion died at t = 2.5 s: no samples after, no mission_end.
+    feed(a, [m for m in msgs if not (m[0].endswith("step") and m[1]["seq"] >= PRE + 250)
+             and m[1].get("kind") != "mission_end"])
+    run = a.document(final=True)["runs"][0]
+    assert run["window"]["last_s"] == pytest.approx(2.49) and not run["window"]["complete"]
+    assert run["metrics_estimate"] is not None  # metrics of what there is, marked incomplete
+
+
+def test_truth_matched_by_t_boot_ms_and_its_absence_explained():
+    msgs, _, _ = flight()
+    a = Analysis(1)
+    feed(a, [m for m in msgs if not (m[0].endswith("truth") and m[1]["seq"] % 3 == 0)])
+    run = a.document(final=True)["runs"][0]
+    assert 0 < run["window"]["truth_matched"] < run["window"]["samples"]
+    assert run["metrics_truth"] is not None and run["estimate_error_rms"]["samples"] == run["window"]["truth_matched"]
+
+    a = Analysis(1)
+    feed(a, [m for m in msgs if not m[0].endswith("truth")])
+    run = a.document(final=True)["runs"][0]
+    assert run["metrics_estimate"] is not None and run["metrics_truth"] is None
+    assert "--zenoh-truth" in run["truth_error"] and run["estimate_error_rms"] is None
+    assert run["window"]["truth_matched"] == 0 and run["window"]["complete"]
+
+
+def test_replaced_ticks_are_counted_from_the_samples_flags_and_mission_ends_count():
+    flagged = {PRE + 10, PRE + 150, PRE + 151}  # one in the warm-up, two in the window [1, 3) s
+    msgs, _, _ = flight(replaced=flagged, end_extra={"replaced_ticks": {"stale": 3, "nonfinite_state": 1}})
+    a = Analysis(1)
+    feed(a, msgs)
+    run = a.document(final=True)["runs"][0]
+    assert run["replaced_ticks"] == {"in_window": 2, "in_run": 3, "reported": 4}
+    assert "replaced ticks: 2 in window, 3 in run, 4 reported" in format_summary(a.document(final=True))
+
+    msgs, _, _ = flight(end_extra={"replaced_ticks": 0})
+    a = Analysis(1)
+    feed(a, msgs)
+    assert a.document(final=True)["runs"][0]["replaced_ticks"] == {"in_window": None, "in_run": None, "reported": 0}
+
+    msgs, _, _ = flight(end_extra={"replaced_ticks": "many"})  # not a count: unknown, not fatal
+    a = Analysis(1)
+    feed(a, msgs)
+    assert a.document(final=True)["runs"][0]["replaced_ticks"]["reported"] is None
