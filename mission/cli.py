@@ -1,8 +1,8 @@
 """``mission``: scenarios, the paper's experiments and the runner.
 
     mission list                         the bundled scenarios
-    mission paper [--path both|sitl|ideal] [--out DIR]
-    mission run FILE... [--path both|sitl|ideal] [--controller NAME] [--out DIR]
+    mission paper [--path both|sitl|ideal] [--profile px4|ideal] [--out DIR]
+    mission run FILE... [--path both|sitl|ideal] [--profile px4|ideal] [--controller NAME] [--out DIR]
     mission analyze [--sysid N] [--out FILE.json] [--until-mission-end] [--timeout S] [ZENOH]
     mission record --out FILE.mcap [--until-mission-end] [--timeout S] [ZENOH]
     mission dashboard [--host 127.0.0.1] [--port 8765] [--snapshot FILE.png] [--sysid N] [ZENOH]
@@ -25,7 +25,7 @@ from mission import report
 from mission.inprocess import RunResult
 from mission.processes import Stopped
 from mission.runner import Job, RunFailed, run_all
-from mission.scenario import PAPER_SCENARIOS, Scenario, ScenarioError, bundled, find, load
+from mission.scenario import PAPER_SCENARIOS, PLANT_PROFILES, Scenario, ScenarioError, bundled, find, load
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +55,11 @@ def _split(text: str | None, allowed: Sequence[str], what: str) -> list[str]:
     return items
 
 
+def _profile(args: argparse.Namespace, scenario: Scenario, path: str) -> str | None:
+    """The plant profile a job flies: ``--profile``, else the scenario's; None on the ideal path."""
+    return (args.profile or scenario.plant_profile) if path == "sitl" else None
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mission", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
@@ -66,6 +71,11 @@ def _parser() -> argparse.ArgumentParser:
                         help="sitl: through the full stack (sitl-plant in lockstep, companion, telemetry "
                              "subscribers; one process each on loopback); ideal: the controller's U1..U4 applied "
                              "directly to the dynamics, in process; both (default)")
+        sp.add_argument("--profile", choices=PLANT_PROFILES,
+                        help="the plant's realism profile on the sitl path (sitl-plant --profile): px4, PX4-like "
+                             "stream timing and an estimator between the truth and what is reported; ideal, exact "
+                             "streams and the truth as the estimate (default: each scenario's [plant] profile, "
+                             "px4 unless it says otherwise)")
         sp.add_argument("--out", type=Path, default=Path("results"), help="output folder (default: results)")
         sp.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel (default: cores)")
 
@@ -132,10 +142,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "paper":
             scenarios = [find(n) for n in _split(args.scenarios, PAPER_SCENARIOS, "scenario")]
             controllers = _split(args.controllers, CONTROLLER_NAMES, "controller")
-            jobs = [Job(s, c, p) for p in paths for s in scenarios for c in controllers]
+            jobs = [Job(s, c, p, _profile(args, s, p)) for p in paths for s in scenarios for c in controllers]
         else:
             scenarios = [find(f) for f in args.files]
-            jobs = [Job(s, args.controller or s.controller, p) for p in paths for s in scenarios]
+            jobs = [Job(s, args.controller or s.controller, p, _profile(args, s, p)) for p in paths for s in scenarios]
         results = run_all(jobs, args.out, args.jobs, sys.stderr)
         write_outputs(results, scenarios, args.out)
         return 0

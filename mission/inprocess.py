@@ -22,14 +22,46 @@ from sitl_plant import dynamics as dyn
 from sitl_plant.vehicle import Vehicle
 
 
+@dataclass(frozen=True)
+class Ticks:
+    """The control steps of a run's measured window."""
+
+    samples: int
+    """Step samples in the window (on the sitl path: as received from telemetry)."""
+    replaced: int | None
+    """Ticks of the mission on which the companion sent its safe command instead of the controller's
+    (the companion's own count when it reports one); None: not reported, unknown."""
+    complete: bool
+    """Every step the companion flew in the window was received."""
+
+
 @dataclass
 class RunResult:
+    """One flight's results.
+
+    ``metrics_estimate`` are the metrics of what the vehicle believed (the state the
+    controller was given); ``metrics_truth`` those of the true state at the same
+    steps, against the same reference (None when the truth was not available). On
+    the ideal path the controller reads the exact state, so the two are the same
+    object (:attr:`estimate_is_truth`). ``trace`` is the estimate. ``profile`` is the
+    plant's realism profile on the sitl path (``sitl-plant --profile``), None on the
+    ideal path.
+    """
+
     scenario: str
     controller: str
     path: str
     trace: Trace
-    metrics: dict[str, Metrics]
+    metrics_estimate: dict[str, Metrics]
+    metrics_truth: dict[str, Metrics] | None
     warmup_s: float
+    ticks: Ticks
+    profile: str | None = None
+
+    @property
+    def estimate_is_truth(self) -> bool:
+        """True where the controller read the exact state, so both sets of metrics are one."""
+        return self.path == "ideal"
 
 
 def measure(v: Vehicle) -> flight.VehicleState:
@@ -68,4 +100,5 @@ def fly_ideal(scenario: Scenario, controller: str | None = None) -> RunResult:
         for _ in range(n_sub):
             vehicle.step_wrench(cmd.u)
     m = trace.metrics(timing.warmup_s, timing.total_s, rotor_energy_end_j=vehicle.rotor_energy_j)
-    return RunResult(scenario.name, name, "ideal", trace, m, timing.warmup_s)
+    i0, i1 = trace.window(timing.warmup_s, timing.total_s)
+    return RunResult(scenario.name, name, "ideal", trace, m, m, timing.warmup_s, Ticks(i1 - i0, 0, True))

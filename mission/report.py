@@ -3,10 +3,23 @@
 ``results.json`` holds only what is deterministic (no wall-clock timings, no
 paths, no dates), so two runs of the same command give identical bytes::
 
-    {"runs": [{"scenario", "controller", "path", "channel",
-               "metrics": {"rms", "ss_error", "ss_abs_max", "energy", "control_tv",
-                           "settling_time_s", "overshoot", "rotor_energy_j"}}]}
+    {"runs": [{"scenario", "controller", "path", "plant_profile", "channel",
+               "estimate_is_truth",
+               "metrics_estimate": {"rms", "ss_error", "ss_abs_max", "energy", "control_tv",
+                                    "settling_time_s", "overshoot", "rotor_energy_j"},
+               "metrics_truth": {...the same names} or null,
+               "ticks": {"samples", "replaced", "complete"}}]}
 
+``path`` is ``sitl`` or ``ideal``; ``plant_profile`` the plant's realism profile
+on the sitl path (``px4`` or ``ideal``), null on the ideal path.
+``metrics_estimate`` are the metrics of what the vehicle believed (the state the
+controller was given: on the sitl path with the px4 profile, the plant's
+estimate), ``metrics_truth`` those of the vehicle's true state at the same steps
+against the same reference (null if the truth was not received). On the ideal
+path the controller reads the exact state: ``estimate_is_truth`` is true and the
+two are equal. ``ticks``: the control steps in the measured window, how many
+ticks of the mission had the controller's setpoint replaced by the safe command
+(null: not reported), and whether every step of the window was received.
 Non-finite metric values (a diverged run) are written as null.
 """
 
@@ -19,7 +32,7 @@ from pathlib import Path
 
 from companion.control.flight import CONTROLLER_NAMES
 from mission.inprocess import RunResult as Run
-from mission.metrics import METRIC_NAMES
+from mission.metrics import METRIC_NAMES, Metrics
 from mission.scenario import PAPER_SCENARIOS
 from mission.trace import METRIC_CHANNELS
 
@@ -46,21 +59,32 @@ def _clean(v: float | None) -> float | None:
     return v if v is None or math.isfinite(v) else None
 
 
+def _metric_values(m: Metrics) -> dict[str, float | None]:
+    d = m.as_dict()
+    return {k: _clean(d[k]) for k in METRIC_NAMES}
+
+
 def results_document(runs: Iterable[Run]) -> dict[str, list[dict[str, object]]]:
     """The results.json document, runs in a stable order."""
     order = {c: i for i, c in enumerate(CONTROLLER_NAMES)}
     rows = []
     for run in runs:
         for ch in METRIC_CHANNELS:
-            m = run.metrics[ch].as_dict()
+            truth = run.metrics_truth[ch] if run.metrics_truth is not None else None
             rows.append({
                 "scenario": run.scenario,
                 "controller": run.controller,
                 "path": run.path,
+                "plant_profile": run.profile,
                 "channel": ch,
-                "metrics": {k: _clean(m[k]) for k in METRIC_NAMES},
+                "estimate_is_truth": run.estimate_is_truth,
+                "metrics_estimate": _metric_values(run.metrics_estimate[ch]),
+                "metrics_truth": _metric_values(truth) if truth is not None else None,
+                "ticks": {"samples": run.ticks.samples, "replaced": run.ticks.replaced,
+                          "complete": run.ticks.complete},
             })
-    rows.sort(key=lambda r: (str(r["scenario"]), r["path"], order.get(str(r["controller"]), 99), r["channel"]))
+    rows.sort(key=lambda r: (str(r["scenario"]), r["path"], str(r["plant_profile"] or ""),
+                             order.get(str(r["controller"]), 99), r["channel"]))
     return {"runs": rows}
 
 
@@ -83,17 +107,54 @@ def reduction_pct(ours: float | None, baseline: float | None) -> float | None:
     return 100.0 * (baseline - ours) / baseline
 
 
-def scenario_table(scenario: str, path: str, runs: Sequence[Run], channel: str) -> list[list[str]]:
-    """Rows (header first) of one scenario's table for ``path``."""
+Variant = tuple[str, str | None]
+"""(path, plant profile): ``("sitl", "px4")``, ``("sitl", "ideal")``, ``("ideal", None)``."""
+VARIANT_ORDER: tuple[Variant, ...] = (("sitl", "px4"), ("sitl", "ideal"), ("ideal", None))
+
+
+def variant_of(run: Run) -> Variant:
+    return (run.path, run.profile)
+
+
+def variant_label(variant: Variant) -> str:
+    """``sitl path, px4 profile``, ``sitl path, ideal profile``, ``ideal path``."""
+    path, profile = variant
+    return f"{path} path, {profile} profile" if profile else f"{path} path"
+
+
+def _variant_key(variant: Variant) -> str:
+    path, profile = variant
+    return f"{path}/{profile}" if profile else path
+
+
+def _in(runs: Sequence[Run], scenario: str, variant: Variant) -> list[Run]:
+    return sorted((r for r in runs if r.scenario == scenario and variant_of(r) == variant),
+                  key=lambda r: CONTROLLER_NAMES.index(r.controller))
+
+
+def scenario_table(scenario: str, variant: Variant, runs: Sequence[Run], channel: str,
+                   which: str = "estimate") -> list[list[str]]:
+    """Rows (header first) of one scenario's table for ``variant``; ``which``: the metrics of the
+    ``estimate`` (with the run's steps and replaced ticks) or of the ``truth``. A run without truth
+    metrics has a row of dashes in the truth table."""
     xu, uu = UNITS[channel]
     header = ["Controller", f"RMS [{xu}]", f"SS_error [{xu}]", f"Energy [{uu}^2 s]", f"ss max|e| [{xu}]",
               f"TV [{uu}]", "settling [s]", "overshoot", "rotor [J]"]
+    if which == "estimate":
+        header += ["steps", "replaced"]
     rows = [header]
-    for run in sorted((r for r in runs if r.scenario == scenario and r.path == path),
-                      key=lambda r: CONTROLLER_NAMES.index(r.controller)):
-        m = run.metrics[channel]
-        rows.append([run.controller, _fmt(m.rms), _fmt(m.ss_error), _fmt(m.energy), _fmt(m.ss_abs_max, 3),
-                     _fmt(m.control_tv, 4), _fmt(m.settling_time_s, 3), _fmt(m.overshoot, 3), _fmt(m.rotor_energy_j, 4)])
+    for run in _in(runs, scenario, variant):
+        src = run.metrics_estimate if which == "estimate" else run.metrics_truth
+        if src is None:
+            rows.append([run.controller] + ["-"] * (len(header) - 1))
+            continue
+        m = src[channel]
+        row = [run.controller, _fmt(m.rms), _fmt(m.ss_error), _fmt(m.energy), _fmt(m.ss_abs_max, 3),
+               _fmt(m.control_tv, 4), _fmt(m.settling_time_s, 3), _fmt(m.overshoot, 3), _fmt(m.rotor_energy_j, 4)]
+        if which == "estimate":
+            t = run.ticks
+            row += [f"{t.samples}{'' if t.complete else ' (incomplete)'}", "-" if t.replaced is None else str(t.replaced)]
+        rows.append(row)
     return rows
 
 
@@ -111,50 +172,74 @@ def format_markdown_table(rows: list[list[str]]) -> str:
     return "\n".join([row(rows[0]), "|" + "|".join("---" for _ in rows[0]) + "|"] + [row(r) for r in rows[1:]])
 
 
-# What the project promises of the corrected 3-ITSMC, per path: steady-state max |e| in the step
-# scenarios, control total variation against conventional SMC, energy in the roll scenarios.
-SS_TARGETS = {"ideal": {"paper-z-step": 1e-4, "paper-roll-step": 1e-4},
-              "sitl": {"paper-z-step": 4.6e-4, "paper-roll-step": 1e-3}}
+# What the project promises of the corrected 3-ITSMC, per path and plant profile: steady-state max |e|
+# of the estimate in the step scenarios, control total variation against conventional SMC, energy in
+# the roll scenarios, and (sitl) no replaced tick.
+SS_TARGETS: dict[str, dict[str, float]] = {
+    "ideal": {"paper-z-step": 1e-4, "paper-roll-step": 1e-4},
+    "sitl/ideal": {"paper-z-step": 4.6e-4, "paper-roll-step": 1e-3},
+    "sitl/px4": {"paper-z-step": 0.03, "paper-roll-step": 0.004},
+}
 TV_RATIO_TARGET = 0.05
 ENERGY_SCENARIOS = ("paper-roll-step", "paper-roll-sine")
 
 
 def checks_table(runs: Sequence[Run], primary: dict[str, str]) -> list[list[str]]:
-    """Rows (header first) of the headline checks of ``itsmc3`` that the runs allow."""
+    """Rows (header first) of the headline checks of ``itsmc3`` that the runs allow (on the estimate)."""
     rows = [["check", "path", "value", "target", "result"]]
-    for path in ("sitl", "ideal"):
-        for scenario, target in SS_TARGETS[path].items():
-            r = _find(runs, scenario, path, "itsmc3")
+    for variant in _all_variants(runs):
+        label = variant_label(variant)
+        for scenario, target in SS_TARGETS.get(_variant_key(variant), {}).items():
+            r = _find(runs, scenario, variant, "itsmc3")
             if r:
                 ch = primary.get(scenario, "z")
-                v = r.metrics[ch].ss_abs_max
-                rows.append([f"steady-state max |e|, {scenario}", path, f"{v:.3g} {UNITS[ch][0]}",
+                v = r.metrics_estimate[ch].ss_abs_max
+                rows.append([f"steady-state max |e| of the estimate, {scenario}", label, f"{v:.3g} {UNITS[ch][0]}",
                              f"<= {target:g}", "met" if v <= target else "NOT met"])
         for scenario in _scenarios(runs):
-            ours, smc = _find(runs, scenario, path, "itsmc3"), _find(runs, scenario, path, "smc")
+            ours, smc = _find(runs, scenario, variant, "itsmc3"), _find(runs, scenario, variant, "smc")
+            ch = primary.get(scenario, "z")
+            if ours and variant[0] == "sitl" and ours.ticks.replaced is not None:
+                n = ours.ticks.replaced
+                rows.append([f"replaced ticks, {scenario}", label, str(n), "0", "met" if n == 0 else "NOT met"])
             if ours and smc:
-                ch = primary.get(scenario, "z")
-                ratio = ours.metrics[ch].control_tv / smc.metrics[ch].control_tv
-                rows.append([f"control TV / SMC's, {scenario}", path, f"{100.0 * ratio:.2f} %",
+                ratio = ours.metrics_estimate[ch].control_tv / smc.metrics_estimate[ch].control_tv
+                rows.append([f"control TV / SMC's, {scenario}", label, f"{100.0 * ratio:.2f} %",
                              f"<= {100.0 * TV_RATIO_TARGET:g} %", "met" if ratio <= TV_RATIO_TARGET else "NOT met"])
                 if scenario in ENERGY_SCENARIOS:
-                    e, es = ours.metrics[ch].energy, smc.metrics[ch].energy
-                    rows.append([f"control energy / SMC's, {scenario}", path, f"{e / es:.3g}", "< 1",
+                    e, es = ours.metrics_estimate[ch].energy, smc.metrics_estimate[ch].energy
+                    rows.append([f"control energy / SMC's, {scenario}", label, f"{e / es:.3g}", "< 1",
                                  "met" if e < es else "NOT met"])
     return rows
 
 
+def _tables_of(scenario: str, variant: Variant, runs: Sequence[Run], ch: str) -> list[tuple[str, list[list[str]]]]:
+    """(caption, rows) of a scenario's tables for one variant: on the sitl path the estimate and the
+    truth, on the ideal path one table (the estimate is the truth)."""
+    label = variant_label(variant)
+    if variant[0] == "ideal":
+        return [(f"{label} (the controller reads the exact state: estimate = truth)",
+                 scenario_table(scenario, variant, runs, ch))]
+    out = [(f"{label}, estimate (what the vehicle believed: the state the companion was sent)",
+            scenario_table(scenario, variant, runs, ch))]
+    if any(r.metrics_truth is not None for r in _in(runs, scenario, variant)):
+        out.append((f"{label}, truth (the plant's true state at the same steps)",
+                    scenario_table(scenario, variant, runs, ch, which="truth")))
+    return out
+
+
 def console_tables(runs: Sequence[Run], primary: dict[str, str]) -> str:
-    """Every scenario's table for every path, in the paper's format plus our columns."""
+    """Every scenario's tables for every path and profile, in the paper's format plus our columns."""
     out = []
     for scenario in _scenarios(runs):
         ch = primary.get(scenario, "z")
-        for path in _paths(runs, scenario):
-            n = TABLE_NUMBER.get(scenario)
-            title = f"Table {n}. " if n else ""
-            out.append(f"{title}{scenario}: {ch} channel, {path} path")
-            out.append(format_text_table(scenario_table(scenario, path, runs, ch)))
-            out.append("")
+        n = TABLE_NUMBER.get(scenario)
+        title = f"Table {n}. " if n else ""
+        for variant in _variants(runs, scenario):
+            for caption, rows in _tables_of(scenario, variant, runs, ch):
+                out.append(f"{title}{scenario}: {ch} channel, {caption}")
+                out.append(format_text_table(rows))
+                out.append("")
     return "\n".join(out)
 
 
@@ -164,14 +249,21 @@ def _scenarios(runs: Sequence[Run]) -> list[str]:
     return known + sorted(names - set(known))
 
 
-def _paths(runs: Sequence[Run], scenario: str) -> list[str]:
-    order = ["sitl", "ideal"]
-    have = {r.path for r in runs if r.scenario == scenario}
-    return [p for p in order if p in have] + sorted(have - set(order))
+def _order(have: set[Variant]) -> list[Variant]:
+    return [v for v in VARIANT_ORDER if v in have] + sorted(have - set(VARIANT_ORDER), key=_variant_key)
 
 
-def _find(runs: Sequence[Run], scenario: str, path: str, controller: str) -> Run | None:
-    return next((r for r in runs if r.scenario == scenario and r.path == path and r.controller == controller), None)
+def _variants(runs: Sequence[Run], scenario: str) -> list[Variant]:
+    return _order({variant_of(r) for r in runs if r.scenario == scenario})
+
+
+def _all_variants(runs: Sequence[Run]) -> list[Variant]:
+    return _order({variant_of(r) for r in runs})
+
+
+def _find(runs: Sequence[Run], scenario: str, variant: Variant, controller: str) -> Run | None:
+    return next((r for r in runs if r.scenario == scenario and variant_of(r) == variant
+                 and r.controller == controller), None)
 
 
 def markdown_report(runs: Sequence[Run], primary: dict[str, str], figures: dict[tuple[str, str], str]) -> str:
@@ -182,13 +274,22 @@ def markdown_report(runs: Sequence[Run], primary: dict[str, str], figures: dict[
         "Controllers: `itsmc3` is the corrected, non-singular 3-ITSMC; `itsmc3-paper` the law as",
         "printed in eqs (36)-(39); `smc` conventional SMC (15)-(21) with sign(); `smc-bl` SMC with a",
         "boundary layer; `pid` a PX4-style cascaded PID. The `ideal` path applies the controller's",
-        "U1..U4 directly to the rigid body (the paper's own idealisation); the `sitl` path flies",
-        "through MAVLink, the emulated autopilot, its mixer and the rotors.",
+        "U1..U4 directly to the rigid body (the paper's own idealisation), and the controller reads",
+        "the exact state; the `sitl` path flies through MAVLink, the emulated autopilot, its mixer",
+        "and the rotors. On the sitl path the plant's `px4` profile streams the state as PX4 does",
+        "(ATTITUDE at about 211 Hz with gaps when 250 Hz is asked, LOCAL_POSITION_NED at the",
+        "estimator's cadence) and reports an estimate, not the truth; its `ideal` profile streams",
+        "exactly at the asked rate with the truth as the estimate. Every sitl result comes twice:",
+        "the metrics of the *estimate* (what the vehicle believed, the state the companion flew on)",
+        "and of the *truth* (the plant's true state at the same steps, against the same reference).",
         "",
         "Energy is the integral of u^2 dt over the measured window (how the paper's \"Energy (J)\"",
         "reads; the unit is N^2 s for thrust and N^2 m^2 s for torque, not joules); TV is the",
         "total variation of u, the chattering index; rotor [J] is the mechanical energy the",
         "rotors delivered. SS_error is the signed mean error over the last 20 % of the window.",
+        "Every integral goes by the sample times. steps: the control steps in the measured window;",
+        "replaced: ticks of the mission on which the companion sent its safe command instead of the",
+        "controller's (- where it did not say).",
         "",
     ]
     checks = checks_table(runs, primary)
@@ -209,11 +310,12 @@ def markdown_report(runs: Sequence[Run], primary: dict[str, str], figures: dict[
                 rms, ss, en = paper[name]
                 lines.append(f"| {label} | {rms:g} | {ss:g} | {en:g} |")
             lines.append("")
-        for path in _paths(runs, scenario):
-            lines.append(f"Ours, {path} path:")
-            lines.append("")
-            lines.append(format_markdown_table(scenario_table(scenario, path, runs, ch)))
-            lines.append("")
+        for variant in _variants(runs, scenario):
+            for caption, rows in _tables_of(scenario, variant, runs, ch):
+                lines.append(f"Ours, {caption}:")
+                lines.append("")
+                lines.append(format_markdown_table(rows))
+                lines.append("")
         claims = PAPER_CLAIMS.get(scenario)
         if claims:
             lines.append("Reduction of 3-ITSMC against conventional SMC, in % (negative: 3-ITSMC is higher):")
@@ -224,24 +326,33 @@ def markdown_report(runs: Sequence[Run], primary: dict[str, str], figures: dict[
             p_en = reduction_pct(paper["itsmc3"][2], paper["smc"][2]) if paper else None
             lines.append(f"| paper's text claims | {claims['rms']:g} | {claims['energy']:g} |")
             lines.append(f"| paper's table gives | {_fmt(p_rms, 3)} | {_fmt(p_en, 3)} |")
-            for path in _paths(runs, scenario):
+            for variant in _variants(runs, scenario):
                 for ctrl in ("itsmc3", "itsmc3-paper"):
-                    ours, smc = _find(runs, scenario, path, ctrl), _find(runs, scenario, path, "smc")
-                    if ours and smc:
-                        r = reduction_pct(ours.metrics[ch].rms, smc.metrics[ch].rms)
-                        e = reduction_pct(ours.metrics[ch].energy, smc.metrics[ch].energy)
-                        lines.append(f"| ours, `{ctrl}`, {path} | {_fmt(r, 3)} | {_fmt(e, 3)} |")
+                    ours, smc = _find(runs, scenario, variant, ctrl), _find(runs, scenario, variant, "smc")
+                    if not (ours and smc):
+                        continue
+                    sources = [("estimate", ours.metrics_estimate, smc.metrics_estimate)]
+                    if variant[0] == "sitl" and ours.metrics_truth is not None and smc.metrics_truth is not None:
+                        sources.append(("truth", ours.metrics_truth, smc.metrics_truth))
+                    for what, mo, ms in sources:
+                        r = reduction_pct(mo[ch].rms, ms[ch].rms)
+                        e = reduction_pct(mo[ch].energy, ms[ch].energy)
+                        tag = "" if variant[0] == "ideal" else f" ({what})"
+                        lines.append(f"| ours, `{ctrl}`, {variant_label(variant)}{tag} | {_fmt(r, 3)} | {_fmt(e, 3)} |")
             lines.append("")
-        for path in _paths(runs, scenario):
-            fig = figures.get((scenario, path))
+        for variant in _variants(runs, scenario):
+            fig = figures.get((scenario, variant[0]))
             if fig:
-                lines.append(f"![{scenario}, {path} path]({fig})")
+                lines.append(f"![{scenario}, {variant_label(variant)}]({fig})")
                 lines.append("")
     return "\n".join(lines)
 
 
 def write_figures(runs: Sequence[Run], primary: dict[str, str], out_dir: Path) -> dict[tuple[str, str], str]:
-    """One PNG per scenario and path like the paper's Figures 1-4: (a) tracking, (b) control effort."""
+    """One PNG per scenario and path like the paper's Figures 1-4: (a) tracking, (b) control effort.
+
+    The tracking is that of the estimate (the state the controller was given); on the
+    ideal path it is the exact state."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -252,11 +363,11 @@ def write_figures(runs: Sequence[Run], primary: dict[str, str], out_dir: Path) -
         ch = primary.get(scenario, "z")
         xu, uu = UNITS[ch]
         k = 0 if ch == "z" else 1
-        for path in _paths(runs, scenario):
-            sel = sorted((r for r in runs if r.scenario == scenario and r.path == path),
-                         key=lambda r: CONTROLLER_NAMES.index(r.controller))
-            if not sel:
+        for variant in _variants(runs, scenario):
+            path = variant[0]
+            if (scenario, path) in figures:  # one figure per path (a second profile of it: tables only)
                 continue
+            sel = _in(runs, scenario, variant)
             fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
             first = sel[0]
             i0, i1 = first.trace.window(first.warmup_s, float("inf"))
@@ -267,8 +378,9 @@ def write_figures(runs: Sequence[Run], primary: dict[str, str], out_dir: Path) -
                 tt = [t - run.warmup_s for t in run.trace.t[j0:j1]]
                 ax1.plot(tt, run.trace.x[ch][j0:j1], lw=1.0, label=run.controller)
                 ax2.plot(tt, [u[k] for u in run.trace.u[j0:j1]], lw=0.8, label=run.controller)
-            ax1.set_ylabel(f"{ch} [{xu}]")
-            ax1.set_title(f"(a) {scenario}: tracking ({path} path, paper's wind)")
+            what = "exact state" if path == "ideal" else "estimate"
+            ax1.set_ylabel(f"{ch} [{xu}] ({what})")
+            ax1.set_title(f"(a) {scenario}: tracking, {what} ({variant_label(variant)}, paper's wind)")
             ax1.legend(loc="best", fontsize=8)
             ax1.grid(alpha=0.3)
             ax2.set_ylabel(f"U{k + 1} [{uu}]")

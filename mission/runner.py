@@ -33,9 +33,13 @@ class Job:
     controller: str
     path: str
     """``ideal`` or ``sitl``."""
+    profile: str | None = None
+    """sitl: the plant's realism profile (None: the scenario's ``[plant] profile``); unused on ideal."""
 
     @property
     def label(self) -> str:
+        if self.path == "sitl":
+            return f"{self.scenario.name} {self.controller} (sitl, {self.profile or self.scenario.plant_profile} profile)"
         return f"{self.scenario.name} {self.controller} ({self.path})"
 
 
@@ -96,7 +100,8 @@ def run_all(jobs: Sequence[Job], out_dir: Path, workers: int, out: IO[str]) -> l
         holder: list[ProcessGroup] = []
         run_dir = out_dir / "runs" / f"{job.scenario.name}-{job.controller}"
         try:
-            res = fly_sitl(job.scenario, job.controller, run_dir, lambda g: track(g, holder), stop)
+            res = fly_sitl(job.scenario, job.controller, run_dir, lambda g: track(g, holder), stop,
+                           profile=job.profile)
         except Stopped:
             raise
         except Exception as exc:

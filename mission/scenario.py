@@ -105,9 +105,9 @@ class Scenario:
     uncertainty: dict[str, float]
     wind_spec: dict[str, Any]
     mission: Mission = field(repr=False)
+    companion_doc: dict[str, Any] = field(repr=False, compare=False)
     plant_profile: str = PLANT_PROFILES[0]
     """The realism profile the full-stack path flies (``sitl-plant --profile``)."""
-    companion_doc: dict[str, Any] = field(repr=False, compare=False)
 
     @property
     def true_vehicle(self) -> QuadParams:

@@ -4,15 +4,21 @@ Per run, on loopback with free ports:
 
 1. ``mission analyze`` and ``mission record`` listen on their own Zenoh TCP
    endpoints (embedded peers, no router, multicast scouting off);
-2. ``sitl-plant --clock lockstep`` simulates the scenario's true vehicle (nominal
-   parameters with the uncertainty, as SIM_* parameters) in the scenario's wind,
-   and publishes its true state to both subscribers;
+2. ``sitl-plant --clock lockstep --profile P`` simulates the scenario's true
+   vehicle (nominal parameters with the uncertainty, as SIM_* parameters) in the
+   scenario's wind, and publishes its true state to both subscribers. P is the
+   scenario's ``[plant] profile`` unless the caller overrides it: ``px4`` (the
+   default: PX4-like stream timing, ATTITUDE at about 211 Hz with gaps when 250 Hz is
+   asked, and an estimator between the truth and what is reported) or ``ideal``
+   (exact streams at the asked rate, the truth as the estimate);
 3. ``companion`` flies the scenario's mission file (with the belief model written
    out, see :class:`mission.scenario.Scenario`) over MAVLink, publishing every
    control step to both subscribers, then lands.
 
-The run's metrics are the analysis subscriber's, computed from telemetry alone;
-the figure's time series is read back from the recorder's MCAP log, which stays
+The run's metrics are the analysis subscriber's, computed from telemetry alone:
+those of the estimate (the companion's step samples, what the vehicle believed)
+and those of the truth (the plant's truth samples at the same steps); the figure's
+time series (the estimate) is read back from the recorder's MCAP log, which stays
 in the run's folder. A process that fails stops the run with its name, exit code and
 the last lines of its log; every process is stopped whatever happens.
 """
@@ -32,10 +38,10 @@ from typing import Any
 import tomli_w
 from mcap.reader import make_reader
 
-from mission.inprocess import RunResult
+from mission.inprocess import RunResult, Ticks
 from mission.metrics import METRIC_NAMES, Metrics
 from mission.processes import ProcessFailed, ProcessGroup, free_port
-from mission.scenario import Scenario
+from mission.scenario import PLANT_PROFILES, Scenario
 from mission.trace import Trace
 from sitl_plant.parameters import SIM_FIELDS
 
@@ -100,16 +106,47 @@ def _await_failsafe_landing(group: ProcessGroup, stop: threading.Event | None) -
     return f"the vehicle had not landed {FAILSAFE_LANDING_TIMEOUT_S:g} s after the companion stopped"
 
 
-def _read_metrics(path: Path) -> dict[str, Metrics]:
-    doc = json.loads(path.read_text(encoding="utf-8"))
-    metrics = doc.get("metrics", {})
+def plant_command(scenario: Scenario, api_port: int, profile: str, zenoh: list[str]) -> list[str]:
+    """The ``sitl-plant`` command line of a run: lockstep, the API link to ``api_port``, the scenario's
+    seed, wind and true vehicle, realism ``profile`` (one of PLANT_PROFILES), truth on Zenoh (``zenoh``:
+    the endpoint options)."""
+    if profile not in PLANT_PROFILES:
+        raise SitlError(f"plant profile must be one of {', '.join(PLANT_PROFILES)}, got {profile!r}")
+    return [sys.executable, "-m", "sitl_plant", "--clock", "lockstep", "--profile", profile,
+            "--mavlink", f"udpout:127.0.0.1:{api_port}", "--seed", str(scenario.seed),
+            "--wind", wind_cli_spec(scenario.wind_spec), *plant_params(scenario), "--zenoh-truth", *zenoh]
+
+
+def _channel_metrics(path: Path, doc: dict[str, Any] | None, what: str) -> dict[str, Metrics]:
     out = {}
     for ch in ("z", "roll"):
-        m = metrics.get(ch)
+        m = (doc or {}).get(ch)
         if not isinstance(m, dict):
-            raise SitlError(f"{path}: the analysis has no metrics for channel {ch!r}")
+            raise SitlError(f"{path}: the analysis has no {what} metrics for channel {ch!r}")
         out[ch] = Metrics(*(m.get(k) for k in METRIC_NAMES))
     return out
+
+
+def read_analysis(path: Path) -> tuple[dict[str, Metrics], dict[str, Metrics] | None, Ticks]:
+    """The metrics of the estimate and of the truth (None if it had none) of the last run in the
+    analysis file ``path`` (``mission analyze --out``), and its window's ticks."""
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    runs = doc.get("runs") or []
+    if not runs:
+        raise SitlError(f"{path}: the analysis saw no run")
+    run = runs[-1]
+    if run.get("metrics_estimate") is None:
+        raise SitlError(f"{path}: the analysis has no metrics: {run.get('metrics_error')}")
+    estimate = _channel_metrics(path, run["metrics_estimate"], "estimate")
+    truth = None
+    if run.get("metrics_truth") is not None:
+        truth = _channel_metrics(path, run["metrics_truth"], "truth")
+    else:
+        log.warning("%s: no metrics of the truth: %s", path, run.get("truth_error"))
+    window = run.get("window") or {}
+    rep = run.get("replaced_ticks") or {}
+    replaced = rep.get("reported") if rep.get("reported") is not None else rep.get("in_run")
+    return estimate, truth, Ticks(int(window.get("samples") or 0), replaced, bool(window.get("complete")))
 
 
 def read_trace(path: Path) -> Trace:
@@ -134,8 +171,11 @@ def read_trace(path: Path) -> Trace:
 def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
              on_group: Callable[[ProcessGroup | None], None] | None = None,
              stop: threading.Event | None = None, zenoh_router: str | None = None,
-             companion_trace: bool = False) -> RunResult:
+             companion_trace: bool = False, profile: str | None = None) -> RunResult:
     """Fly ``scenario`` with ``controller`` through the full stack, logs and results in ``run_dir``.
+
+    ``profile``: the plant's realism profile (``px4`` or ``ideal``), default the
+    scenario's ``[plant] profile``.
 
     ``on_group`` is told the run's process group (and None when it is done), so a
     caller can stop it from another thread; ``stop`` aborts the run when set.
@@ -144,6 +184,7 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
     ``companion_trace``: the companion also writes its own samples to
     ``trace.jsonl`` (JSON lines), to compare with what telemetry delivered.
     """
+    profile = profile or scenario.plant_profile
     if scenario.timing.physics_rate_hz != PLANT_PHYSICS_HZ:
         raise SitlError(f"{scenario.source}: timing.physics_rate_hz must be {PLANT_PHYSICS_HZ:g} on the sitl path "
                         "(the plant's physics rate)")
@@ -160,6 +201,7 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
     else:  # clients of the router, nothing else
         sub_a = sub_r = pub = ["--zenoh-connect", zenoh_router]
     trace = ["--trace", str(run_dir / "trace.jsonl")] if companion_trace else []
+    plant = plant_command(scenario, api, profile, pub)
     budget_s = STARTUP_TIMEOUT_S + (scenario.timing.total_s + 30.0) / MIN_REALTIME_FACTOR
     py = sys.executable
     with ProcessGroup(run_dir) as group:
@@ -179,10 +221,7 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
                                       "--mission", str(mission_path), "--controller", controller, "-v",
                                       *trace, *pub], expect_exit=True)
             group.wait_for_log("companion", "waiting for an autopilot HEARTBEAT", STARTUP_TIMEOUT_S)
-            group.start("plant", [py, "-m", "sitl_plant", "--clock", "lockstep", "--mavlink",
-                                  f"udpout:127.0.0.1:{api}", "--seed", str(scenario.seed),
-                                  "--wind", wind_cli_spec(scenario.wind_spec), *plant_params(scenario),
-                                  "--zenoh-truth", *pub])
+            group.start("plant", plant)
             try:
                 group.wait("companion", budget_s, stop)
             except ProcessFailed as exc:
@@ -195,7 +234,8 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
         finally:
             if on_group:
                 on_group(None)
-    metrics = _read_metrics(run_dir / "metrics.json")
+    estimate, truth, ticks = read_analysis(run_dir / "metrics.json")
     trace = read_trace(run_dir / "telemetry.mcap")
-    return RunResult(scenario.name, controller, "sitl", trace, metrics, scenario.timing.warmup_s)
+    return RunResult(scenario.name, controller, "sitl", trace, estimate, truth, scenario.timing.warmup_s, ticks,
+                     profile)
 

@@ -15,7 +15,7 @@ def runs():
     for name in PAPER_SCENARIOS:
         s = find(name)
         for c in ("itsmc3", "smc"):
-            out[name, c] = fly_ideal(s, c).metrics[s.primary_channel]
+            out[name, c] = fly_ideal(s, c).metrics_estimate[s.primary_channel]
     return out
 
 
@@ -44,12 +44,16 @@ def test_mission_paper_ideal_writes_identical_results_twice(tmp_path, capsys):
     assert {(r["controller"], r["channel"]) for r in doc["runs"]} == {
         ("itsmc3", "z"), ("itsmc3", "roll"), ("pid", "z"), ("pid", "roll")}
     for r in doc["runs"]:
-        assert r["scenario"] == "paper-z-step" and r["path"] == "ideal"
-        assert set(r["metrics"]) == {"rms", "ss_error", "ss_abs_max", "energy", "control_tv",
-                                     "settling_time_s", "overshoot", "rotor_energy_j"}
+        assert r["scenario"] == "paper-z-step" and r["path"] == "ideal" and r["plant_profile"] is None
+        assert set(r["metrics_estimate"]) == {"rms", "ss_error", "ss_abs_max", "energy", "control_tv",
+                                              "settling_time_s", "overshoot", "rotor_energy_j"}
+        # The controller reads the exact state: the truth's metrics are the estimate's, and it says so.
+        assert r["estimate_is_truth"] and r["metrics_truth"] == r["metrics_estimate"]
+        assert r["ticks"] == {"samples": 2500, "replaced": 0, "complete": True}
     assert (tmp_path / "a" / "fig-paper-z-step-ideal.png").stat().st_size > 10_000
     report = (tmp_path / "a" / "report.md").read_text()
     assert "Table 1" in report and "1.2076" in report  # the paper's printed SMC RMS beside ours
+    assert "Ours, ideal path (the controller reads the exact state: estimate = truth):" in report
     assert "Table 1. paper-z-step" in capsys.readouterr().out
 
 

@@ -39,6 +39,10 @@ def test_bundled_paper_scenarios_load():
         (VALID.replace("z = [", "roll = ["), r"reference\.z is required"),
         (VALID + 'yawn = [{kind = "hold"}]\n', r"reference: unknown channel\(s\) yawn"),
         (VALID.replace('"step"', '"leap"'), r"reference\.z\[0\]\.kind must be one of"),
+        (VALID + '[plant]\nprofile = "sih"\n', r"plant\.profile must be one of 'px4', 'ideal', got 'sih'"),
+        (VALID + "[plant]\nprofile = 4\n", r"plant\.profile must be one of 'px4', 'ideal', got 4"),
+        (VALID + '[plant]\nprofiles = "px4"\n', r"plant: unknown key\(s\) profiles \(known: profile\)"),
+        ('plant = "px4"\n' + VALID, r"\[plant\] must be a table"),
     ],
 )
 def test_broken_scenario_names_file_and_field(tmp_path, text, message):
@@ -70,3 +74,12 @@ def test_companion_defaults_describe_the_nominal_simulated_vehicle():
     for name, value in dataclasses.asdict(VehicleModel()).items():
         assert value == pytest.approx(derived[name], rel=2e-3), name
     assert DEFAULT_TORQUE_SCALE_N_M == pytest.approx(torque_scale_n_m(QuadParams()), rel=2e-3)
+
+
+def test_the_plant_profile_defaults_to_px4_and_stays_out_of_the_companions_mission(tmp_path):
+    assert find("paper-z-step").plant_profile == "px4"
+    path = tmp_path / "ideal.toml"
+    path.write_text(VALID + '[plant]\nprofile = "ideal"\n')
+    s = load(path)
+    assert s.plant_profile == "ideal"
+    assert "plant" not in s.companion_doc  # the companion's mission file has no such table
