@@ -23,7 +23,15 @@ from mission.sitl import STEP_TOPIC, fly_sitl
 from mission.trace import Trace
 from tests.sitl.zenoh_router import ROUTER
 
-pytestmark = pytest.mark.sitl
+
+def _plant_has_profiles() -> bool:
+    """Whether this sitl-plant takes ``--profile`` (which every full-stack run passes it)."""
+    out = subprocess.run([sys.executable, "-m", "sitl_plant", "--help"], capture_output=True, text=True, timeout=60)
+    return "--profile" in out.stdout
+
+
+pytestmark = [pytest.mark.sitl,
+              pytest.mark.skipif(not _plant_has_profiles(), reason="this sitl-plant has no --profile")]
 
 SHORT = """
 name = "short-hop"
@@ -46,26 +54,35 @@ def scenario_file(tmp_path: Path, text: str = SHORT, name: str = "short.toml") -
     return path
 
 
-def test_a_short_scenario_flies_through_every_process_and_writes_its_results(tmp_path, capsys):
+def test_a_short_scenario_flies_through_every_process_and_writes_its_results_twice_alike(tmp_path, capsys):
     src = scenario_file(tmp_path)
+    args = ["run", str(src), "--path", "sitl", "--controller", "itsmc3"]
     out = tmp_path / "out"
-    assert cli.main(["run", str(src), "--path", "sitl", "--controller", "itsmc3", "--out", str(out)]) == 0
+    assert cli.main(args + ["--out", str(out)]) == 0  # the scenario's profile: px4, the default
     doc = json.loads((out / "results.json").read_text())
     runs = {r["channel"]: r for r in doc["runs"]}
     assert set(runs) == {"z", "roll"}
     for r in runs.values():
-        assert (r["scenario"], r["controller"], r["path"]) == ("short-hop", "itsmc3", "sitl")
-        assert set(r["metrics"]) == set(METRIC_NAMES)
+        assert (r["scenario"], r["controller"], r["path"], r["plant_profile"]) == ("short-hop", "itsmc3", "sitl", "px4")
+        assert set(r["metrics_estimate"]) == set(r["metrics_truth"]) == set(METRIC_NAMES)
+        assert not r["estimate_is_truth"] and r["ticks"]["complete"]
     # 3 s into a 1 m step (which 3-ITSMC's sliding dynamics close in about 4.8 s): well on the way.
-    assert 0.0 < runs["z"]["metrics"]["ss_abs_max"] < 0.1
-    assert 0.0 < runs["z"]["metrics"]["rotor_energy_j"] < 200.0
+    assert 0.0 < runs["z"]["metrics_estimate"]["ss_abs_max"] < 0.1
+    assert 0.0 < runs["z"]["metrics_estimate"]["rotor_energy_j"] < 200.0
+    # The plant's estimator is not the truth: what the vehicle believed and what it did differ.
+    assert runs["z"]["metrics_truth"]["ss_error"] != runs["z"]["metrics_estimate"]["ss_error"]
     run_dir = out / "runs" / "short-hop-itsmc3"
+    analysis = json.loads((run_dir / "metrics.json").read_text())
     with open(run_dir / "telemetry.mcap", "rb") as f:
         summary = make_reader(f).get_summary()
     topics = {c.topic: summary.statistics.channel_message_counts[c.id] for c in summary.channels.values()}
-    assert topics[STEP_TOPIC] == 750  # 3 s of mission at 250 Hz, every sample recorded
+    assert topics[STEP_TOPIC] == analysis["gaps"]["step"]["received"]  # every sample recorded
+    assert analysis["gaps"]["step"]["missing"] == 0
     assert (out / "report.md").exists() and (out / "fig-short-hop-sitl.png").stat().st_size > 10_000
-    assert "short-hop: z channel, sitl path" in capsys.readouterr().out
+    assert "short-hop: z channel, sitl path, px4 profile, truth" in capsys.readouterr().out
+    # Lockstep: the same scenario and seed give the same bytes.
+    assert cli.main(args + ["--out", str(tmp_path / "again")]) == 0
+    assert (tmp_path / "again" / "results.json").read_bytes() == (out / "results.json").read_bytes()
 
 
 def _trace_from_jsonl(path: Path) -> Trace:
@@ -87,7 +104,7 @@ def test_the_analysis_of_telemetry_equals_the_companions_own_samples(tmp_path):
         for name in METRIC_NAMES:
             if name == "rotor_energy_j":  # the plant's, not the companion's
                 continue
-            a, b = getattr(result.metrics[ch], name), getattr(own[ch], name)
+            a, b = getattr(result.metrics_estimate[ch], name), getattr(own[ch], name)
             assert (a is None and b is None) or a == pytest.approx(b, rel=1e-9, abs=1e-12), (ch, name, a, b)
     analysis = json.loads((run_dir / "metrics.json").read_text())
     window = analysis["runs"][-1]["window"]
@@ -104,9 +121,11 @@ def test_the_same_flight_through_a_router(tmp_path):
     try:
         assert router.stdout.readline().strip() == "router up"
         scenario = load(scenario_file(tmp_path))
-        result = fly_sitl(scenario, "itsmc3", tmp_path / "run", zenoh_router=f"tcp/127.0.0.1:{port}")
-        assert 0.0 < result.metrics["z"].ss_abs_max < 0.1
+        result = fly_sitl(scenario, "itsmc3", tmp_path / "run", zenoh_router=f"tcp/127.0.0.1:{port}",
+                          profile="ideal")
+        assert 0.0 < result.metrics_estimate["z"].ss_abs_max < 0.1
         window = json.loads((tmp_path / "run" / "metrics.json").read_text())["runs"][-1]["window"]
+        # The ideal profile streams at exactly the rate asked: 2.5 s at 250 Hz.
         assert window["complete"] and window["samples"] == window["expected"] == 625
     finally:
         router.send_signal(signal.SIGTERM)
@@ -168,7 +187,7 @@ def test_every_sample_of_a_60_s_lockstep_flight_reaches_analysis_and_recorder(tm
            "reference": {"z": [{"kind": "step", "at_s": 0.0, "value": 2.0}],
                          "roll": [{"kind": "sine", "at_s": 5.0, "amplitude": 0.1, "frequency_hz": 0.2}]}}
     run_dir = tmp_path / "run"
-    fly_sitl(from_mapping(doc, "<60 s>"), "itsmc3", run_dir)
+    fly_sitl(from_mapping(doc, "<60 s>"), "itsmc3", run_dir, profile="ideal")  # exactly rate_hz ticks
     expected = round(60.0 * rate_hz)
     analysis = json.loads((run_dir / "metrics.json").read_text())
     window = analysis["runs"][-1]["window"]

@@ -312,7 +312,7 @@ def read_mcap_steps(path: Path):
 
 def assert_metrics_equal(analysis_run, inprocess):
     for ch, m in inprocess.items():
-        got = analysis_run["metrics"][ch]
+        got = analysis_run["metrics_estimate"][ch]
         for k, v in m.items():
             if v is None:
                 assert got[k] is None, (ch, k)
@@ -346,7 +346,7 @@ def check_complete(doc, pub, mcap_path):
     (run,) = doc["runs"]
     assert run["window"]["complete"] and run["window"]["samples"] == run["window"]["expected"]
     assert_metrics_equal(run, pub["metrics"])
-    assert run["metrics"]["z"]["rotor_energy_j"] is not None
+    assert run["metrics_estimate"]["z"]["rotor_energy_j"] is not None
     seqs, counts, channels = read_mcap_steps(mcap_path)
     assert seqs == list(range(n))
     assert counts["/uav/1/plant/truth"] == pub["truth_published"] and counts["/uav/1/companion/event"] == 2

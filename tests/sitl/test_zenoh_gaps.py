@@ -46,4 +46,4 @@ def test_killed_and_late_subscribers_leave_the_publisher_alone_and_report_the_ga
     expected_in_window = n - PREFLIGHT_STEPS - 8 * 250
     assert not run["window"]["complete"]
     assert run["window"]["samples"] == expected_in_window - max(0, first_seq - window_first_seq)
-    assert run["metrics"] is not None
+    assert run["metrics_estimate"] is not None
