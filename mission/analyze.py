@@ -6,8 +6,9 @@ step samples and events and the plant's truth samples (keys and schemas in
 of step samples whose mission time ``t_mission_s`` increases, paired with the
 ``mission_start`` event whose ``t_boot_ms`` is nearest to the run's mission-time
 origin (``t_boot_ms - 1000 t_mission_s`` of its first sample); the event gives the
-measured window [warmup_s, warmup_s + duration_s). Each run gives two sets of metrics, both those of :mod:`mission.metrics` over the
-same window against the same reference and commands:
+measured window [warmup_s, warmup_s + duration_s). Each run gives two sets of
+metrics, both those of :mod:`mission.metrics` over the same window against the
+same reference and commands:
 
 * ``metrics_estimate``: what the vehicle believes. The step samples become a
   :class:`mission.trace.Trace` (t = t_mission_s, x and r per channel from
@@ -22,8 +23,9 @@ same window against the same reference and commands:
   when no truth sample matches (a plant without ``--zenoh-truth``, a real
   autopilot); ``window.truth_matched`` counts the matched samples.
 
-The rotor energy at the window's end is the truth at the first sample past the
-window or, when the flight stopped there, at one step after its last sample.
+The rotor energy at the window's end is the truth at the first step sample past
+the window or, when the flight stopped there, the first truth sample after its
+last step.
 
 Step samples need not be evenly spaced (PX4 sends ATTITUDE, the companion's tick,
 at about 211 Hz with gaps of 8-16 ms when 250 Hz is asked): the metrics go by the
@@ -642,7 +644,8 @@ class Analysis:
         out["replaced_ticks"] = {"in_window": None, "in_run": sum(flagged) if flagged else None,
                                  "reported": replaced_count(run.end)}
         if run.start is None:
-            out["metrics_error"] = out["truth_error"] = "no mission_start event received: the measured window is unknown"
+            why = "no mission_start event received: the measured window is unknown"
+            out["metrics_error"] = out["truth_error"] = why
             return out
         t0 = float(start["warmup_s"])
         t1 = t0 + float(start["duration_s"])
@@ -656,10 +659,10 @@ class Analysis:
         in_window = [r.replaced for r in rows if r.replaced is not None]
         out["replaced_ticks"]["in_window"] = sum(in_window) if in_window else None
         end_energy = None
-        if i1 == len(run.steps) and len(rows) >= 2:
-            period_ms = rows[-1].t_boot_ms - rows[-2].t_boot_ms
-            e = truth.get(rows[-1].t_boot_ms + period_ms)
-            end_energy = e.rotor_energy_j if e is not None else None
+        if i1 == len(run.steps) and rows:
+            last_ms = rows[-1].t_boot_ms
+            after = [t for t in truth if t > last_ms]
+            end_energy = truth[min(after)].rotor_energy_j if after else None
         try:
             out["metrics_estimate"] = _metrics_doc(trace.metrics(t0, t1, rotor_energy_end_j=end_energy))
         except mx.MetricsError as exc:

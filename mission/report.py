@@ -153,7 +153,8 @@ def scenario_table(scenario: str, variant: Variant, runs: Sequence[Run], channel
                _fmt(m.control_tv, 4), _fmt(m.settling_time_s, 3), _fmt(m.overshoot, 3), _fmt(m.rotor_energy_j, 4)]
         if which == "estimate":
             t = run.ticks
-            row += [f"{t.samples}{'' if t.complete else ' (incomplete)'}", "-" if t.replaced is None else str(t.replaced)]
+            row += [f"{t.samples}{'' if t.complete else ' (incomplete)'}",
+                    "-" if t.replaced is None else str(t.replaced)]
         rows.append(row)
     return rows
 

@@ -39,7 +39,8 @@ class Job:
     @property
     def label(self) -> str:
         if self.path == "sitl":
-            return f"{self.scenario.name} {self.controller} (sitl, {self.profile or self.scenario.plant_profile} profile)"
+            profile = self.profile or self.scenario.plant_profile
+            return f"{self.scenario.name} {self.controller} (sitl, {profile} profile)"
         return f"{self.scenario.name} {self.controller} ({self.path})"
 
 
