@@ -19,7 +19,7 @@ import sys
 import tempfile
 import time
 
-DONE = re.compile(r"\] (\S+) (\S+) \((sitl|ideal)\): done in ([0-9.]+) s \(([0-9.]+)x real time\)")
+DONE = re.compile(r"\] (\S+) (\S+) \((sitl|ideal)(?:, \w+ profile)?\): done in ([0-9.]+) s \(([0-9.]+)x real time\)")
 
 
 def main() -> None:
