@@ -288,3 +288,19 @@ def test_replaced_ticks_are_counted_from_the_samples_flags_and_mission_ends_coun
     a = Analysis(1)
     feed(a, msgs)
     assert a.document(final=True)["runs"][0]["replaced_ticks"]["reported"] is None
+
+
+def test_the_summary_names_estimate_truth_and_what_is_missing():
+    msgs, _, _ = flight()
+    a = Analysis(1)
+    feed(a, msgs)
+    text = format_summary(a.document(final=True, reason="mission_end"))
+    assert "window 1..3 s: 200/200 samples, complete, longest gap 10 ms" in text
+    assert "  estimate z     rms " in text and "  truth    roll  rms " in text
+    assert "replaced ticks: unknown (not reported)" in text
+
+    a = Analysis(1)
+    feed(a, [m for m in msgs if not m[0].endswith("event")])  # no mission_start: no window
+    text = format_summary(a.document(final=True, reason="timeout"))
+    assert "estimate: no metrics: no mission_start event received" in text
+    assert "truth: no metrics: no mission_start event received" in text
