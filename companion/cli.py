@@ -2,18 +2,26 @@
 
     companion --connect ENDPOINT --mission FILE [--controller NAME]
               [--autopilot auto|px4|ardupilot] [--rate HZ] [--sysid N] [--compid N]
+              [--stale-s S] [--max-replaced SHARE] [--ready-timeout S] [--liftoff-timeout S]
               [--trace FILE] [--zenoh-connect ENDPOINT]... [--zenoh-listen ENDPOINT]...
               [--zenoh-config FILE] [--no-telemetry] [--busy-poll] [-v]
 
 ENDPOINT: udpin:HOST:PORT (default udpin:127.0.0.1:14540), udpout:HOST:PORT,
 tcp:HOST:PORT, serial:DEVICE[:BAUD].
 
-Exit status: 0 the mission was flown, the vehicle landed and disarmed (one summary
-line on stdout); 1 the mission failed or was aborted; 2 bad arguments, mission file
-or endpoint; 128+N stopped by signal N (SIGINT 130, SIGTERM 143) after landing.
+Exit status:
+  0   the mission was flown, the vehicle landed and disarmed, and at most
+      --max-replaced of its ticks were replaced by the safe command (one summary
+      line on stdout);
+  1   the mission failed or was aborted (autopilot not ready in time, a command
+      refused, no lift-off, state lost, ...);
+  2   bad arguments, mission file or endpoint;
+  3   the mission was flown and landed but is not a clean success: more than
+      --max-replaced of its ticks were replaced (summary on stdout, reason on stderr);
+  128+N stopped by signal N (SIGINT 130, SIGTERM 143) after landing.
 Whenever the status is not 0, stderr holds one line, ``companion: REASON``; log
-messages go to stderr too, only when asked: -v for warnings and progress, -vv
-for debugging.
+messages go to stderr too, only when asked: -v for warnings and progress (what
+the autopilot is not ready with yet, lift-off, replaced ticks), -vv for debugging.
 """
 
 from __future__ import annotations
@@ -24,17 +32,19 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 from companion.control.flight import CONTROLLER_NAMES
 from companion.errors import CompanionError, FlightAborted, InputError
-from companion.loop import CompanionConfig, FlightReport, StopRequest, fly
+from companion.loop import DEFAULT_MAX_REPLACED_SHARE, CompanionConfig, FlightReport, StopRequest, fly
 from companion.mission_file import load
+from companion.session import SessionTimeouts
 from companion.telemetry import NullTelemetry, TelemetrySink
 
 log = logging.getLogger(__name__)
 
-EXIT_OK, EXIT_FAILED, EXIT_INPUT = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_DEGRADED = 0, 1, 2, 3
 
 
 def _positive_rate(text: str) -> float:
@@ -44,6 +54,26 @@ def _positive_rate(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not 0.0 < v <= 10000.0:
         raise argparse.ArgumentTypeError(f"rate must be in (0, 10000] Hz, got {text}")
+    return v
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 < v < 1e6:
+        raise argparse.ArgumentTypeError(f"time must be a number of seconds > 0, got {text}")
+    return v
+
+
+def _share(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"share must be in [0, 1], got {text}")
     return v
 
 
@@ -66,6 +96,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="control rate (default: the mission file's timing.control_rate_hz, 250 Hz)")
     p.add_argument("--sysid", type=_mav_id, default=1, help="own MAVLink system id (default %(default)s)")
     p.add_argument("--compid", type=_mav_id, default=191, help="own MAVLink component id (default %(default)s)")
+    p.add_argument("--stale-s", type=_seconds, metavar="S",
+                   help="a tick whose newest LOCAL_POSITION_NED is further than this from its ATTITUDE's "
+                        "time_boot_ms is replaced by hover (default: the mission file's timing.stale_s, 0.1)")
+    p.add_argument("--max-replaced", type=_share, default=DEFAULT_MAX_REPLACED_SHARE, metavar="SHARE",
+                   help="largest share of replaced mission ticks for exit status 0 (default %(default)s)")
+    p.add_argument("--ready-timeout", type=_seconds, default=SessionTimeouts.ready_timeout_s, metavar="S",
+                   help="wait this long for a position and the autopilot's readiness (default %(default)s)")
+    p.add_argument("--liftoff-timeout", type=_seconds, default=CompanionConfig.liftoff_timeout_s, metavar="S",
+                   help="after arming, wait this long for lift-off (default %(default)s)")
     p.add_argument("--trace", type=Path, metavar="FILE", help="write every step sample as one JSON line")
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to (repeatable)")
@@ -104,10 +143,12 @@ def make_sink(args: argparse.Namespace) -> TelemetrySink:
 def _summary(report: FlightReport) -> str:
     lat = report.latency_percentiles_us()
     c = report.counters
+    replaced = ", ".join(f"{n} {why}" for why, n in sorted(report.replaced.items())) or "none"
     return (f"mission {report.mission} completed with {report.controller} on {report.autopilot}: "
             f"{report.steps} steps, latency p50 {lat['p50']:.0f} us p99 {lat['p99']:.0f} us, "
-            f"dropped {c.stale} stale / {c.out_of_order_attitude + c.out_of_order_position} out of order / "
-            f"{report.bad_frames} bad frames, replaced {c.nonfinite_state + c.nonfinite_command} non-finite")
+            f"replaced {report.replaced_ticks} of {report.ticks} ticks ({100.0 * report.replaced_share:.2f} %: "
+            f"{replaced}), dropped {c.out_of_order_attitude + c.out_of_order_position} out of order / "
+            f"{report.bad_frames} bad frames, lift-off {report.liftoff_s:.2f} s after arming")
 
 
 def _reason(text: str) -> None:
@@ -132,7 +173,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sink = make_sink(args)
         config = CompanionConfig(endpoint=args.connect, autopilot=args.autopilot, sysid=args.sysid,
                                  compid=args.compid, controller=args.controller, rate_hz=args.rate,
-                                 trace_path=args.trace, busy_poll=args.busy_poll)
+                                 trace_path=args.trace, busy_poll=args.busy_poll, stale_s=args.stale_s,
+                                 max_replaced_share=args.max_replaced, liftoff_timeout_s=args.liftoff_timeout,
+                                 timeouts=replace(SessionTimeouts(), ready_timeout_s=args.ready_timeout))
         report = fly(mission, config, sink, stop)
     except InputError as exc:
         _reason(str(exc))
@@ -148,6 +191,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     print(_summary(report))
+    if not report.clean:
+        _reason(f"not a clean flight: {report.replaced_ticks} of {report.ticks} mission ticks "
+                f"({100.0 * report.replaced_share:.2f} %) were replaced by the safe command, more than "
+                f"--max-replaced {report.max_replaced_share:g}")
+        return EXIT_DEGRADED
     return EXIT_OK
 
 

@@ -82,6 +82,7 @@ from companion.session import (
     ACCEPTED,
     CMD_ARM_DISARM,
     LANDED_ON_GROUND,
+    LANDED_UNDEFINED,
     AutopilotLost,
     CommandFailed,
     ModeTakenOver,
@@ -94,11 +95,21 @@ from companion.tick import Counters, FlightComputer, StateAligner, Tick, finite_
 
 log = logging.getLogger(__name__)
 
-WAITING, PREFLIGHT, MISSION, LANDING, STOPPED = "waiting", "preflight", "mission", "landing", "stopped"
+WAITING, PREFLIGHT, LIFTOFF, MISSION, LANDING, STOPPED = (
+    "waiting", "preflight", "liftoff", "mission", "landing", "stopped")
 BUSY_POLL_SWITCH_INTERVAL_S = 2e-4
 """With busy polling, how soon another thread (the telemetry publisher) gets the interpreter [s]."""
 STALE_PERIODS = 3.0
-"""Control periods without a fresh state before the safe command is sent."""
+"""Control periods without a fresh state (at least the stale time) before the watchdog sends
+the safe command."""
+LIFTOFF_THRUST_FACTOR = 1.05
+"""Thrust between the arm ACK and lift-off: this times the autopilot's hover thrust (a land
+detector that compares thrust with hover, as sitl-plant's does, then sees a take-off)."""
+LIFTOFF_CLIMB_M = 0.3
+"""A climb of the estimate this large [m] since the arm ACK also counts as lift-off (the
+fallback without EXTENDED_SYS_STATE)."""
+DEFAULT_MAX_REPLACED_SHARE = 0.01
+"""A flight that replaced more than this share of its mission ticks is not a clean success."""
 
 
 class StopRequest:
@@ -127,6 +138,10 @@ class StateLost(SessionError):
     """No fresh state for longer than the stale timeout."""
 
 
+class LiftoffTimeout(SessionError):
+    """Armed, but the vehicle did not leave the ground in time."""
+
+
 @dataclass(frozen=True)
 class CompanionConfig:
     """How to reach the autopilot and fly the mission."""
@@ -144,8 +159,15 @@ class CompanionConfig:
     """Write every step sample as one JSON line here."""
     stale_timeout_s: float = 1.0
     """Abort (and land) after this long [s, wall] without a fresh state in flight."""
-    state_timeout_s: float = 10.0
-    """Wait this long [s] for the first paired ATTITUDE and LOCAL_POSITION_NED."""
+    stale_s: float | None = None
+    """A tick whose newest LOCAL_POSITION_NED is more than this far [s of time_boot_ms]
+    from its ATTITUDE is stale (replaced by the safe command); None: the mission file's
+    timing.stale_s (default 0.1 s)."""
+    max_replaced_share: float = DEFAULT_MAX_REPLACED_SHARE
+    """Largest share (0..1) of replaced mission ticks a clean flight may have."""
+    liftoff_timeout_s: float = 10.0
+    """After the arm ACK, wait this long [s of time_boot_ms] for the vehicle to leave the
+    ground (ArduCopter: ARMING_DELAY 2 s, then spool-up; about 2.5 s)."""
     busy_poll: bool = False
     """Poll the link without sleeping (Session.busy_poll): lower latency, one busy core."""
     landed_state_rate_hz: float = 50.0
@@ -166,6 +188,28 @@ class FlightReport:
     bad_frames: int
     latencies_us: list[float] = field(repr=False)
     """Reaction latency of every controller step [us]."""
+    ticks: int = 0
+    """Mission ticks: controller steps plus the ticks (and watchdog periods) replaced."""
+    replaced: dict[str, int] = field(default_factory=dict)
+    """Replaced mission ticks by reason (``stale``, ``nonfinite_state``, ``nonfinite_command``,
+    ``watchdog``: a control period without any ATTITUDE)."""
+    max_replaced_share: float = DEFAULT_MAX_REPLACED_SHARE
+    liftoff_s: float = math.nan
+    """From the arm ACK to lift-off [s of time_boot_ms]."""
+
+    @property
+    def replaced_ticks(self) -> int:
+        return sum(self.replaced.values())
+
+    @property
+    def replaced_share(self) -> float:
+        """Replaced mission ticks / mission ticks (0 without ticks)."""
+        return self.replaced_ticks / self.ticks if self.ticks else 0.0
+
+    @property
+    def clean(self) -> bool:
+        """Whether at most ``max_replaced_share`` of the mission ticks were replaced."""
+        return self.replaced_share <= self.max_replaced_share
 
     def latency_percentiles_us(self) -> dict[str, float]:
         """p50, p90, p99 and max of the reaction latency [us] (NaN without steps)."""
@@ -184,7 +228,8 @@ class ControlLoop:
 
     def __init__(self, session: Session, mission: Mission, controller: str, rate_hz: float,
                  sink: TelemetrySink, trace: IO[str] | None, stop: StopRequest, stale_timeout_s: float,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, stale_s: float | None = None,
+                 liftoff_timeout_s: float = 10.0) -> None:
         self.session = session
         self.mission = mission
         self.controller = controller
@@ -196,7 +241,11 @@ class ControlLoop:
         self.stale_timeout_s = stale_timeout_s
         self.clock = clock
         self.counters = Counters()
-        self.aligner = StateAligner(rate_hz, self.counters)
+        self.stale_s = mission.timing.stale_s if stale_s is None else stale_s
+        self.aligner = StateAligner(self.counters, self.stale_s)
+        self.liftoff_timeout_s = liftoff_timeout_s
+        self.watchdog_s = max(STALE_PERIODS * self.period_s, self.stale_s)
+        """Wall time without a fresh state before the watchdog sends the safe command [s]."""
         self.computer: FlightComputer | None = None
         self.phase = WAITING
         self.has_state = False
@@ -207,6 +256,9 @@ class ControlLoop:
         self.arm_accepted = False
         """Whether the autopilot ACCEPTED the companion's arm command."""
         self.steps = 0
+        self.mission_ticks = 0
+        self.replaced: dict[str, int] = {}
+        self.liftoff_s = math.nan
         self.setpoints_sent = 0
         self.latencies_us: list[float] = []
         self._stops_seen = 0
@@ -220,6 +272,9 @@ class ControlLoop:
         self._tilt_active = False
         self._saturated = [False, False, False, False]
         self._landed_state: int | None = None
+        self._arm_ms = 0
+        self._z_at_arm: float | None = None
+        self._liftoff_by = ""
         self._seq = 0
         self._total_s = mission.timing.total_s
         self._announce_start = False
@@ -239,6 +294,18 @@ class ControlLoop:
             self.phase = phase = PREFLIGHT
             self.has_state = True
         if phase == PREFLIGHT and self.arm_accepted:
+            self.phase = phase = LIFTOFF
+            self._arm_ms = t_ms
+            log.info("armed: %s until the vehicle leaves the ground", "thrust %.3f" % self._liftoff_command().thrust_norm)
+        if phase == LIFTOFF:
+            if not self._lifted_off(tick):
+                self._send(self._liftoff_command(), t_ms)
+                if finite_measurement(tick.measurement):
+                    self._last_fresh = self.clock()
+                if (t_ms - self._arm_ms) * 1e-3 > self.liftoff_timeout_s:
+                    raise LiftoffTimeout(f"armed but still on the ground after {self.liftoff_timeout_s:g} s "
+                                         f"(landed_state {self._landed_state}, climb below {LIFTOFF_CLIMB_M:g} m)")
+                return
             self._start_mission(t_ms)
             phase = MISSION
         if phase == MISSION:
@@ -255,6 +322,28 @@ class ControlLoop:
         if finite_measurement(tick.measurement):
             self._last_fresh = self.clock()
 
+    def _lifted_off(self, tick: Tick) -> bool:
+        """Whether the vehicle left the ground: EXTENDED_SYS_STATE no longer ON_GROUND, or
+        the estimate climbed LIFTOFF_CLIMB_M since the arm ACK."""
+        ls = self._landed_state
+        if ls is not None and ls not in (LANDED_ON_GROUND, LANDED_UNDEFINED):
+            self._liftoff_by = "landed_state"
+            return True
+        m = tick.measurement
+        if not finite_measurement(m):
+            return False
+        assert m is not None
+        if self._z_at_arm is None:
+            self._z_at_arm = m.z_m
+        if m.z_m - self._z_at_arm >= LIFTOFF_CLIMB_M:
+            self._liftoff_by = "climb"
+            return True
+        return False
+
+    def _liftoff_command(self) -> Setpoint:
+        assert self.computer is not None
+        return safety.hover(min(1.0, LIFTOFF_THRUST_FACTOR * self.computer.hover.thrust_norm))
+
     def _mission_step(self, tick: Tick, t_s: float, rx_ns: int) -> None:
         computer = self.computer
         assert computer is not None
@@ -264,15 +353,18 @@ class ControlLoop:
         res = computer.step(tick, t_s, dt_s, self.period_s, self._landed())
         self._send(res.setpoint, t_ms)
         latency_us = (time.perf_counter_ns() - rx_ns) * 1e-3
+        self.mission_ticks += 1
         # Everything below happens after the setpoint left.
         if self._announce_start:
             self._announce_start = False
             self._event("mission_start", t_ms, f"{self.mission.name} with {self.controller}",
                         scenario=self.mission.name, controller=self.controller, warmup_s=self.mission.timing.warmup_s,
-                        duration_s=self.mission.timing.duration_s, control_rate_hz=self.rate_hz)
+                        duration_s=self.mission.timing.duration_s, control_rate_hz=self.rate_hz,
+                        liftoff_s=self.liftoff_s, liftoff_by=self._liftoff_by)
         if res.replaced not in ("stale", "nonfinite_state"):
             self._last_fresh = self.clock()
         if res.replaced:
+            self.replaced[res.replaced] = self.replaced.get(res.replaced, 0) + 1
             if res.replaced != "stale":
                 self._safety_event(res.replaced, t_ms)
             return
@@ -319,14 +411,21 @@ class ControlLoop:
         self.computer.start()
         self.flown = True
         self._t0_ms = t_ms
+        self.liftoff_s = (t_ms - self._arm_ms) * 1e-3
         self._prev_step_ms = None
         self.phase = MISSION
         self._announce_start = True
-        log.info("mission %s started (%s, %g s)", self.mission.name, self.controller, self.mission.timing.total_s)
+        log.info("lift-off (%s) %.3f s after the arm ACK: mission %s started (%s, %g s)", self._liftoff_by,
+                 self.liftoff_s, self.mission.name, self.controller, self.mission.timing.total_s)
 
     def _end_mission(self, t_ms: int, t_s: float) -> None:
-        log.info("mission %s flown (%d steps, t = %.3f s): landing", self.mission.name, self.steps, t_s)
-        self._event("mission_end", t_ms, f"{self.steps} steps", steps=self.steps)
+        n = sum(self.replaced.values())
+        share = n / self.mission_ticks if self.mission_ticks else 0.0
+        detail = ", ".join(f"{v} {k}" for k, v in sorted(self.replaced.items())) or "none"
+        log.info("mission %s flown (%d steps, t = %.3f s, %d of %d ticks replaced: %s): landing", self.mission.name,
+                 self.steps, t_s, n, self.mission_ticks, detail)
+        self._event("mission_end", t_ms, f"{self.steps} steps, {n} of {self.mission_ticks} ticks replaced",
+                    steps=self.steps, ticks=self.mission_ticks, replaced=dict(self.replaced), replaced_share=share)
 
     # -- other messages ----------------------------------------------------------------
 
@@ -357,10 +456,10 @@ class ControlLoop:
                 raise StopNow(f"stopped by a second {self.stop.reason}")
             if self.phase != LANDING:
                 raise Interrupted(f"interrupted by {self.stop.reason}")
-        if self.phase not in (PREFLIGHT, MISSION, LANDING):
+        if self.phase not in (PREFLIGHT, LIFTOFF, MISSION, LANDING):
             return math.inf
         quiet = now - self._last_fresh
-        limit = STALE_PERIODS * self.period_s
+        limit = self.watchdog_s
         if quiet <= limit:
             if self._stale_reported:
                 self._stale_reported = False
@@ -371,11 +470,14 @@ class ControlLoop:
             self._stale_reported = True
             log.warning("no fresh state for %.0f ms: sending the safe command", quiet * 1e3)
             self._event("stale_state", self._last_ms, f"no fresh state for {quiet * 1e3:.0f} ms")
-        if self.phase in (PREFLIGHT, MISSION) and quiet > self.stale_timeout_s:
+        if self.phase in (PREFLIGHT, LIFTOFF, MISSION) and quiet > self.stale_timeout_s:
             raise StateLost(f"no fresh ATTITUDE/LOCAL_POSITION_NED for {quiet:.1f} s")
         if now >= self._next_safe:
             self._next_safe = now + self.period_s
-            self._send(self._safe_command(), self._last_ms)
+            if self.phase == MISSION:
+                self.mission_ticks += 1
+                self.replaced["watchdog"] = self.replaced.get("watchdog", 0) + 1
+            self._send(self._liftoff_command() if self.phase == LIFTOFF else self._safe_command(), self._last_ms)
         return now + self.period_s
 
     # -- telemetry ---------------------------------------------------------------------
@@ -412,7 +514,8 @@ class _Flight:
         self.controller = config.controller or mission.controller
         self.rate_hz = config.rate_hz or mission.timing.control_rate_hz
         self.loop = ControlLoop(session, mission, self.controller, self.rate_hz, sink, trace, stop,
-                                config.stale_timeout_s)
+                                config.stale_timeout_s, stale_s=config.stale_s,
+                                liftoff_timeout_s=config.liftoff_timeout_s)
         session.handler = self.loop
         session.busy_poll = config.busy_poll
 
@@ -429,8 +532,11 @@ class _Flight:
             raise self._abort(str(exc)) from None
         self.loop.phase = STOPPED
         ap = self.s.autopilot
-        return FlightReport(self.mission.name, self.controller, ap.name if ap else "", self.loop.steps,
-                            self.loop.counters, self.s.codec.bad_frames, self.loop.latencies_us)
+        loop = self.loop
+        return FlightReport(self.mission.name, self.controller, ap.name if ap else "", loop.steps,
+                            loop.counters, self.s.codec.bad_frames, loop.latencies_us, ticks=loop.mission_ticks,
+                            replaced=dict(loop.replaced), max_replaced_share=self.config.max_replaced_share,
+                            liftoff_s=loop.liftoff_s)
 
     def _prepare(self) -> None:
         s, loop = self.s, self.loop
@@ -446,6 +552,9 @@ class _Flight:
         if loop.period_s * STALE_PERIODS >= 0.5 * keep_alive:
             raise SessionError(f"control rate {self.rate_hz:g} Hz is too slow for the autopilot's setpoint timeout "
                                f"of {keep_alive:g} s (need > {2.0 * STALE_PERIODS / keep_alive:g} Hz)")
+        if loop.watchdog_s >= 0.5 * keep_alive:
+            raise InputError(f"stale time {loop.stale_s:g} s is too long for the autopilot's setpoint timeout "
+                             f"of {keep_alive:g} s (need < {0.5 * keep_alive:g} s)")
         if ap is ARDUPILOT:
             options = int(params["GUID_OPTIONS"])
             if not options & GUID_OPTIONS_THRUST_AS_THRUST:
@@ -456,11 +565,8 @@ class _Flight:
             s.set_message_interval(MSG_EXTENDED_SYS_STATE, self.config.landed_state_rate_hz, "EXTENDED_SYS_STATE")
         except CommandFailed as exc:
             log.warning("%s: the landed flag comes from arming alone", exc)
-        t = self.config.state_timeout_s
-        if not s.wait_for(lambda: loop.has_state, t):
-            c = loop.counters
-            raise SessionError(f"no ATTITUDE with a LOCAL_POSITION_NED within 1.5 control periods arrived in {t:g} s "
-                               f"(stale ticks {c.stale}, out of order {c.out_of_order_attitude})")
+        s.request_readiness_streams()
+        s.wait_ready(lambda: loop.has_state)
 
     def _take_off(self) -> None:
         s, loop = self.s, self.loop

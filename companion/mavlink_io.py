@@ -16,6 +16,10 @@ session's: :data:`HANDLED`) skips the other message ids unread, which spares
 decoding the autopilot's other streams every tick. Anything else goes through
 pymavlink's parser.
 
+ArduPilot's EKF_STATUS_REPORT (id 193) is not in ``common``: pymavlink hands it
+over as an unknown message, and the codec decodes it itself (CRC checked with its
+CRC extra, 71) as :class:`EkfStatusReport`; other unknown ids are dropped.
+
 Every packed message takes the next sequence number, as pymavlink's ``send``
 does (autopilots count link loss from gaps in it).
 
@@ -29,8 +33,11 @@ from __future__ import annotations
 import logging
 import math
 import os
+import struct
 
 os.environ["MAVLINK20"] = "1"
+
+from typing import Any  # noqa: E402
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402  (needs MAVLINK20 first)
 
@@ -45,15 +52,54 @@ MSG_EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
 MSG_COMMAND_ACK = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
 MSG_PARAM_VALUE = mavlink.MAVLINK_MSG_ID_PARAM_VALUE
 MSG_STATUSTEXT = mavlink.MAVLINK_MSG_ID_STATUSTEXT
+MSG_SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
+MSG_EKF_STATUS_REPORT = 193
+"""ArduPilot's EKF_STATUS_REPORT (ardupilotmega dialect, not in ``common``): see :class:`EkfStatusReport`."""
+_EKF_STATUS_CRC_EXTRA = 71
+_EKF_STATUS_PAYLOAD = struct.Struct("<fffffH")
 
 TYPE_MASK_RATES_THRUST = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 """SET_ATTITUDE_TARGET type_mask 128: attitude ignored, body rates and thrust used."""
 
 HANDLED = frozenset({MSG_HEARTBEAT, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_EXTENDED_SYS_STATE, MSG_COMMAND_ACK,
-                     MSG_PARAM_VALUE, MSG_STATUSTEXT})
+                     MSG_PARAM_VALUE, MSG_STATUSTEXT, MSG_SYS_STATUS, MSG_EKF_STATUS_REPORT})
 """The message ids the companion reads; others are skipped on the fast path."""
 
 _NO_ATTITUDE = (1.0, 0.0, 0.0, 0.0)
+
+
+class EkfStatusReport(mavlink.MAVLink_message):
+    """ArduPilot's EKF_STATUS_REPORT (id 193), decoded by this codec although the ``common``
+    dialect does not define it: ``flags`` (EKF_STATUS_FLAGS bitmask) and the variances
+    (velocity, horizontal and vertical position, compass, terrain altitude; 0..1 of the
+    EKF's innovation limits)."""
+
+    def __init__(self, header: Any, flags: int, variances: tuple[float, ...]) -> None:
+        super().__init__(MSG_EKF_STATUS_REPORT, "EKF_STATUS_REPORT")
+        self._header = header
+        self._fieldnames = ["flags", "velocity_variance", "pos_horiz_variance", "pos_vert_variance",
+                            "compass_variance", "terrain_alt_variance"]
+        self.flags = flags
+        (self.velocity_variance, self.pos_horiz_variance, self.pos_vert_variance, self.compass_variance,
+         self.terrain_alt_variance) = variances
+
+
+def _ekf_status_report(frame: bytes | bytearray) -> EkfStatusReport | None:
+    """An EKF_STATUS_REPORT from a whole unsigned or signed MAVLink 2 frame; None if the
+    frame is not one or its CRC is wrong."""
+    if len(frame) < 12 or frame[0] != mavlink.PROTOCOL_MARKER_V2:
+        return None
+    mlen = frame[1]
+    if (frame[7] | frame[8] << 8 | frame[9] << 16) != MSG_EKF_STATUS_REPORT or len(frame) < 12 + mlen:
+        return None
+    crcbuf = bytearray(frame[1:10 + mlen])
+    crcbuf.append(_EKF_STATUS_CRC_EXTRA)
+    if mavlink.x25crc(crcbuf).crc != (frame[10 + mlen] | frame[11 + mlen] << 8):
+        return None
+    payload = bytes(frame[10:10 + mlen]).ljust(_EKF_STATUS_PAYLOAD.size, b"\0")[:_EKF_STATUS_PAYLOAD.size]
+    *variances, flags = _EKF_STATUS_PAYLOAD.unpack(payload)
+    header = mavlink.MAVLink_header(MSG_EKF_STATUS_REPORT, frame[2], frame[3], mlen, frame[4], frame[5], frame[6])
+    return EkfStatusReport(header, flags, tuple(variances))
 
 
 def result_name(result: int) -> str:
@@ -106,6 +152,12 @@ class MavlinkCodec:
         for m in msgs:
             if isinstance(m, mavlink.MAVLink_bad_data):
                 self.bad_frames += 1
+            elif isinstance(m, mavlink.MAVLink_unknown):
+                ekf = _ekf_status_report(m.data)
+                if ekf is not None:
+                    out.append(ekf)
+                elif len(m.data) > 9 and m.data[0] == mavlink.PROTOCOL_MARKER_V2 and m.data[7] == MSG_EKF_STATUS_REPORT:
+                    self.bad_frames += 1  # an EKF_STATUS_REPORT with a bad CRC
             else:
                 out.append(m)
         if datagram and mav.buf_len():
@@ -128,6 +180,12 @@ class MavlinkCodec:
             i = end
         out = []
         for f in frames:
+            if f[7] == MSG_EKF_STATUS_REPORT and not f[8] and not f[9]:
+                ekf = _ekf_status_report(f)
+                if ekf is None:
+                    return None
+                out.append(ekf)
+                continue
             try:
                 out.append(self._mav.decode(bytearray(f)))
             except Exception:  # noqa: BLE001 - e.g. a bad CRC: the full parser counts it

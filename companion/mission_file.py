@@ -11,6 +11,8 @@ the mission runner's and is accepted and ignored: ``description``,
     warmup_s = 0.0                     # flown, not measured           (>= 0, default 0)
     duration_s = 10.0                  # measured window that follows  (> 0, default 10)
     control_rate_hz = 250.0            # control rate                  (> 0, default 250)
+    stale_s = 0.1                      # a position further than this from the ATTITUDE's
+                                       # time_boot_ms makes a tick stale (> 0, default 0.1)
 
     [controller]
     name = "itsmc3"                    # default controller
@@ -50,7 +52,7 @@ DEFAULT_TORQUE_SCALE_N_M = (1.152, 1.152, 0.120)
 
 _TOP_KEYS = {"name", "description", "primary_channel", "seed", "timing", "vehicle", "uncertainty", "model",
              "wind", "controller", "reference", "actuation"}
-_TIMING_KEYS = {"warmup_s", "duration_s", "control_rate_hz", "physics_rate_hz"}
+_TIMING_KEYS = {"warmup_s", "duration_s", "control_rate_hz", "physics_rate_hz", "stale_s"}
 
 
 class MissionFileError(InputError):
@@ -64,6 +66,8 @@ class MissionTiming:
     duration_s: float = 10.0
     """Measured window after the warm-up [s] (> 0)."""
     control_rate_hz: float = 250.0
+    stale_s: float = 0.1
+    """A tick whose position is further than this [s of time_boot_ms] from its ATTITUDE is stale (> 0)."""
 
     @property
     def total_s(self) -> float:
@@ -109,7 +113,7 @@ def _timing(doc: Mapping[str, Any], where: str) -> MissionTiming:
     if unknown:
         raise MissionFileError(f"{where}: timing: unknown key(s) {', '.join(sorted(unknown))}")
     values = {}
-    for key in ("warmup_s", "duration_s", "control_rate_hz"):
+    for key in ("warmup_s", "duration_s", "control_rate_hz", "stale_s"):
         if key in t:
             v = _number(t[key], f"{where}: timing.{key}")
             if v < 0.0 or (v == 0.0 and key != "warmup_s"):

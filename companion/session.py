@@ -46,16 +46,19 @@ from companion.mavlink_io import (
     HANDLED,
     MSG_ATTITUDE,
     MSG_COMMAND_ACK,
+    MSG_EKF_STATUS_REPORT,
     MSG_EXTENDED_SYS_STATE,
     MSG_HEARTBEAT,
     MSG_LOCAL_POSITION_NED,
     MSG_PARAM_VALUE,
     MSG_STATUSTEXT,
+    MSG_SYS_STATUS,
     MavlinkCodec,
     Message,
     mavlink,
     result_name,
 )
+from companion.readiness import Readiness
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +69,7 @@ ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 LANDED_ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+LANDED_UNDEFINED = mavlink.MAV_LANDED_STATE_UNDEFINED
 CMD_ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 CMD_DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
 CMD_NAV_LAND = mavlink.MAV_CMD_NAV_LAND
@@ -92,6 +96,10 @@ class NoAck(CommandFailed):
     """A command got no COMMAND_ACK after every attempt."""
 
 
+class NotReady(SessionError):
+    """The autopilot did not report itself ready to fly in time."""
+
+
 class ModeTakenOver(SessionError):
     """The autopilot left the mode the companion flies in (a pilot, another client or a failsafe)."""
 
@@ -108,6 +116,11 @@ class SessionTimeouts:
     """Wait this long for the autopilot's first HEARTBEAT."""
     heartbeat_loss_s: float = 3.0
     """The autopilot is lost after this long without its HEARTBEAT."""
+    ready_timeout_s: float = 90.0
+    """Wait this long for a state and the autopilot's readiness (ArduCopter SITL has a
+    position 40-47 s after boot)."""
+    readiness_rate_hz: float = 2.0
+    """SYS_STATUS and (ArduPilot) EKF_STATUS_REPORT rate asked for while waiting."""
     ack_timeout_s: float = 0.5
     command_attempts: int = 4
     param_timeout_s: float = 0.5
@@ -165,6 +178,8 @@ class Session:
         self.system_status: int | None = None
         self.landed_state: int | None = None
         """EXTENDED_SYS_STATE landed_state, None until one arrives."""
+        self.readiness: Readiness | None = None
+        """What the autopilot reported about its readiness (from its first HEARTBEAT on)."""
         self.params: dict[str, float] = {}
         self.param_types: dict[str, int] = {}
         self.guard_mode: Mode | None = None
@@ -245,9 +260,18 @@ class Session:
             assert self.autopilot is not None
             self.params[name] = self.autopilot.decode_param(msg.param_value, msg.param_type)
             self.param_types[name] = msg.param_type
+        elif mid == MSG_SYS_STATUS:
+            if self.readiness is not None:
+                self.readiness.sys_status(msg.onboard_control_sensors_present, msg.onboard_control_sensors_enabled,
+                                          msg.onboard_control_sensors_health)
+        elif mid == MSG_EKF_STATUS_REPORT:
+            if self.readiness is not None:
+                self.readiness.ekf_status(msg.flags)
         elif mid == MSG_STATUSTEXT:
             text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else msg.text
             text = text.rstrip("\x00")
+            if self.readiness is not None:
+                self.readiness.statustext(text)
             level = logging.WARNING if msg.severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO
             log.log(level, "autopilot: %s", text)
             if level == logging.WARNING and handler is not None:
@@ -267,6 +291,7 @@ class Session:
             if detected is not chosen:
                 log.warning("HEARTBEAT says autopilot %d, flying it as %s as told", msg.autopilot, chosen.name)
         self.autopilot = chosen
+        self.readiness = Readiness(chosen.name)
         self.target = (msg.get_srcSystem(), AUTOPILOT_COMPID)
         log.info("autopilot %s found: sysid %d compid %d", chosen.name, *self.target)
         self._on_heartbeat(msg)
@@ -289,6 +314,8 @@ class Session:
             log.info("autopilot %s", "armed" if armed else "disarmed")
             if handler is not None:
                 handler.on_autopilot_event("arming", "armed" if armed else "disarmed")
+        if self.readiness is not None:
+            self.readiness.heartbeat(msg.system_status)
         if msg.system_status != self.system_status:
             self.system_status = msg.system_status
             if msg.system_status == _STATE_CRITICAL and handler is not None:
@@ -348,6 +375,44 @@ class Session:
             raise HeartbeatTimeout(f"no autopilot HEARTBEAT on {self.link.endpoint.text} within {t:g} s")
         assert self.autopilot is not None
         return self.autopilot
+
+    def request_readiness_streams(self) -> None:
+        """Ask for SYS_STATUS and, from ArduPilot, EKF_STATUS_REPORT; a refusal is logged and
+        the readiness checks built on that message are skipped."""
+        assert self.autopilot is not None
+        rate = self.timeouts.readiness_rate_hz
+        wanted = [(MSG_SYS_STATUS, "SYS_STATUS")]
+        if self.autopilot is autopilots.ARDUPILOT:
+            wanted.append((MSG_EKF_STATUS_REPORT, "EKF_STATUS_REPORT"))
+        for msg_id, label in wanted:
+            try:
+                self.set_message_interval(msg_id, rate, label)
+            except CommandFailed as exc:
+                log.warning("%s: readiness is judged without it", exc)
+
+    def wait_ready(self, has_state: Callable[[], bool]) -> None:
+        """Pump until ``has_state()`` and the autopilot reports itself ready (see
+        companion.readiness); progress is logged at INFO. NotReady after ``ready_timeout_s``
+        names what was not ready."""
+        readiness = self.readiness
+        assert readiness is not None
+        t = self.timeouts.ready_timeout_s
+        start = self._clock()
+        last: list[str] | None = None
+
+        def ready() -> bool:
+            nonlocal last
+            missing = readiness.missing(has_state())
+            if missing != last:
+                last = missing
+                if missing:
+                    log.info("waiting for the autopilot (%.0f s): %s", self._clock() - start, "; ".join(missing))
+            return not missing
+
+        if not self.wait_for(ready, t):
+            raise NotReady(f"autopilot not ready to fly after {t:g} s: {'; '.join(last or ())} "
+                           f"({readiness.describe()})")
+        log.info("autopilot ready after %.1f s", self._clock() - start)
 
     @property
     def mode_name(self) -> str:
@@ -422,7 +487,9 @@ class Session:
         assert self.autopilot is not None
         label = "COMPONENT_ARM_DISARM(arm)"
         if not self.autopilot.arm_until_accepted:
-            self.command_ok(CMD_ARM_DISARM, (1.0,), label)
+            result = self.command(CMD_ARM_DISARM, (1.0,), label)
+            if result != ACCEPTED:
+                raise CommandFailed(f"{label} refused: {result_name(result)}{self._arming_text()}")
             return
         t = self.timeouts
         deadline = self._clock() + t.arm_retry_s
@@ -431,9 +498,14 @@ class Session:
             if result == ACCEPTED:
                 return
             if result == UNSUPPORTED or self._clock() + t.arm_retry_interval_s > deadline:
-                raise CommandFailed(f"{label} refused: {result_name(result)} (tried for {t.arm_retry_s:g} s)")
+                raise CommandFailed(f"{label} refused: {result_name(result)} (tried for {t.arm_retry_s:g} s)"
+                                    f"{self._arming_text()}")
             log.info("%s refused (%s); trying again", label, result_name(result))
             self.wait_for(lambda: False, t.arm_retry_interval_s)
+
+    def _arming_text(self) -> str:
+        text = self.readiness.arming_text if self.readiness is not None else ""
+        return f"; the autopilot said {text!r}" if text else ""
 
     def disarm(self) -> None:
         self.command_ok(CMD_ARM_DISARM, (0.0,), "COMPONENT_ARM_DISARM(disarm)")

@@ -57,7 +57,11 @@ before the event (``null`` if none yet), so a subscriber can tell which step
 samples precede an event and, on ``mission_end``, which is the last one to expect.
 ``mission_start`` events also carry ``scenario``, ``controller``, ``warmup_s``,
 ``duration_s`` and ``control_rate_hz`` so that a subscriber can compute the run's
-metrics from telemetry alone; the measured window is mission time
+metrics from telemetry alone, and ``liftoff_s`` (arm ACK to lift-off, s of
+time_boot_ms) and ``liftoff_by`` (``landed_state`` or ``climb``); ``mission_end``
+events carry ``steps`` (controller steps), ``ticks`` (mission ticks), ``replaced``
+(replaced ticks by reason: ``stale``, ``nonfinite_state``, ``nonfinite_command``,
+``watchdog``) and ``replaced_share`` (replaced / ticks); the measured window is mission time
 [warmup_s, warmup_s + duration_s), and the event's ``t_boot_ms`` is the plant time
 at which mission time is 0. A Zenoh ``get`` on the event key returns the
 last :data:`EVENT_HISTORY` events (one reply each, consolidation NONE), so a
@@ -237,6 +241,12 @@ EVENT_SCHEMA: dict[str, Any] = {
         "warmup_s": {"type": "number"},
         "duration_s": {"type": "number"},
         "control_rate_hz": {"type": "number"},
+        "liftoff_s": {"type": ["number", "null"]},
+        "liftoff_by": {"type": "string"},
+        "steps": {"type": "integer"},
+        "ticks": {"type": "integer"},
+        "replaced": {"type": "object", "additionalProperties": {"type": "integer"}},
+        "replaced_share": {"type": "number"},
     },
     "required": ["seq", "t_boot_ms", "kind"],
 }

@@ -1,10 +1,19 @@
 """One control tick, from MAVLink state messages to a setpoint (pure: no I/O, no clock).
 
-:class:`StateAligner` pairs each ATTITUDE (the tick) with the latest
-LOCAL_POSITION_NED whose time_boot_ms is not newer than the ATTITUDE's and not
-older than 1.5 control periods; without one the tick's state is stale.
-Messages whose time_boot_ms does not increase are dropped. Everything dropped is
-counted in :class:`Counters`.
+:class:`StateAligner` makes every ATTITUDE a tick. Real autopilots send their
+state asynchronously: PX4 sends ATTITUDE at about 211 Hz and LOCAL_POSITION_NED
+at its estimator's 125 Hz with gaps of 24-40 ms, so the newest position is 0-36 ms
+older than the attitude (or, arriving late, a few ms newer); ArduCopter sends
+both at 250 Hz with equal stamps, but the position of a stamp arrives just after
+its ATTITUDE. The aligner therefore *predicts* the newest LOCAL_POSITION_NED to
+the ATTITUDE's time_boot_ms with its own velocity (constant velocity:
+``x + vx * (t_att - t_pos)``, the velocity kept), and calls the tick stale only
+when that position is more than ``stale_s`` (default :data:`DEFAULT_STALE_S`,
+0.1 s of stamp time, longer than any gap either autopilot shows) away from the
+attitude. ODOMETRY and ATTITUDE_QUATERNION carry nothing the two do not: on PX4
+they are the same estimator samples at the same stamps, sent less often, so they
+are not read. Messages whose time_boot_ms does not increase are dropped.
+Everything dropped or replaced is counted in :class:`Counters`.
 
 :class:`FlightComputer` runs the controller (``companion.control.flight.step``)
 on the paired state in the paper's frame, maps U1..U4 to a body-rate and thrust
@@ -12,7 +21,8 @@ setpoint (``companion.actuation.to_setpoint``) and applies the safety rules of
 ``companion.safety``. Its controller believes the mission file's VehicleModel
 with the thrust envelope cut to what thrust 0..1 can deliver according to the
 autopilot's hover thrust, so that the controller's own saturation (and
-anti-windup) sees the real limit.
+anti-windup) sees the real limit. Every integral and derivative in it uses the dt
+given, which the loop takes from the stamps of the steps it ran.
 
 :func:`step_sample` builds the telemetry step sample (schema in
 ``companion.telemetry``).
@@ -22,7 +32,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -35,6 +44,10 @@ from companion.mission_file import Mission
 Vec3 = tuple[float, float, float]
 
 
+DEFAULT_STALE_S = 0.1
+"""A position more than this far [s of time_boot_ms] from the ATTITUDE makes the tick stale."""
+
+
 @dataclass
 class Counters:
     """Messages and commands dropped or replaced since the start."""
@@ -42,7 +55,9 @@ class Counters:
     out_of_order_attitude: int = 0
     out_of_order_position: int = 0
     stale: int = 0
-    """ATTITUDE ticks without a LOCAL_POSITION_NED within 1.5 control periods."""
+    """ATTITUDE ticks without a LOCAL_POSITION_NED within ``stale_s`` of their stamp."""
+    predicted: int = 0
+    """ATTITUDE ticks whose position was predicted over a non-zero time."""
     nonfinite_state: int = 0
     nonfinite_command: int = 0
     tilt_limited: int = 0
@@ -51,32 +66,38 @@ class Counters:
 class Tick(NamedTuple):
     time_boot_ms: int
     measurement: PaperMeasurement | None
-    """The state in the paper's frame; None when no fresh position pairs with the ATTITUDE."""
+    """The state in the paper's frame, the position predicted to ``time_boot_ms``; None
+    when no position within ``stale_s`` pairs with the ATTITUDE."""
     euler_frd_rad: Vec3
     rates_frd_rad_s: Vec3
+    position_age_ms: int | None = None
+    """time_boot_ms of the ATTITUDE minus that of the position used (the prediction
+    horizon; negative when the position is newer); None without a position."""
 
 
 class StateAligner:
-    """Pairs ATTITUDE with LOCAL_POSITION_NED by time_boot_ms (see module doc).
+    """Pairs each ATTITUDE with the newest LOCAL_POSITION_NED, predicted to its time (see
+    module doc). ``stale_s`` [s] > 0: the largest prediction horizon accepted.
 
     Takes pymavlink messages (or anything with their field names).
     """
 
-    def __init__(self, control_rate_hz: float, counters: Counters) -> None:
-        self.max_age_ms = 1.5 * 1000.0 / control_rate_hz
+    def __init__(self, counters: Counters, stale_s: float = DEFAULT_STALE_S) -> None:
+        if not (math.isfinite(stale_s) and stale_s > 0.0):
+            raise ValueError(f"stale_s must be a finite number > 0 [s], got {stale_s!r}")
+        self.stale_s = stale_s
         self.counters = counters
-        self._positions: deque[Any] = deque(maxlen=8)
+        self._stale_ms = stale_s * 1000.0
+        self._position: Any = None
         self._last_attitude_ms: int | None = None
-        self._last_position_ms: int | None = None
 
     def position(self, msg: Any) -> bool:
         """Store a LOCAL_POSITION_NED; False (and counted) if its time_boot_ms does not increase."""
-        t = msg.time_boot_ms
-        if self._last_position_ms is not None and t <= self._last_position_ms:
+        last = self._position
+        if last is not None and msg.time_boot_ms <= last.time_boot_ms:
             self.counters.out_of_order_position += 1
             return False
-        self._last_position_ms = t
-        self._positions.append(msg)
+        self._position = msg
         return True
 
     def attitude(self, msg: Any) -> Tick | None:
@@ -88,14 +109,17 @@ class StateAligner:
         self._last_attitude_ms = t
         euler = (msg.roll, msg.pitch, msg.yaw)
         rates = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-        for pos in reversed(self._positions):
-            if pos.time_boot_ms <= t:
-                if t - pos.time_boot_ms <= self.max_age_ms:
-                    meas = to_paper_frame((pos.x, pos.y, pos.z), (pos.vx, pos.vy, pos.vz), euler, rates)
-                    return Tick(t, meas, euler, rates)
-                break
-        self.counters.stale += 1
-        return Tick(t, None, euler, rates)
+        pos = self._position
+        if pos is None or abs(t - pos.time_boot_ms) > self._stale_ms:
+            self.counters.stale += 1
+            return Tick(t, None, euler, rates, None if pos is None else t - pos.time_boot_ms)
+        age_ms = t - pos.time_boot_ms
+        h = age_ms * 1e-3
+        if age_ms:
+            self.counters.predicted += 1
+        vel = (pos.vx, pos.vy, pos.vz)
+        ned = (pos.x + pos.vx * h, pos.y + pos.vy * h, pos.z + pos.vz * h)
+        return Tick(t, to_paper_frame(ned, vel, euler, rates), euler, rates, age_ms)
 
 
 class StepResult(NamedTuple):

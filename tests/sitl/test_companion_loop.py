@@ -53,9 +53,9 @@ def test_stale_and_out_of_order_messages_are_dropped_and_counted(fake_autopilot,
                what="the mission to start")
     fake.inject_old_attitude()
     wait_until(lambda: not fake._inject_old_attitude, what="the old ATTITUDE to go out")
-    fake.bad.position_lag_ms = 10  # older than 1.5 control periods (6 ms): stale
+    fake.bad.position_lag_ms = 150  # older than the stale time (0.1 s): stale
     n0 = len(fake.attitudes_sent)
-    wait_until(lambda: len(fake.attitudes_sent) > n0 + 5, what="stale ticks")
+    wait_until(lambda: len(fake.attitudes_sent) > n0 + 40, what="stale ticks")  # 0.16 s: 0.1 s to go stale
     fake.bad.position_lag_ms = 0
     report = flight.result()
     assert report.counters.out_of_order_attitude == 1
@@ -64,7 +64,7 @@ def test_stale_and_out_of_order_messages_are_dropped_and_counted(fake_autopilot,
 
     def stale(t_ms: int) -> bool:
         paired = [p for p in positions if p <= t_ms]
-        return not paired or t_ms - paired[-1] > 6
+        return not paired or t_ms - paired[-1] > 100
 
     stepped = {s["t_boot_ms"] for s in flight.sink.steps}
     stale_ticks = [t for t in fake.attitudes_sent if stale(t)]

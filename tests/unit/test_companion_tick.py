@@ -1,4 +1,4 @@
-"""One tick without sockets: pairing by time_boot_ms, the controller, the safety rules, the sample."""
+"""One tick without sockets: prediction to the ATTITUDE's time_boot_ms, the controller, the safety rules, the sample."""
 
 import math
 from types import SimpleNamespace
@@ -17,8 +17,8 @@ def att(t, roll=0.0, pitch=0.0, yaw=0.0):
                            yawspeed=0.0)
 
 
-def pos(t, z_ned=-1.0):
-    return SimpleNamespace(time_boot_ms=t, x=0.0, y=0.0, z=z_ned, vx=0.0, vy=0.0, vz=0.0)
+def pos(t, z_ned=-1.0, vx=0.0, vz=0.0):
+    return SimpleNamespace(time_boot_ms=t, x=0.0, y=0.0, z=z_ned, vx=vx, vy=0.0, vz=vz)
 
 
 def computer(counters, hover=0.32):
@@ -26,21 +26,39 @@ def computer(counters, hover=0.32):
     return FlightComputer(MISSION, None, hover, PX4.rate_loop(params, MISSION.torque_scale_n_m), counters)
 
 
-def test_attitude_pairs_with_the_latest_position_not_newer_and_not_too_old():
+def test_the_newest_position_is_predicted_to_the_attitude_time_with_its_velocity():
     c = Counters()
-    a = StateAligner(250.0, c)  # 4 ms period: positions up to 6 ms old pair
-    a.position(pos(100, -1.0))
-    a.position(pos(108, -2.0))  # newer than the ATTITUDE below: not used for it
+    a = StateAligner(c)
+    a.position(pos(100, -1.0, vz=-2.0, vx=1.0))  # climbing at 2 m/s, moving north at 1 m/s
     tick = a.attitude(att(104))
-    assert tick.measurement.z_m == 1.0
-    assert a.attitude(att(108)).measurement.z_m == 2.0
-    assert a.attitude(att(115)).measurement is None  # 7 ms after the last position: stale
-    assert c.stale == 1
+    assert tick.position_age_ms == 4
+    assert tick.measurement.z_m == pytest.approx(1.0 + 2.0 * 0.004)
+    assert tick.measurement.x_m == pytest.approx(0.004) and tick.measurement.vz_m_s == 2.0
+    a.position(pos(112, -1.5, vz=-2.0))  # arrives before the ATTITUDE it is newer than
+    back = a.attitude(att(108))
+    assert back.position_age_ms == -4 and back.measurement.z_m == pytest.approx(1.5 - 0.008)
+    same = a.attitude(att(112))
+    assert same.position_age_ms == 0 and same.measurement.z_m == 1.5
+    assert c.predicted == 2 and c.stale == 0
+
+
+def test_a_tick_is_stale_only_beyond_the_stale_time():
+    c = Counters()
+    a = StateAligner(c, stale_s=0.1)
+    assert a.attitude(att(50)).measurement is None  # no position yet
+    a.position(pos(100))
+    assert a.attitude(att(140)).measurement is not None  # PX4's 40 ms gaps fly through
+    assert a.attitude(att(200)).measurement is not None  # exactly 0.1 s
+    late = a.attitude(att(201))
+    assert late.measurement is None and late.position_age_ms == 101
+    assert c.stale == 2
+    with pytest.raises(ValueError, match="stale_s must be a finite number > 0"):
+        StateAligner(c, stale_s=0.0)
 
 
 def test_out_of_order_messages_are_dropped_and_counted():
     c = Counters()
-    a = StateAligner(250.0, c)
+    a = StateAligner(c)
     assert a.position(pos(100)) and not a.position(pos(100)) and not a.position(pos(96))
     assert a.attitude(att(100)) is not None
     assert a.attitude(att(100)) is None and a.attitude(att(92)) is None
@@ -50,7 +68,7 @@ def test_out_of_order_messages_are_dropped_and_counted():
 def test_the_setpoint_respects_the_thrust_model_and_rate_limits():
     c = Counters()
     fc = computer(c)
-    a = StateAligner(250.0, c)
+    a = StateAligner(c)
     a.position(pos(0, 0.0))
     res = fc.step(a.attitude(att(0)), 0.0, 0.0, 0.004, landed=True)
     assert res.replaced == "" and res.command is not None
@@ -69,7 +87,7 @@ def test_thrust_envelope_follows_the_autopilot_hover_thrust():
 def test_non_finite_state_gives_the_hover_command_and_keeps_the_controller_clean():
     c = Counters()
     fc = computer(c)
-    a = StateAligner(250.0, c)
+    a = StateAligner(c)
     a.position(pos(0))
     res = fc.step(a.attitude(att(0, roll=math.nan)), 0.0, 0.0, 0.004, landed=False)
     assert res.replaced == "nonfinite_state" and res.command is None
@@ -83,7 +101,7 @@ def test_non_finite_state_gives_the_hover_command_and_keeps_the_controller_clean
 def test_tilt_beyond_the_limit_is_replaced_by_a_levelling_rate():
     c = Counters()
     fc = computer(c)
-    a = StateAligner(250.0, c)
+    a = StateAligner(c)
     a.position(pos(0))
     res = fc.step(a.attitude(att(0, roll=0.2, pitch=-1.1)), 0.0, 0.0, 0.004, landed=False)
     assert res.tilt_limited and c.tilt_limited == 1
@@ -94,7 +112,7 @@ def test_tilt_beyond_the_limit_is_replaced_by_a_levelling_rate():
 def test_step_sample_follows_the_telemetry_schema():
     c = Counters()
     fc = computer(c)
-    a = StateAligner(250.0, c)
+    a = StateAligner(c)
     a.position(pos(40))
     tick = a.attitude(att(40))
     res = fc.step(tick, 0.0, 0.0, 0.004, landed=True)
