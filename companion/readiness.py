@@ -10,7 +10,8 @@ Both families
     magnetometer, barometer, AHRS/estimator) that is present and enabled must be
     healthy; where the autopilot reports its pre-arm checks as a sensor
     (``MAV_SYS_STATUS_PREARM_CHECK`` present, as ArduPilot does), they must pass.
-    Without SYS_STATUS (not streamed) these checks are skipped.
+    When the autopilot accepted to stream SYS_STATUS, the first one is waited
+    for; without it (refused) these checks are skipped.
 PX4
     HEARTBEAT ``system_status`` BOOT or CALIBRATING (still starting) and CRITICAL
     or worse are not ready. UNINIT is logged but not waited on: PX4 reports it
@@ -23,7 +24,7 @@ ArduPilot
     EKF_STATUS_REPORT (ardupilotmega message 193): the flags of
     :data:`EKF_REQUIRED` (attitude, horizontal and vertical velocity, relative
     horizontal and absolute vertical position) must be set, and
-    ``EKF_UNINITIALIZED`` clear. ArduCopter streams LOCAL_POSITION_NED only once
+    ``EKF_UNINITIALIZED`` clear (waited for like SYS_STATUS). ArduCopter streams LOCAL_POSITION_NED only once
     its EKF has a position, 40-47 s after boot in SITL. The latest ``PreArm: ...``
     STATUSTEXT is quoted while its pre-arm checks fail.
 """
@@ -66,6 +67,13 @@ class Readiness:
     """EKF_STATUS_REPORT flags; None until one arrives."""
     arming_text: str = ""
     """The latest pre-arm / arming-check STATUSTEXT."""
+    expected: frozenset[str] = frozenset()
+    """Messages the autopilot agreed to stream (``SYS_STATUS``, ``EKF_STATUS_REPORT``):
+    not ready until the first one arrived."""
+
+    def expect(self, message: str) -> None:
+        """The autopilot accepted to stream ``message``: wait for it."""
+        self.expected = self.expected | {message}
 
     def heartbeat(self, system_status: int) -> None:
         self.system_status = system_status
@@ -91,6 +99,9 @@ class Readiness:
                        "once its estimator has one)")
         if self.family == "px4" and self.system_status in _PX4_NOT_READY_STATES:
             out.append(f"HEARTBEAT system_status {MAV_STATE_NAMES[self.system_status]}")
+        for name, seen in (("SYS_STATUS", self.sensors), ("EKF_STATUS_REPORT", self.ekf_flags)):
+            if name in self.expected and seen is None:
+                out.append(f"no {name} yet")
         if self.ekf_flags is not None:
             f = self.ekf_flags
             lacking = [name for bit, name in EKF_NAMES.items() if EKF_REQUIRED & bit and not f & bit]

@@ -389,6 +389,9 @@ class Session:
                 self.set_message_interval(msg_id, rate, label)
             except CommandFailed as exc:
                 log.warning("%s: readiness is judged without it", exc)
+            else:
+                if self.readiness is not None:
+                    self.readiness.expect(label)
 
     def wait_ready(self, has_state: Callable[[], bool]) -> None:
         """Pump until ``has_state()`` and the autopilot reports itself ready (see

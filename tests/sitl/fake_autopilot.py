@@ -12,6 +12,17 @@ mode by itself, send NaN or stale or out-of-order state.
 The vehicle does not move: its state is whatever the test sets (NED/FRD). A
 second UDP port (``gcs_port``) accepts commands from another MAVLink client.
 
+ArduPilot's start-up and take-off, scaled down: ``ekf_position_ms`` is when its
+"EKF" has a position (LOCAL_POSITION_NED is streamed only from then on, and
+EKF_STATUS_REPORT, streamed when asked, has its position and horizontal velocity
+flags from then on); ``prearm_ok_ms`` is when its pre-arm checks pass (SYS_STATUS
+shows MAV_SYS_STATUS_PREARM_CHECK healthy, arming is refused before, and a
+``PreArm: ...`` STATUSTEXT goes out every 2 s until then); ``arming_delay_ms`` is
+ArduCopter's ARMING_DELAY: after arming, EXTENDED_SYS_STATE stays ON_GROUND this
+long before a thrust above half the hover thrust makes it IN_AIR. ``time_scale``
+runs the simulated clock that many times faster than real time (before lockstep
+takes over), so a 45 s EKF start costs a fraction of it.
+
 In ``lockstep`` mode the simulated clock runs as docs/protocol.md describes:
 after each ATTITUDE it waits for the SET_ATTITUDE_TARGET echoing that ATTITUDE's
 time_boot_ms (or 2 s of wall time), and before the first setpoint it runs in
@@ -33,6 +44,7 @@ import tty
 from dataclasses import dataclass, field
 
 os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import ardupilotmega  # noqa: E402  (EKF_STATUS_REPORT only)
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 PX4_OFFBOARD = 6 << 16
@@ -58,8 +70,16 @@ ARDUPILOT_PARAMS = {
     "ATC_RAT_YAW_D": 0.0, "ATC_RAT_YAW_FF": 0.0, "ATC_RAT_YAW_IMAX": 0.5,
 }
 _INT_PARAMS = {"GUID_OPTIONS", "DISARM_DELAY"}
+MSG_EKF_STATUS_REPORT = 193
 _STREAMABLE = {mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-               mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE}
+               mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_SYS_STATUS}
+SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x200000
+"""SYS_STATUS sensors present, enabled and healthy: gyro, accel, mag, baro, GPS, AHRS."""
+PREARM_CHECK = 0x10000000
+EKF_BEFORE_POSITION = 0x1 | 0x4 | 0x20 | 0x80
+"""Attitude, vertical velocity and position, constant-position mode: no GPS yet."""
+EKF_WITH_POSITION = 0x1 | 0x2 | 0x4 | 0x8 | 0x10 | 0x20 | 0x100 | 0x200
+PREARM_TEXT = "PreArm: Need Position Estimate"
 
 
 def free_port() -> int:
@@ -117,6 +137,8 @@ class Misbehaviour:
     nan_roll: bool = False
     position_lag_ms: int = 0
     """LOCAL_POSITION_NED stamped this much older than the simulated time (stale state)."""
+    unhealthy_sensors: int = 0
+    """SYS_STATUS sensor bits reported present and enabled but unhealthy."""
 
 
 class FakeAutopilot:
@@ -127,7 +149,8 @@ class FakeAutopilot:
 
     def __init__(self, flavour: str = "px4", transport: str = "udpout", lockstep: bool = False,
                  heartbeat_hz: float = 5.0, land_time_ms: int = 150, arm_refused_ms: int = 0,
-                 auto_disarm: bool = True, spin: bool = False) -> None:
+                 auto_disarm: bool = True, spin: bool = False, ekf_position_ms: int = 0, prearm_ok_ms: int = 0,
+                 arming_delay_ms: int = 0, time_scale: float = 1.0) -> None:
         assert flavour in ("px4", "ardupilot") and transport in ("udpout", "udpin", "tcp", "pty")
         self.flavour = flavour
         self.transport = transport
@@ -136,6 +159,10 @@ class FakeAutopilot:
         self.land_time_ms = land_time_ms
         self.arm_refused_ms = arm_refused_ms
         self.auto_disarm = auto_disarm
+        self.ekf_position_ms = ekf_position_ms
+        self.prearm_ok_ms = prearm_ok_ms
+        self.arming_delay_ms = arming_delay_ms
+        self.time_scale = time_scale
         self.spin = spin
         """Poll without sleeping, as a flight controller on its own processor is always awake."""
         self.bad = Misbehaviour()
@@ -160,6 +187,9 @@ class FakeAutopilot:
         self.mode_history: list[tuple[int, int]] = [(0, self.custom_mode)]
         """(simulated ms, custom_mode) of every mode the fake was in."""
         self.lockstep_timeouts = 0
+        self.liftoff_ms: int | None = None
+        """Simulated time at which EXTENDED_SYS_STATE left ON_GROUND (None: not yet)."""
+        self.texts_sent: list[tuple[int, str]] = []
         # Streams: msg id -> interval ms (PX4's ONBOARD defaults; ArduPilot streams nothing).
         self.intervals: dict[int, int] = ({mavlink.MAVLINK_MSG_ID_ATTITUDE: 10, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 33,
                                             mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 200} if flavour == "px4" else {})
@@ -177,6 +207,8 @@ class FakeAutopilot:
         self._land_started_ms: int | None = None
         self._landed_at_ms: int | None = None
         self._armed_at_ms = 0
+        self._thrust_sp = 0.0
+        self._next_prearm_text_ms = 0
         self._in_air = False
         self._wait_echo: int | None = None
         self._wait_deadline = 0.0
@@ -305,7 +337,7 @@ class FakeAutopilot:
                 timeout = 0.0
             else:
                 base_wall, base_ms = self._rt_base
-                self._advance(base_ms + int((now - base_wall) * 1000.0))
+                self._advance(base_ms + int((now - base_wall) * 1000.0 * self.time_scale))
             self._poll(timeout)
 
     def _advance(self, target_ms: int) -> None:
@@ -361,6 +393,16 @@ class FakeAutopilot:
         if self.flavour == "ardupilot" and self.armed and not self._in_air \
                 and t - self._armed_at_ms > self.params["DISARM_DELAY"] * 1000.0:
             self._set_armed(False)
+        hover = self.params.get("MPC_THR_HOVER", self.params.get("MOT_THST_HOVER", 0.5))
+        if (self.armed and self.landed_state == ON_GROUND and self._land_started_ms is None
+                and t - self._armed_at_ms >= self.arming_delay_ms and self._thrust_sp > 0.5 * hover):
+            self._in_air = True
+            self.landed_state = IN_AIR
+            self.liftoff_ms = t
+        if self.flavour == "ardupilot" and not self.armed and t < self.prearm_ok_ms and t >= self._next_prearm_text_ms \
+                and self.intervals:
+            self._next_prearm_text_ms = t + 2000
+            self._statustext(PREARM_TEXT)
         if self._land_started_ms is not None and self.armed:
             if self.landed_state != ON_GROUND and t - self._land_started_ms >= self.land_time_ms:
                 self.landed_state = ON_GROUND
@@ -373,8 +415,17 @@ class FakeAutopilot:
         ess = iv.get(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
         if ess and t % ess == 0:
             self._send(self._mav.extended_sys_state_encode(0, self.landed_state))
+        sst = iv.get(mavlink.MAVLINK_MSG_ID_SYS_STATUS)
+        if sst and t % sst == 0:
+            present = SENSORS | (PREARM_CHECK if self.flavour == "ardupilot" else 0)
+            health = (SENSORS & ~self.bad.unhealthy_sensors) | (PREARM_CHECK if t >= self.prearm_ok_ms else 0)
+            self._send(self._mav.sys_status_encode(present, present, health, 100, 12000, -1, 100, 0, 0, 0, 0, 0, 0))
+        ekf = iv.get(MSG_EKF_STATUS_REPORT)
+        if ekf and t % ekf == 0:
+            flags = EKF_WITH_POSITION if t >= self.ekf_position_ms else EKF_BEFORE_POSITION
+            self._send(ardupilotmega.MAVLink_ekf_status_report_message(flags, 0.01, 0.01, 0.01, 0.01, 0.0))
         lpn = iv.get(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
-        if lpn and t % lpn == 0:
+        if lpn and t % lpn == 0 and t >= self.ekf_position_ms:
             p, v = self.position_ned, self.velocity_ned
             stamp = max(0, t - self.bad.position_lag_ms)
             self._send(self._mav.local_position_ned_encode(stamp, *p, *v))
@@ -405,6 +456,7 @@ class FakeAutopilot:
                                               self.system_status, 3))
 
     def _statustext(self, text: str) -> None:
+        self.texts_sent.append((self._t_ms, text))
         self._send(self._mav.statustext_encode(mavlink.MAV_SEVERITY_CRITICAL, text.encode()))
 
     def _set_mode(self, custom_mode: int) -> None:
@@ -467,11 +519,7 @@ class FakeAutopilot:
         valid = all(math.isfinite(x) for x in rates + (m.thrust,)) and 0.0 <= m.thrust <= 1.0
         if valid:
             self._last_valid_setpoint_ms = self._t_ms
-            hover = self.params.get("MPC_THR_HOVER", self.params.get("MOT_THST_HOVER", 0.5))
-            if self.armed and m.thrust > 0.5 * hover:
-                self._in_air = True
-                if self.landed_state == ON_GROUND and self._land_started_ms is None:
-                    self.landed_state = IN_AIR
+            self._thrust_sp = m.thrust
         if self.lockstep:
             if self._wait_echo is not None and m.time_boot_ms >= self._wait_echo:
                 self._wait_echo = None
@@ -505,7 +553,7 @@ class FakeAutopilot:
             if self.armed:
                 return R.MAV_RESULT_ACCEPTED
             if self.flavour == "ardupilot":
-                if self._t_ms < self.arm_refused_ms:
+                if self._t_ms < max(self.arm_refused_ms, self.prearm_ok_ms):
                     return R.MAV_RESULT_FAILED
             elif self.custom_mode == PX4_LAND or (self.custom_mode == PX4_OFFBOARD and not self._setpoint_live()):
                 return R.MAV_RESULT_TEMPORARILY_REJECTED
@@ -532,7 +580,7 @@ class FakeAutopilot:
             return R.MAV_RESULT_ACCEPTED
         if command == R.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(p[0]), p[1]
-            if msg_id not in _STREAMABLE:
+            if msg_id not in _STREAMABLE and not (msg_id == MSG_EKF_STATUS_REPORT and self.flavour == "ardupilot"):
                 return R.MAV_RESULT_FAILED
             if interval_us < 0:
                 self.intervals.pop(msg_id, None)
