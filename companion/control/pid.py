@@ -41,23 +41,44 @@ class PidGains:
         check_positive(self, "kp_outer", "kp", "ki", "kd", "rate_max", "i_max")
 
 
+DERIV_HOLD_MAX_S = 0.1
+"""Longest time [s] the derivative term is held while the measured rate repeats unchanged."""
+
+
 class PidState(NamedTuple):
     integral: float = 0.0
     x_dot_prev: float | None = None
+    """The last new measured rate (None before the first step)."""
+    deriv: float = 0.0
+    """The derivative term, held between new rate samples."""
+    dt_since_rate_s: float = 0.0
+    """Time since ``x_dot_prev`` was measured [s]."""
 
 
 def step(g: PidGains, state: PidState, plant: ChannelPlant, ref: Reference, dt: float) -> tuple[ChannelCommand, PidState]:
-    """One step of the cascaded PID. ``dt`` [s] since the last step."""
+    """One step of the cascaded PID. ``dt`` [s] since the last step, any size.
+
+    The derivative is taken between new rate samples, over the time between them: a
+    rate that repeats unchanged (a velocity held between two of the autopilot's
+    position updates, 8-40 ms apart) holds the last derivative (up to
+    :data:`DERIV_HOLD_MAX_S`) instead of reading as zero and then as one step's worth
+    of the whole change.
+    """
     e = plant.x - ref.x
     rate_sp = clip(ref.x_dot - g.kp_outer * e, -g.rate_max, g.rate_max)
     rate_err = rate_sp - plant.x_dot
-    deriv = 0.0
-    if state.x_dot_prev is not None and dt > 0.0:
-        deriv = -g.kd * (plant.x_dot - state.x_dot_prev) / dt
+    deriv, x_dot_prev, since = state.deriv, state.x_dot_prev, state.dt_since_rate_s + dt
+    if x_dot_prev is None:
+        x_dot_prev, since = plant.x_dot, 0.0
+    elif plant.x_dot != x_dot_prev and since > 0.0:
+        deriv = -g.kd * (plant.x_dot - x_dot_prev) / since
+        x_dot_prev, since = plant.x_dot, 0.0
+    elif since > DERIV_HOLD_MAX_S:
+        deriv = 0.0  # unchanged for longer than any gap between samples: really constant
     a_sp = g.kp * rate_err + state.integral + deriv + ref.x_ddot
     u_unsat = (a_sp - plant.f0) / plant.b0
     u = clip(u_unsat, plant.u_min, plant.u_max)
     integral = integrate_conditionally(state.integral, g.ki * rate_err * dt, u_unsat, plant.u_min, plant.u_max, 1.0)
     integral = clip(integral, -g.i_max, g.i_max)
     cmd = ChannelCommand(u=u, u_unsat=u_unsat, e=e, omega=state.integral)
-    return cmd, PidState(integral=integral, x_dot_prev=plant.x_dot)
+    return cmd, PidState(integral=integral, x_dot_prev=x_dot_prev, deriv=deriv, dt_since_rate_s=since)

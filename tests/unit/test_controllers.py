@@ -140,6 +140,25 @@ def test_pid_integrator_is_clamped_and_frozen_in_saturation():
     assert st.integral == 0.0
 
 
+def test_pid_derivative_flies_through_a_rate_held_between_samples_without_a_kick():
+    g = pid.PidGains(kd=0.05)
+    every, held = pid.PidState(), pid.PidState()
+    d_every, d_held = [], []
+    for k in range(200):  # 4 ms steps, the rate ramps at 1 /s^2; held: a new rate every 40 ms
+        rate = 0.004 * k
+        c, every = pid.step(g, every, free_plant(0.0, rate), Reference(0.0), 0.004)
+        d_every.append(every.deriv)
+        c, held = pid.step(g, held, free_plant(0.0, 0.004 * (k - k % 10)), Reference(0.0), 0.004)
+        d_held.append(held.deriv)
+    assert d_every[-1] == pytest.approx(-0.05)
+    assert max(abs(d) for d in d_held) == pytest.approx(0.05), "no kick: the change spread over its 40 ms"
+    assert d_held[-1] == pytest.approx(-0.05)
+    still = held
+    for _ in range(30):  # 0.12 s without a change: the rate is constant, the derivative 0
+        _, still = pid.step(g, still, free_plant(0.0, 0.004 * 190), Reference(0.0), 0.004)
+    assert still.deriv == 0.0
+
+
 @pytest.mark.parametrize(
     "make, message",
     [
