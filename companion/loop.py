@@ -1,17 +1,24 @@
 """The control loop and the flight procedure (runtime layer).
 
-The tick is ATTITUDE. On each one the loop pairs it with the latest
-LOCAL_POSITION_NED (``companion.tick.StateAligner``), and sends exactly one
-SET_ATTITUDE_TARGET (type_mask 128: body rates and thrust) to the autopilot whose
-``time_boot_ms`` is the ATTITUDE's own (the lockstep echo of docs/protocol.md).
-What it sends depends on the phase:
+The tick is ATTITUDE: every one. On each the loop takes the newest
+LOCAL_POSITION_NED predicted to the ATTITUDE's time_boot_ms
+(``companion.tick.StateAligner``), and sends exactly one SET_ATTITUDE_TARGET
+(type_mask 128: body rates and thrust) to the autopilot whose ``time_boot_ms`` is
+the ATTITUDE's own (the lockstep echo of docs/protocol.md). What it sends depends
+on the phase:
 
 =============  ===============================================================
-``waiting``    nothing (until the first paired state after setup)
-``preflight``  idle (thrust 0, rates 0): streamed before the mode change, as
-               MAVSDK does, and while arming
-``mission``    the controller's setpoint; mission time t = 0 at the first
-               ATTITUDE after the arm command was ACCEPTED, t from time_boot_ms
+``waiting``    nothing (until the first state after setup)
+``preflight``  idle (thrust 0, rates 0): streamed while the autopilot gets
+               ready, before the mode change (as MAVSDK does) and while arming
+``liftoff``    from the arm ACK: 1.05 x hover thrust, rates 0, until the
+               vehicle leaves the ground (EXTENDED_SYS_STATE no longer
+               ON_GROUND; without it, the estimate 0.3 m above its height at
+               the ACK); the controller does not run, so nothing winds up
+               (ArduCopter keeps its motors off for ARMING_DELAY, 2 s)
+``mission``    the controller's setpoint; mission time t = 0 at the lift-off
+               tick (controller and integrators start there), t and every dt
+               from time_boot_ms
 ``landing``    hover (hover thrust, rates 0) until the land mode shows, then
                idle; idle throughout if the mission never started
 ``stopped``    nothing
@@ -24,14 +31,22 @@ The setpoint is sent first; the telemetry sample, the ``--trace`` line and any
 event follow, so that telemetry never adds to the reaction latency (ATTITUDE
 received -> SET_ATTITUDE_TARGET sent, ``timing.latency_us`` in the sample).
 
-Safety: stale ticks (no paired position) and non-finite states or commands get
-the safe command (hover in the mission, idle otherwise) instead of the
-controller's; the tilt limit levels the vehicle (``companion.safety``). No fresh
-state for 3 control periods of wall-clock time (simulated time may stop): the
-safe command is sent every period; after ``stale_timeout_s`` the mission is
-aborted and the vehicle landed. Autopilot HEARTBEAT lost, the mode changed by
-someone else, or the vehicle disarmed: the loop stops commanding at once. A first
-SIGINT/SIGTERM (:class:`StopRequest`) lands, a second one stops at once.
+Safety: stale ticks (the newest position more than ``stale_s``, default 0.1 s of
+stamp time, from the ATTITUDE) and non-finite states or commands get the safe
+command (hover in the mission, idle otherwise) instead of the controller's; the
+tilt limit levels the vehicle (``companion.safety``). No fresh state for the
+watchdog time (the larger of 3 control periods and ``stale_s``) of wall-clock
+time (simulated time may stop): the safe command is sent every period; after
+``stale_timeout_s`` the mission is aborted and the vehicle landed. Autopilot
+HEARTBEAT lost, the mode changed by someone else, or the vehicle disarmed: the
+loop stops commanding at once. A first SIGINT/SIGTERM (:class:`StopRequest`)
+lands, a second one stops at once.
+
+Every replaced mission tick (stale, non-finite state or command, and each
+watchdog period without an ATTITUDE) is counted by reason in the
+:class:`FlightReport`, the ``mission_end`` event and the final log line; a flight
+that replaced more than ``max_replaced_share`` of its ticks is reported as not
+clean (:attr:`FlightReport.clean`; the command line exits 3).
 
 :func:`fly` runs a whole mission and returns a :class:`FlightReport` or raises
 ``FlightAborted`` naming the reason:
@@ -40,13 +55,16 @@ SIGINT/SIGTERM (:class:`StopRequest`) lands, a second one stops at once.
    loop, setpoint timeout), build the controller;
 2. ArduPilot: set GUID_OPTIONS bit 3 (other bits kept) so ``thrust`` is thrust;
 3. SET_MESSAGE_INTERVAL: ATTITUDE and LOCAL_POSITION_NED at the control rate,
-   EXTENDED_SYS_STATE at 50 Hz (the landed flag);
-4. wait for the first paired state; idle setpoints stream from then on;
+   EXTENDED_SYS_STATE at 50 Hz (the landed flag), SYS_STATUS and (ArduPilot)
+   EKF_STATUS_REPORT at 2 Hz;
+4. wait (``SessionTimeouts.ready_timeout_s``, 90 s) for a state and the
+   autopilot's readiness (``companion.readiness``); idle setpoints stream from
+   the first state on;
 5. the control mode (PX4 OFFBOARD, ArduPilot GUIDED_NOGPS), confirmed from
    HEARTBEAT; from then on a HEARTBEAT in another mode stops the flight;
-6. arm (ArduPilot: retried until ACCEPTED); the mission starts at the next
-   ATTITUDE, so the vehicle leaves the ground long before ArduPilot's
-   DISARM_DELAY (10 s) would disarm it; a disarm during the mission stops it;
+6. arm (ArduPilot: retried until ACCEPTED); lift-off within
+   ``liftoff_timeout_s`` (10 s of stamp time) or the vehicle is landed; a disarm
+   during the mission stops it;
 7. after warmup_s + duration_s of mission time: the land mode (PX4 AUTO_LAND,
    NAV_LAND if refused; ArduPilot LAND), landed (EXTENDED_SYS_STATE ON_GROUND),
    and the autopilot's own disarm (a disarm command if it does not come).

@@ -21,6 +21,10 @@ sent just before its setpoint (at most two control periods or 50 ms late, then
 alone): a lockstep autopilot then handles them at the simulated time of that
 tick, which makes a run reproducible.
 
+Readiness (:meth:`Session.wait_ready`, ``companion.readiness``): SYS_STATUS,
+EKF_STATUS_REPORT, HEARTBEAT system_status and arming-check STATUSTEXTs are
+collected in :attr:`Session.readiness` from the first HEARTBEAT on.
+
 Guards raise at once from :meth:`Session.pump` when the autopilot's HEARTBEAT
 stops (:class:`AutopilotLost`), shows another mode than :attr:`Session.guard_mode`
 (:class:`ModeTakenOver`) or shows the vehicle disarmed while
