@@ -139,6 +139,9 @@ class Misbehaviour:
     """LOCAL_POSITION_NED stamped this much older than the simulated time (stale state)."""
     unhealthy_sensors: int = 0
     """SYS_STATUS sensor bits reported present and enabled but unhealthy."""
+    no_landed_state: bool = False
+    """Never send EXTENDED_SYS_STATE (SET_MESSAGE_INTERVAL for it: FAILED), as an
+    autopilot without a land detector."""
 
 
 class FakeAutopilot:
@@ -413,7 +416,7 @@ class FakeAutopilot:
             return
         iv = self.intervals
         ess = iv.get(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
-        if ess and t % ess == 0:
+        if ess and t % ess == 0 and not self.bad.no_landed_state:
             self._send(self._mav.extended_sys_state_encode(0, self.landed_state))
         sst = iv.get(mavlink.MAVLINK_MSG_ID_SYS_STATUS)
         if sst and t % sst == 0:
@@ -580,6 +583,8 @@ class FakeAutopilot:
             return R.MAV_RESULT_ACCEPTED
         if command == R.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(p[0]), p[1]
+            if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE and self.bad.no_landed_state:
+                return R.MAV_RESULT_FAILED
             if msg_id not in _STREAMABLE and not (msg_id == MSG_EKF_STATUS_REPORT and self.flavour == "ardupilot"):
                 return R.MAV_RESULT_FAILED
             if interval_us < 0:

@@ -83,6 +83,21 @@ def test_mission_time_and_integrators_start_at_lift_off_not_at_the_arm_ack(fake_
                and sp.custom_mode == AP_GUIDED_NOGPS for sp in waiting)
 
 
+def test_without_a_landed_state_a_measured_climb_is_the_lift_off(fake_autopilot, mission_file, companion):
+    fake = fake_autopilot("px4")
+    fake.bad.no_landed_state = True
+    flight = companion(mission_file(0.2), fake)
+    hover = fake.params["MPC_THR_HOVER"]
+    wait_until(lambda: fake.armed and sum(sp.thrust == pytest.approx(1.05 * hover) for sp in fake.setpoints) > 50,
+               what="lift-off thrust after arming")
+    assert not flight.sink.steps, "no mission before lift-off"
+    fake.position_ned[2] = -0.35  # the estimate climbed 0.35 m
+    report = flight.result()
+    start = next(e for e in flight.sink.events if e[0] == "mission_start")
+    assert start[3]["liftoff_by"] == "climb" and report.steps == 50
+    assert flight.sink.steps[0]["state"]["z_m"] == pytest.approx(0.35)
+
+
 def test_no_lift_off_in_time_aborts_and_lands(fake_autopilot, mission_file, companion):
     fake = fake_autopilot("ardupilot", lockstep=True, arming_delay_ms=10**9)
     err = companion(mission_file(), fake, liftoff_timeout_s=0.5).aborted()
