@@ -65,10 +65,10 @@ def profile(mission: Mission, controller: str) -> None:
     n = 20000
     tx = mavlink.MAVLink(None, 1, 1)
     codec = MavlinkCodec(1, 191)
-    att = tx.attitude_encode(1000, 0.01, 0.02, 0.03, 0.1, 0.2, 0.3).pack(tx)
+    att = tx.attitude_encode(1004, 0.01, 0.02, 0.03, 0.1, 0.2, 0.3).pack(tx)
     lpn = tx.local_position_ned_encode(1000, 0.1, 0.2, -1.0, 0.0, 0.0, -0.5).pack(tx)
     counters = Counters()
-    aligner = StateAligner(mission.timing.control_rate_hz, counters)
+    aligner = StateAligner(counters, mission.timing.stale_s)
     aligner.position(codec.decode(lpn, True)[0])
     att_msg = codec.decode(att, True)[0]
 
@@ -81,7 +81,7 @@ def profile(mission: Mission, controller: str) -> None:
     tick = align()
     stages = {
         "decode ATTITUDE": lambda: codec.decode(att, True),
-        "pair with LOCAL_POSITION_NED": align,
+        "predict LOCAL_POSITION_NED": align,
         "controller + actuation + safety": lambda: computer.step(tick, 1.0, 0.004, 0.004, False),
         "encode SET_ATTITUDE_TARGET": lambda: codec.set_attitude_target_rates(1000, 1, 1, (0.1, 0.2, 0.3), 0.5),
     }
