@@ -25,6 +25,7 @@ from pymavlink import mavutil  # noqa: E402
 from companion.autopilots import ARDUPILOT, PX4, Autopilot  # noqa: E402
 from companion.loop import MISSION, ControlLoop, StopRequest  # noqa: E402
 from companion.mission_file import Mission, load  # noqa: E402
+from companion.readiness import Readiness  # noqa: E402
 from companion.session import Session  # noqa: E402
 from companion.tick import Counters, FlightComputer, StateAligner  # noqa: E402
 
@@ -241,3 +242,21 @@ def test_prediction_to_the_next_position_time_beats_holding_the_last_one(folder,
     moving = [(p, h) for p, h in zip(pred_err, hold_err) if h > 1e-3]
     assert sum(p for p, _ in moving) < 0.5 * sum(h for _, h in moving), "prediction must halve the altitude error"
     assert max(pred_err) < 0.01  # measured: 4-5 mm at most, 0.2-1 mm on average
+
+
+@pytest.mark.parametrize("scenario", ["paper-z-step", "paper-roll-step"])
+def test_px4s_recorded_health_reads_as_ready(scenario):
+    readiness = Readiness("px4")
+    seen = 0
+    for m in read_messages(REFERENCE / "px4-sih" / f"{scenario}-autopilot-to-companion.tlog",
+                           {"SYS_STATUS", "HEARTBEAT"}):
+        if m.get_srcComponent() != 1:
+            continue
+        if m.get_type() == "SYS_STATUS":
+            seen += 1
+            readiness.sys_status(m.onboard_control_sensors_present, m.onboard_control_sensors_enabled,
+                                 m.onboard_control_sensors_health)
+        else:
+            readiness.heartbeat(m.system_status)
+        assert readiness.missing(has_state=True) == [], readiness.describe()
+    assert seen > 100
