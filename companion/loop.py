@@ -42,9 +42,11 @@ HEARTBEAT lost, the mode changed by someone else, or the vehicle disarmed: the
 loop stops commanding at once. A first SIGINT/SIGTERM (:class:`StopRequest`)
 lands, a second one stops at once.
 
-Every replaced mission tick (stale, non-finite state or command, and each
-watchdog period without an ATTITUDE) is counted by reason in the
-:class:`FlightReport`, the ``mission_end`` event and the final log line; a flight
+Every replaced mission tick (stale, non-finite state or command) is counted by
+reason in the :class:`FlightReport`, and so are the ticks missing from a gap in
+the ATTITUDE stamps longer than ``stale_s`` (``gap``: counted in stamp time, so a
+lockstep simulation that waits for a slow companion shows none), in the
+ ``mission_end`` event and the final log line; a flight
 that replaced more than ``max_replaced_share`` of its ticks is reported as not
 clean (:attr:`FlightReport.clean`; the command line exits 3).
 
@@ -207,10 +209,10 @@ class FlightReport:
     latencies_us: list[float] = field(repr=False)
     """Reaction latency of every controller step [us]."""
     ticks: int = 0
-    """Mission ticks: controller steps plus the ticks (and watchdog periods) replaced."""
+    """Mission ticks: controller steps plus the ticks replaced or missing."""
     replaced: dict[str, int] = field(default_factory=dict)
     """Replaced mission ticks by reason (``stale``, ``nonfinite_state``, ``nonfinite_command``,
-    ``watchdog``: a control period without any ATTITUDE)."""
+    ``gap``: control periods missing from a gap in the ATTITUDE stamps longer than the stale time)."""
     max_replaced_share: float = DEFAULT_MAX_REPLACED_SHARE
     liftoff_s: float = math.nan
     """From the arm ACK to lift-off [s of time_boot_ms]."""
@@ -283,6 +285,7 @@ class ControlLoop:
         self._arming = False
         self._t0_ms = 0
         self._prev_step_ms: int | None = None
+        self._prev_tick_ms: int | None = None
         self._last_ms = 0
         self._last_fresh = -math.inf
         self._next_safe = 0.0
@@ -372,6 +375,12 @@ class ControlLoop:
         self._send(res.setpoint, t_ms)
         latency_us = (time.perf_counter_ns() - rx_ns) * 1e-3
         self.mission_ticks += 1
+        prev_tick = self._prev_tick_ms
+        self._prev_tick_ms = t_ms
+        if prev_tick is not None and t_ms - prev_tick > self.stale_s * 1000.0:
+            missing = max(0, round((t_ms - prev_tick) * 1e-3 * self.rate_hz) - 1)
+            self.mission_ticks += missing
+            self.replaced["gap"] = self.replaced.get("gap", 0) + missing
         # Everything below happens after the setpoint left.
         if self._announce_start:
             self._announce_start = False
@@ -431,6 +440,7 @@ class ControlLoop:
         self._t0_ms = t_ms
         self.liftoff_s = (t_ms - self._arm_ms) * 1e-3
         self._prev_step_ms = None
+        self._prev_tick_ms = None
         self.phase = MISSION
         self._announce_start = True
         log.info("lift-off (%s) %.3f s after the arm ACK: mission %s started (%s, %g s)", self._liftoff_by,
@@ -492,9 +502,6 @@ class ControlLoop:
             raise StateLost(f"no fresh ATTITUDE/LOCAL_POSITION_NED for {quiet:.1f} s")
         if now >= self._next_safe:
             self._next_safe = now + self.period_s
-            if self.phase == MISSION:
-                self.mission_ticks += 1
-                self.replaced["watchdog"] = self.replaced.get("watchdog", 0) + 1
             self._send(self._liftoff_command() if self.phase == LIFTOFF else self._safe_command(), self._last_ms)
         return now + self.period_s
 

@@ -260,3 +260,31 @@ def test_px4s_recorded_health_reads_as_ready(scenario):
             readiness.heartbeat(m.system_status)
         assert readiness.missing(has_state=True) == [], readiness.describe()
     assert seen > 100
+
+
+def test_a_gap_in_the_stamps_longer_than_the_stale_time_counts_its_missing_ticks():
+    """A synthetic stream through the same pipeline: 250 Hz, one 200 ms hole in the mission."""
+    mission = load(SCENARIOS / "paper-z-step.toml")
+    params = dict(PX4.optional_params, MPC_THR_HOVER=0.5)
+    session = Session(MemoryLink(), autopilot="px4")
+    session.autopilot, session.target = PX4, (1, 1)
+    sink = Samples()
+    loop = ControlLoop(session, mission, mission.controller, 250.0, sink, None, StopRequest(), 1.0)
+    loop.computer = FlightComputer(mission, None, 0.5, PX4.rate_loop(params, mission.torque_scale_n_m), loop.counters)
+
+    def tick(t: int) -> None:
+        loop.on_position(SimpleNamespace(time_boot_ms=t, x=0.0, y=0.0, z=-1.0, vx=0.0, vy=0.0, vz=0.0))
+        loop.on_attitude(SimpleNamespace(time_boot_ms=t, roll=0.0, pitch=0.0, yaw=0.0, rollspeed=0.0,
+                                         pitchspeed=0.0, yawspeed=0.0), 0)
+
+    for t in range(1000, 1100, 4):
+        tick(t)
+    loop.expect_arm()
+    loop.on_command_ack(400, 0)
+    loop.on_extended_sys_state(SimpleNamespace(landed_state=2))
+    for t in range(1100, 2000, 4):
+        tick(t)
+    for t in range(2200, 2500, 4):  # 1996 -> 2200: 50 ticks missing
+        tick(t)
+    assert loop.phase == MISSION and loop.replaced == {"gap": 50}
+    assert loop.mission_ticks == loop.steps + 50
