@@ -13,9 +13,10 @@ on the phase:
                ready, before the mode change (as MAVSDK does) and while arming
 ``liftoff``    from the arm ACK: 1.05 x hover thrust, rates 0, until the
                vehicle leaves the ground (EXTENDED_SYS_STATE no longer
-               ON_GROUND; without it, the estimate 0.3 m above its height at
-               the ACK); the controller does not run, so nothing winds up
-               (ArduCopter keeps its motors off for ARMING_DELAY, 2 s)
+               ON_GROUND, or the estimate 0.3 m above its height at the ACK:
+               the only sign from an autopilot without EXTENDED_SYS_STATE);
+               the controller does not run, so nothing winds up (ArduCopter
+               keeps its motors off for ARMING_DELAY, 2 s)
 ``mission``    the controller's setpoint; mission time t = 0 at the lift-off
                tick (controller and integrators start there), t and every dt
                from time_boot_ms
@@ -126,8 +127,8 @@ LIFTOFF_THRUST_FACTOR = 1.05
 """Thrust between the arm ACK and lift-off: this times the autopilot's hover thrust (a land
 detector that compares thrust with hover, as sitl-plant's does, then sees a take-off)."""
 LIFTOFF_CLIMB_M = 0.3
-"""A climb of the estimate this large [m] since the arm ACK also counts as lift-off (the
-fallback without EXTENDED_SYS_STATE)."""
+"""A climb of the estimate this large [m] since the arm ACK also counts as lift-off (the only
+sign without EXTENDED_SYS_STATE)."""
 DEFAULT_MAX_REPLACED_SHARE = 0.01
 """A flight that replaced more than this share of its mission ticks is not a clean success."""
 
@@ -317,7 +318,7 @@ class ControlLoop:
         if phase == PREFLIGHT and self.arm_accepted:
             self.phase = phase = LIFTOFF
             self._arm_ms = t_ms
-            log.info("armed: %s until the vehicle leaves the ground", "thrust %.3f" % self._liftoff_command().thrust_norm)
+            log.info("armed: thrust %.3f until the vehicle leaves the ground", self._liftoff_command().thrust_norm)
         if phase == LIFTOFF:
             if not self._lifted_off(tick):
                 self._send(self._liftoff_command(), t_ms)
