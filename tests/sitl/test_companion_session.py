@@ -110,7 +110,7 @@ def test_a_mode_accepted_but_not_shown_is_sent_again(fake_autopilot, mission_fil
 
 def test_ardupilot_sets_guid_options_flies_guided_nogps_retries_arming_and_lands(fake_autopilot, mission_file,
                                                                                   companion):
-    fake = fake_autopilot("ardupilot", arm_refused_ms=1500)
+    fake = fake_autopilot("ardupilot", arm_refused_ms=3000)
     fake.bad.ignore_mode_requests = 1  # early after boot, DO_SET_MODE may be dropped
     report = companion(mission_file(0.3), fake).result()
     assert report.autopilot == "ardupilot" and report.steps == 75
@@ -119,7 +119,7 @@ def test_ardupilot_sets_guid_options_flies_guided_nogps_retries_arming_and_lands
     assert mode_cmds[:2] == [(1.0, 20.0), (1.0, 20.0)] and mode_cmds[-1] == (1.0, 9.0)
     arms = [c for c in fake.commands if c.command == CMD_ARM and c.params[0] == 1.0]
     assert len(arms) > 1, "arming is refused while ArduPilot settles: it must be retried"
-    assert arms[-1].sim_ms >= 1500
+    assert arms[-1].sim_ms >= 3000
     assert AP_GUIDED_NOGPS in modes(fake) and modes(fake)[-1] == AP_LAND
     hover = fake.params["MOT_THST_HOVER"]
     in_flight = [sp.thrust for sp in fake.setpoints if sp.custom_mode == AP_GUIDED_NOGPS and sp.thrust > 0.0]
