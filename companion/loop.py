@@ -39,6 +39,7 @@ SIGINT/SIGTERM (:class:`StopRequest`) lands, a second one stops at once.
 1. wait for the autopilot's HEARTBEAT, read its parameters (hover thrust, rate
    loop, setpoint timeout), build the controller;
 2. ArduPilot: set GUID_OPTIONS bit 3 (other bits kept) so ``thrust`` is thrust;
+   every parameter the companion changes is set back at the end (8.);
 3. SET_MESSAGE_INTERVAL: ATTITUDE and LOCAL_POSITION_NED at the control rate,
    EXTENDED_SYS_STATE at 50 Hz (the landed flag);
 4. wait for the first paired state; idle setpoints stream from then on;
@@ -49,7 +50,11 @@ SIGINT/SIGTERM (:class:`StopRequest`) lands, a second one stops at once.
    DISARM_DELAY (10 s) would disarm it; a disarm during the mission stops it;
 7. after warmup_s + duration_s of mission time: the land mode (PX4 AUTO_LAND,
    NAV_LAND if refused; ArduPilot LAND), landed (EXTENDED_SYS_STATE ON_GROUND),
-   and the autopilot's own disarm (a disarm command if it does not come).
+   and the autopilot's own disarm (a disarm command if it does not come);
+8. whatever happened (completed, aborted, landed on SIGINT/SIGTERM, stopped at
+   once by a second signal, failed): the changed parameters are restored; a
+   restore that fails is logged as an error and named in the report
+   (``FlightReport.params_not_restored``) or in the abort reason.
 """
 
 from __future__ import annotations
@@ -166,6 +171,12 @@ class FlightReport:
     bad_frames: int
     latencies_us: list[float] = field(repr=False)
     """Reaction latency of every controller step [us]."""
+    model_warnings: list[str] = field(default_factory=list)
+    """Where the autopilot's parameters contradict the vehicle model flown (no [model] given)."""
+    identified: dict[str, Any] = field(default_factory=dict)
+    """What online identification found (``companion.identification``), by quantity."""
+    params_not_restored: str = ""
+    """'' when every parameter the companion changed was set back, else which were not."""
 
     def latency_percentiles_us(self) -> dict[str, float]:
         """p50, p90, p99 and max of the reaction latency [us] (NaN without steps)."""
@@ -415,22 +426,68 @@ class _Flight:
                                 config.stale_timeout_s)
         session.handler = self.loop
         session.busy_poll = config.busy_poll
+        self.changed_params: dict[str, float] = {}
+        """Parameters the companion changed on the autopilot -> their values before."""
+        self.model_warnings: list[str] = []
 
     def run(self) -> FlightReport:
+        """Fly; every parameter changed on the autopilot is restored whatever the outcome."""
         try:
-            self._prepare()
-            self._take_off()
-            self.s.wait_for(lambda: self.loop.mission_done, math.inf)
-            self._land()
-        except (ModeTakenOver, AutopilotLost, VehicleDisarmed, StopNow, LinkError) as exc:
-            self.loop.phase = STOPPED
-            raise FlightAborted(f"{exc}; stopped commanding", landed=False) from None
-        except (Interrupted, SessionError) as exc:
-            raise self._abort(str(exc)) from None
+            try:
+                self._prepare()
+                self._take_off()
+                self.s.wait_for(lambda: self.loop.mission_done, math.inf)
+                self._land()
+            except (ModeTakenOver, AutopilotLost, VehicleDisarmed, StopNow, LinkError) as exc:
+                self.loop.phase = STOPPED
+                raise FlightAborted(f"{exc}; stopped commanding", landed=False) from None
+            except (Interrupted, SessionError) as exc:
+                raise self._abort(str(exc)) from None
+        except FlightAborted as exc:
+            failed = self._restore_params()
+            if failed:
+                raise FlightAborted(f"{exc.reason}; {failed}", exc.landed) from None
+            raise
+        except BaseException:
+            self._restore_params()
+            raise
+        failed = self._restore_params()
         self.loop.phase = STOPPED
         ap = self.s.autopilot
+        computer = self.loop.computer
         return FlightReport(self.mission.name, self.controller, ap.name if ap else "", self.loop.steps,
-                            self.loop.counters, self.s.codec.bad_frames, self.loop.latencies_us)
+                            self.loop.counters, self.s.codec.bad_frames, self.loop.latencies_us,
+                            model_warnings=list(self.model_warnings),
+                            identified=computer.identified() if computer is not None else {},
+                            params_not_restored=failed)
+
+    def _set_param(self, name: str, value: float) -> None:
+        """PARAM_SET that :meth:`_restore_params` undoes at the end (the first value seen is kept)."""
+        if name not in self.changed_params:
+            self.changed_params[name] = self.s.params[name]
+        self.s.set_param(name, value)
+
+    def _restore_params(self) -> str:
+        """Set every changed parameter back; '' or what could not be restored (logged as an error).
+
+        Runs after landing, after an abort and after a stop request; the guards are
+        lifted first, since the companion no longer flies.
+        """
+        s = self.s
+        s.guard_mode = None
+        s.guard_armed = False
+        self.loop.phase = STOPPED
+        failed = []
+        for name, value in list(self.changed_params.items()):
+            try:
+                s.set_param(name, value)
+            except (SessionError, LinkError, StopNow, Interrupted) as exc:
+                log.error("could not restore %s to %g: %s", name, value, exc)
+                failed.append(f"{name} (still {s.params.get(name)!r}, was {value:g})")
+                continue
+            del self.changed_params[name]
+            log.info("%s restored to %g", name, value)
+        return f"parameter(s) not restored: {', '.join(failed)}" if failed else ""
 
     def _prepare(self) -> None:
         s, loop = self.s, self.loop
@@ -449,7 +506,7 @@ class _Flight:
         if ap is ARDUPILOT:
             options = int(params["GUID_OPTIONS"])
             if not options & GUID_OPTIONS_THRUST_AS_THRUST:
-                s.set_param("GUID_OPTIONS", options | GUID_OPTIONS_THRUST_AS_THRUST)
+                self._set_param("GUID_OPTIONS", options | GUID_OPTIONS_THRUST_AS_THRUST)
         s.set_message_interval(MSG_ATTITUDE, self.rate_hz, "ATTITUDE")
         s.set_message_interval(MSG_LOCAL_POSITION_NED, self.rate_hz, "LOCAL_POSITION_NED")
         try:

@@ -140,6 +140,10 @@ class FlightComputer:
         self._state = flight.initial_state(self.gains)
         self._act = ActuationState()
 
+    def identified(self) -> dict[str, Any]:
+        """What online identification found so far (empty without it)."""
+        return {}
+
     def reference(self, t_s: float) -> flight.FlightReference:
         r = self._refs
         return flight.FlightReference(r[0].at(t_s), r[1].at(t_s), r[2].at(t_s), r[3].at(t_s))

@@ -114,7 +114,7 @@ def test_ardupilot_sets_guid_options_flies_guided_nogps_retries_arming_and_lands
     fake.bad.ignore_mode_requests = 1  # early after boot, DO_SET_MODE may be dropped
     report = companion(mission_file(0.3), fake).result()
     assert report.autopilot == "ardupilot" and report.steps == 75
-    assert fake.params["GUID_OPTIONS"] == 1 | 8  # bit 3 set, other bits kept
+    assert fake.params["GUID_OPTIONS"] == 1  # set to 1 | 8 for the flight, restored after (test_companion_params)
     mode_cmds = [c.params[:2] for c in fake.commands if c.command == CMD_MODE]
     assert mode_cmds[:2] == [(1.0, 20.0), (1.0, 20.0)] and mode_cmds[-1] == (1.0, 9.0)
     arms = [c for c in fake.commands if c.command == CMD_ARM and c.params[0] == 1.0]
