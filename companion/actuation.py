@@ -133,6 +133,20 @@ def to_setpoint(
     return Setpoint(t, (sp[0], sp[1], sp[2])), ActuationState((integ[0], integ[1], integ[2]))
 
 
+def rate_loop_torque(loop: RateLoopModel, setpoint_rates_frd_rad_s: Vec3, rates_frd_rad_s: Vec3,
+                     accel_frd_rad_s2: Vec3, state: ActuationState) -> Vec3:
+    """The forward model of PX4's rate controller: the physical torque [N m, FRD] it
+    outputs for a rate setpoint, the body rates and angular acceleration it measures,
+    and its integrator ``state`` (the inverse is :func:`to_setpoint`)."""
+    out = []
+    for i in range(3):
+        w_sp = setpoint_rates_frd_rad_s[i]
+        tau_n = loop.k[i] * (loop.p[i] * (w_sp - rates_frd_rad_s[i]) + state.integral[i]
+                             - loop.d[i] * accel_frd_rad_s2[i] + loop.ff[i] * w_sp)
+        out.append(tau_n * loop.torque_scale_n_m[i])
+    return (out[0], out[1], out[2])
+
+
 def thrust_envelope_n(thrust: ThrustModel) -> tuple[float, float]:
     """The collective thrust range [N] the controller may ask for."""
     return thrust.thrust_min_norm * thrust.max_thrust_n, thrust.thrust_max_norm * thrust.max_thrust_n

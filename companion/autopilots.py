@@ -14,8 +14,12 @@ ArduPilot Copter
     GUID_OPTIONS bit 3 (8) set, so that SET_ATTITUDE_TARGET's ``thrust`` is
     normalised thrust in MOT_THST_HOVER's units instead of a climb rate, and lands
     in LAND (9). DO_SET_MODE: param1 = 1 (CUSTOM_MODE_ENABLED), param2 = mode.
-    Rate loop ATC_RAT_{RLL,PIT,YAW}_{P,I,D,FF,IMAX} (no K: 1). Parameters are
-    sent as C casts to float. Setpoints are held for GUID_TIMEOUT (3 s).
+    Rate loop ATC_RAT_{RLL,PIT,YAW}_{P,I,D,FF,IMAX,FLTT,FLTE,FLTD}, angle P
+    ATC_ANG_{RLL,PIT,YAW}_P, input shaping ATC_ACC_{R,P,Y}_MAX [deg/s^2],
+    ATC_RATE_{R,P,Y}_MAX [deg/s], ATC_RATE_FF_ENAB, ATC_ANGLE_BOOST (the
+    attitude-command model of companion.actuation_ardupilot; ArduCopter 4.8
+    names, its defaults when absent). Parameters are sent as C casts to float.
+    Setpoints are held for GUID_TIMEOUT (3 s).
 
 Both: collective thrust is linear in the normalised command with the hover
 value as given by the hover parameter (see companion.actuation).
@@ -30,6 +34,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from companion.actuation import RateLoopModel
+from companion.actuation_ardupilot import ArduPilotAttitudeModel
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
@@ -136,6 +141,34 @@ class Autopilot:
             torque_scale_n_m=torque_scale_n_m,
         )
 
+    def actuation(self, params: Mapping[str, float],
+                  torque_scale_n_m: Vec3) -> RateLoopModel | ArduPilotAttitudeModel:
+        """The model of the path a SET_ATTITUDE_TARGET (type_mask 128) takes in this autopilot:
+        PX4's rate controller (:meth:`rate_loop`), or ArduCopter's attitude controller with
+        input shaping, angle P, rate PID and angle boost
+        (``companion.actuation_ardupilot``), every value from ``params``."""
+        if self.name == "px4":
+            return self.rate_loop(params, torque_scale_n_m)
+        axes = ("RLL", "PIT", "YAW")
+
+        def v(fmt: str, scale: float = 1.0) -> Vec3:
+            return (params[fmt.format(axes[0])] * scale, params[fmt.format(axes[1])] * scale,
+                    params[fmt.format(axes[2])] * scale)
+
+        deg = math.pi / 180.0
+        accel = (params["ATC_ACC_R_MAX"] * deg, params["ATC_ACC_P_MAX"] * deg, params["ATC_ACC_Y_MAX"] * deg)
+        angle_rate = (params["ATC_RATE_R_MAX"] * deg, params["ATC_RATE_P_MAX"] * deg, params["ATC_RATE_Y_MAX"] * deg)
+        acro = (params["ACRO_RP_RATE"] * deg, params["ACRO_RP_RATE"] * deg, params["ACRO_Y_RATE"] * deg)
+        command_max = tuple(a if a > 0.0 else b for a, b in zip(angle_rate, acro))
+        return ArduPilotAttitudeModel(
+            rate_p=v("ATC_RAT_{}_P"), rate_i=v("ATC_RAT_{}_I"), rate_d=v("ATC_RAT_{}_D"), rate_ff=v("ATC_RAT_{}_FF"),
+            rate_imax=v("ATC_RAT_{}_IMAX"), filt_t_hz=v("ATC_RAT_{}_FLTT"), filt_e_hz=v("ATC_RAT_{}_FLTE"),
+            filt_d_hz=v("ATC_RAT_{}_FLTD"), angle_p=v("ATC_ANG_{}_P"), accel_max_rad_s2=accel,
+            angle_rate_max_rad_s=angle_rate, command_rate_max_rad_s=command_max,  # type: ignore[arg-type]
+            ff_enabled=params["ATC_RATE_FF_ENAB"] != 0.0, angle_boost=params["ATC_ANGLE_BOOST"] != 0.0,
+            torque_scale_n_m=torque_scale_n_m,
+        )
+
     def setpoint_timeout_s(self, params: Mapping[str, float]) -> float:
         """How long the autopilot keeps a setpoint alive [s] (PX4 COM_OF_LOSS_T; ArduPilot GUID_TIMEOUT 3 s)."""
         return params.get("COM_OF_LOSS_T", 3.0)
@@ -152,11 +185,16 @@ def _px4_rate_defaults() -> dict[str, float]:
 
 
 def _ardupilot_rate_defaults() -> dict[str, float]:
+    """ArduCopter's defaults (4.8) of everything the attitude-command model reads."""
     out: dict[str, float] = {}
-    for axis, (p, i, d) in {"RLL": (0.135, 0.135, 0.0036), "PIT": (0.135, 0.135, 0.0036),
-                            "YAW": (0.18, 0.018, 0.0)}.items():
+    for axis, (p, i, d, flte) in {"RLL": (0.135, 0.135, 0.0036, 0.0), "PIT": (0.135, 0.135, 0.0036, 0.0),
+                                  "YAW": (0.18, 0.018, 0.0, 2.5)}.items():
         out.update({f"ATC_RAT_{axis}_P": p, f"ATC_RAT_{axis}_I": i, f"ATC_RAT_{axis}_D": d,
-                    f"ATC_RAT_{axis}_FF": 0.0, f"ATC_RAT_{axis}_IMAX": 0.5})
+                    f"ATC_RAT_{axis}_FF": 0.0, f"ATC_RAT_{axis}_IMAX": 0.5, f"ATC_RAT_{axis}_FLTT": 20.0,
+                    f"ATC_RAT_{axis}_FLTE": flte, f"ATC_RAT_{axis}_FLTD": 20.0, f"ATC_ANG_{axis}_P": 4.5})
+    out.update({"ATC_ACC_R_MAX": 1100.0, "ATC_ACC_P_MAX": 1100.0, "ATC_ACC_Y_MAX": 270.0,  # deg/s^2
+                "ATC_RATE_R_MAX": 0.0, "ATC_RATE_P_MAX": 0.0, "ATC_RATE_Y_MAX": 0.0,  # deg/s, 0: off
+                "ACRO_RP_RATE": 360.0, "ACRO_Y_RATE": 202.5, "ATC_RATE_FF_ENAB": 1.0, "ATC_ANGLE_BOOST": 1.0})
     return out
 
 

@@ -496,7 +496,7 @@ class _Flight:
         hover = params[ap.hover_param]
         try:
             loop.computer = FlightComputer(self.mission, self.controller, hover,
-                                           ap.rate_loop(params, self.mission.torque_scale_n_m), loop.counters)
+                                           ap.actuation(params, self.mission.torque_scale_n_m), loop.counters)
         except (ActuationError, GainError) as exc:
             raise SessionError(f"cannot fly with the autopilot's parameters ({ap.hover_param}={hover:g}): {exc}") from None
         keep_alive = ap.setpoint_timeout_s(params)

@@ -8,7 +8,9 @@ counted in :class:`Counters`.
 
 :class:`FlightComputer` runs the controller (``companion.control.flight.step``)
 on the paired state in the paper's frame, maps U1..U4 to a body-rate and thrust
-setpoint (``companion.actuation.to_setpoint``) and applies the safety rules of
+setpoint through the inverse of the autopilot's own path (PX4's rate PID,
+``companion.actuation.to_setpoint``; ArduCopter's shaping, angle P, rate PID and
+angle boost, ``companion.actuation_ardupilot.to_setpoint``) and applies the safety rules of
 ``companion.safety``. Its controller believes the mission file's VehicleModel
 with the thrust envelope cut to what thrust 0..1 can deliver according to the
 autopilot's hover thrust, so that the controller's own saturation (and
@@ -27,7 +29,9 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from companion import safety
+from companion import actuation_ardupilot
 from companion.actuation import ActuationState, RateLoopModel, Setpoint, ThrustModel, thrust_envelope_n, to_setpoint
+from companion.actuation_ardupilot import ArduPilotAttitudeModel, ArduPilotState
 from companion.control import flight
 from companion.frames import PaperMeasurement, to_paper_frame, torques_to_frd
 from companion.mission_file import Mission
@@ -114,22 +118,29 @@ def finite_measurement(m: PaperMeasurement | None) -> bool:
     return m is not None and math.isfinite(sum(m))
 
 
+Actuation = RateLoopModel | ArduPilotAttitudeModel
+"""The model of the autopilot's path from SET_ATTITUDE_TARGET to torque (``Autopilot.actuation``)."""
+
+
 class FlightComputer:
     """The controller, the actuation mapping and the safety rules for one mission.
 
     ``hover_thrust_norm`` is the autopilot's hover thrust (MPC_THR_HOVER or
-    MOT_THST_HOVER, 0..1); ``rate_loop`` the model of its rate controller.
+    MOT_THST_HOVER, 0..1); ``actuation`` the model of its path from a rate and
+    thrust setpoint to torque: PX4's rate controller (``companion.actuation``)
+    or ArduCopter's attitude controller (``companion.actuation_ardupilot``).
     """
 
     def __init__(self, mission: Mission, controller: str | None, hover_thrust_norm: float,
-                 rate_loop: RateLoopModel, counters: Counters) -> None:
+                 actuation: Actuation, counters: Counters) -> None:
         self.gains = mission.gains(controller)
         m = mission.model
         self.thrust = ThrustModel.from_hover(m.mass_kg, m.gravity_m_s2, hover_thrust_norm)
         lo, hi = thrust_envelope_n(self.thrust)
         self.model = dataclasses.replace(m, thrust_min_n=max(m.thrust_min_n, lo), thrust_max_n=min(m.thrust_max_n, hi))
         self.inertia = (m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2)
-        self.rate_loop = rate_loop
+        self.actuation = actuation
+        self.rate_max_rad_s = actuation.rate_max_rad_s
         self.hover = safety.hover(hover_thrust_norm)
         self.counters = counters
         self._refs = tuple(mission.references[c] for c in flight.CHANNELS)
@@ -138,7 +149,8 @@ class FlightComputer:
     def start(self) -> None:
         """Reset the controller and the reconstructed rate-loop integrator (mission start)."""
         self._state = flight.initial_state(self.gains)
-        self._act = ActuationState()
+        self._act: ActuationState | ArduPilotState = (ArduPilotState() if isinstance(self.actuation, ArduPilotAttitudeModel)
+                                                      else ActuationState())
 
     def identified(self) -> dict[str, Any]:
         """What online identification found so far (empty without it)."""
@@ -154,7 +166,9 @@ class FlightComputer:
         reconstructed rate-loop integrator as the autopilot freezes its own."""
         ref = self.reference(t_s)
         meas = tick.measurement
+        h = dt_s if dt_s > 0.0 else period_s
         if meas is None:
+            self._follow(self.hover, tick, h, landed)
             return StepResult(self.hover, None, ref, "stale", False)
         if not finite_measurement(meas):
             self.counters.nonfinite_state += 1
@@ -164,17 +178,37 @@ class FlightComputer:
         cmd, new_state = flight.step(self.gains, self.model, self._state, state, ref, dt_s)
         u = cmd.u
         u_frd = (u[0],) + torques_to_frd(u[1], u[2], u[3])
-        sp, new_act = to_setpoint(u_frd, tick.rates_frd_rad_s, self.inertia, self.thrust, self.rate_loop,
-                                  self._act, dt_s if dt_s > 0.0 else period_s, landed)
-        if not safety.is_finite_setpoint(sp) or not safety.within_limits(sp, self.rate_loop.rate_max_rad_s):
+        act = self.actuation
+        if isinstance(act, ArduPilotAttitudeModel):
+            assert isinstance(self._act, ArduPilotState)
+            sp, new_act = actuation_ardupilot.to_setpoint(u_frd, tick.rates_frd_rad_s, tick.euler_frd_rad,
+                                                          self.inertia, self.thrust, act, self._act, h, landed)
+        else:
+            assert isinstance(self._act, ActuationState)
+            sp, new_act = to_setpoint(u_frd, tick.rates_frd_rad_s, self.inertia, self.thrust, act, self._act, h,
+                                      landed)
+        if not safety.is_finite_setpoint(sp) or not safety.within_limits(sp, self.rate_max_rad_s):
             self.counters.nonfinite_command += 1
+            self._follow(self.hover, tick, h, landed)
             return StepResult(self.hover, cmd, ref, "nonfinite_command", False)
-        self._state, self._act = new_state, new_act
+        self._state = new_state
         tilted = safety.tilt_rad(meas.roll_rad, meas.pitch_rad) > self.model.tilt_max_rad
         if tilted:
             self.counters.tilt_limited += 1
-            sp = safety.level(sp, tick.euler_frd_rad[0], tick.euler_frd_rad[1], self.rate_loop.rate_max_rad_s)
+            sp = safety.level(sp, tick.euler_frd_rad[0], tick.euler_frd_rad[1], self.rate_max_rad_s)
+            self._follow(sp, tick, h, landed)
+        else:
+            self._act = new_act
         return StepResult(sp, cmd, ref, "", tilted)
+
+    def _follow(self, sent: Setpoint, tick: Tick, dt_s: float, landed: bool) -> None:
+        """Advance the reconstructed ArduPilot state by a setpoint sent instead of the controller's
+        (ArduPilot integrates every sent rate into its target attitude; PX4's reconstructed
+        integrator is left as it was)."""
+        act = self.actuation
+        if isinstance(act, ArduPilotAttitudeModel) and isinstance(self._act, ArduPilotState):
+            _, self._act = actuation_ardupilot.step(act, self._act, sent.rates_frd_rad_s, sent.thrust_norm,
+                                                    tick.euler_frd_rad, tick.rates_frd_rad_s, dt_s, landed)
 
 
 def step_sample(seq: int, t_boot_ms: int, t_mission_s: float, phase: str, meas: PaperMeasurement,

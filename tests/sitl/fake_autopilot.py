@@ -57,6 +57,16 @@ ARDUPILOT_PARAMS = {
     "ATC_RAT_PIT_FF": 0.0, "ATC_RAT_PIT_IMAX": 0.5, "ATC_RAT_YAW_P": 0.18, "ATC_RAT_YAW_I": 0.018,
     "ATC_RAT_YAW_D": 0.0, "ATC_RAT_YAW_FF": 0.0, "ATC_RAT_YAW_IMAX": 0.5,
 }
+ARDUPILOT_ATTITUDE_PARAMS = {
+    **{f"ATC_RAT_{a}_{k}": v for a in ("RLL", "PIT", "YAW")
+       for k, v in (("FLTT", 20.0), ("FLTE", 2.5 if a == "YAW" else 0.0), ("FLTD", 20.0))},
+    "ATC_ANG_RLL_P": 4.5, "ATC_ANG_PIT_P": 4.5, "ATC_ANG_YAW_P": 4.5,
+    "ATC_ACC_R_MAX": 1100.0, "ATC_ACC_P_MAX": 1100.0, "ATC_ACC_Y_MAX": 270.0,
+    "ATC_RATE_R_MAX": 0.0, "ATC_RATE_P_MAX": 0.0, "ATC_RATE_Y_MAX": 0.0, "ACRO_RP_RATE": 360.0, "ACRO_Y_RATE": 202.5,
+    "ATC_RATE_FF_ENAB": 1, "ATC_ANGLE_BOOST": 1,
+}
+"""What the companion's model of ArduCopter's attitude controller reads (ArduCopter 4.8 defaults)."""
+ARDUPILOT_PARAMS.update(ARDUPILOT_ATTITUDE_PARAMS)
 _INT_PARAMS = {"GUID_OPTIONS", "DISARM_DELAY"}
 _STREAMABLE = {mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE}
