@@ -36,9 +36,12 @@ What ArduCopter does with a SET_ATTITUDE_TARGET (Copter's GCS handler and
 * On the ground (landed, no thrust) the controller is relaxed: the target is
   the current attitude and rate, the integrators are zero, the filters restart.
 
-Not modelled (their effect is a disturbance the sliding-mode law absorbs):
-the thrust-error feed-forward fade beyond 30 deg of attitude error, the yaw
-error limit, the motors' limit flags that freeze the integrator, the PD sum
+Modelled too: the feed-forward fading out between 30 and 60 deg of tilt
+error (the yaw target rate then follows the gyro), and the yaw error held to
+what saturates the yaw rate loop (at most 45 deg). The attitude error is the
+full rotation vector, equal to ArduPilot's thrust-then-heading split to first
+order. Not modelled (their effect is a disturbance the sliding-mode law
+absorbs): the motors' limit flags that freeze the integrator, the PD sum
 limit and slew limiter (ATC_RAT_*_PDMX / SMAX, 0 by default), notch filters,
 ArduPilot's 400 Hz loop running more than once per companion period.
 
@@ -61,9 +64,14 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 """(w, x, y, z), body FRD to NED."""
 
+FEEDFORWARD_SCALE_MIN = 0.05
+"""Beyond 57 deg of tilt error the sent rates barely act; the inverse asks as if they did at this scale."""
 SLOW_ERROR_FILTER_ALPHA = 0.5
 """Below this one-step gain of the error filter (FLTE) an axis is inverted for the settled
 torque instead of the next step's (see :func:`to_setpoint`)."""
+THRUST_ERROR_ANGLE_RAD = math.radians(30.0)
+"""Beyond this tilt error the feed-forward fades out (gone at twice it)."""
+YAW_MAX_ERROR_RAD = math.radians(45.0)
 ANGLE_ACCEL_RP_MIN_RAD_S2 = math.radians(40.0)
 ANGLE_ACCEL_RP_MAX_RAD_S2 = math.radians(720.0)
 ANGLE_ACCEL_Y_MIN_RAD_S2 = math.radians(10.0)
@@ -234,6 +242,58 @@ def angle_boost(roll_rad: float, pitch_rad: float) -> float:
     return max(0.0, min(1.0, 10.0 * c)) / max(0.1, min(1.0, c))
 
 
+def inv_sqrt_controller(output: float, p: float, d_max: float) -> float:
+    """The error at which :func:`sqrt_controller` outputs ``output`` (ArduPilot's inverse)."""
+    if d_max > 0.0 and p == 0.0:
+        return output * output / (2.0 * d_max)
+    if d_max <= 0.0:
+        return output / p if p != 0.0 else 0.0
+    if abs(output) < d_max / p:
+        return output / p
+    dist = 0.5 * d_max / (p * p) + output * output / (2.0 * d_max)
+    return dist if output > 0.0 else -dist
+
+
+def _yaw_accel(model: ArduPilotAttitudeModel) -> float:
+    return max(ANGLE_ACCEL_Y_MIN_RAD_S2, min(ANGLE_ACCEL_Y_MAX_RAD_S2, 0.5 * model.accel_max_rad_s2[2]))
+
+
+def _attitude_error(model: ArduPilotAttitudeModel, q_body: Quat, q_tgt: Quat) -> tuple[Vec3, Quat, Quat]:
+    """(error rotation vector in body axes, q_err = q_body^-1 q_tgt, q_tgt): beyond the yaw
+    error that would saturate the yaw rate loop (at most 45 deg) the target is pulled back
+    to it, as ``thrust_heading_rotation_angles`` does."""
+    q_err = quat_mul(quat_conj(q_body), q_tgt)
+    e = quat_to_rotvec(q_err)
+    if model.rate_p[2] > 0.0 and model.angle_p[2] > 0.0:
+        e_max = min(inv_sqrt_controller(1.0 / model.rate_p[2], model.angle_p[2], _yaw_accel(model)),
+                    YAW_MAX_ERROR_RAD)
+        if abs(e[2]) > e_max:
+            e = (e[0], e[1], math.copysign(e_max, e[2]))
+            q_err = quat_from_rotvec(e)
+            q_tgt = quat_mul(q_body, q_err)
+    return e, q_err, q_tgt
+
+
+def _feedforward_scale(q_body: Quat, q_tgt: Quat) -> float:
+    """1 while the tilt error is below 30 deg, fading to 0 at 60 deg (``attitude_controller_run_quat``)."""
+    zb = quat_rotate(q_body, (0.0, 0.0, 1.0))
+    zt = quat_rotate(q_tgt, (0.0, 0.0, 1.0))
+    err = math.acos(max(-1.0, min(1.0, zb[0] * zt[0] + zb[1] * zt[1] + zb[2] * zt[2])))
+    if err <= THRUST_ERROR_ANGLE_RAD:
+        return 1.0
+    return max(0.0, 1.0 - (err - THRUST_ERROR_ANGLE_RAD) / THRUST_ERROR_ANGLE_RAD)
+
+
+def _body_target(w_ang: Vec3, ff: Vec3, scale: float, gyro_z: float) -> Vec3:
+    """w_body from the angle P's demand and the rotated feed-forward, faded by ``scale``."""
+    if scale >= 1.0:
+        return (w_ang[0] + ff[0], w_ang[1] + ff[1], w_ang[2] + ff[2])
+    if scale <= 0.0:
+        return (w_ang[0], w_ang[1], gyro_z)
+    z = gyro_z * (1.0 - scale) + (w_ang[2] + ff[2]) * scale
+    return (w_ang[0] + ff[0] * scale, w_ang[1] + ff[1] * scale, z)
+
+
 def _angle_rates(model: ArduPilotAttitudeModel, error: Vec3, dt_s: float) -> Vec3:
     """The angle P's body-rate demand from the attitude error [rad], limited (ang_vel_limit)."""
     out = []
@@ -307,10 +367,10 @@ def step(model: ArduPilotAttitudeModel, state: ArduPilotState, sent_rates_frd_ra
     else:
         q_tgt = quat_normalized(quat_mul(q_tgt, quat_from_rotvec(tuple(w * dt_s for w in sent_rates_frd_rad_s))))
         w_tgt = (0.0, 0.0, 0.0)
-    q_err = quat_mul(quat_conj(q_body), q_tgt)
-    w_ang = _angle_rates(model, quat_to_rotvec(q_err), dt_s)
+    e, q_err, q_tgt = _attitude_error(model, q_body, q_tgt)
+    w_ang = _angle_rates(model, e, dt_s)
     ff = quat_rotate(q_err, w_tgt)
-    w_body = (w_ang[0] + ff[0], w_ang[1] + ff[1], w_ang[2] + ff[2])
+    w_body = _body_target(w_ang, ff, _feedforward_scale(q_body, q_tgt), rates_frd_rad_s[2])
     if model.ff_enabled:
         q_tgt = quat_normalized(quat_mul(q_tgt, quat_from_rotvec((w_tgt[0] * dt_s, w_tgt[1] * dt_s, w_tgt[2] * dt_s))))
     axes = [_pid(model, i, state, w_body[i], rates_frd_rad_s[i], dt_s, reset) for i in range(3)]
@@ -347,8 +407,9 @@ def to_setpoint(u: tuple[float, float, float, float], rates_frd_rad_s: Vec3, eul
     q_body = quat_from_euler(*euler_frd_rad)
     reset = state.target_quat is None
     q_tgt = q_body if state.target_quat is None else state.target_quat
-    q_err = quat_mul(quat_conj(q_body), q_tgt)
-    w_ang = _angle_rates(model, quat_to_rotvec(q_err), dt_s)
+    e, q_err, q_tgt = _attitude_error(model, q_body, q_tgt)
+    w_ang = _angle_rates(model, e, dt_s)
+    scale = max(FEEDFORWARD_SCALE_MIN, _feedforward_scale(q_body, q_tgt))
     needed = []
     for i in range(3):
         tau_n = u[i + 1] / model.torque_scale_n_m[i]
@@ -361,7 +422,11 @@ def to_setpoint(u: tuple[float, float, float, float], rates_frd_rad_s: Vec3, eul
             # inverting it in one step would swing the target far and ring. Ask for the target whose
             # torque, once the filters have settled, is the wanted one.
             target = (tau_n - state.integral[i] + model.rate_p[i] * w_pred[i]) / (model.rate_p[i] + model.rate_ff[i])
-        needed.append(target - w_ang[i])
+        if i == 2 and scale < 1.0:  # w_body.z = gyro (1 - s) + (w_ang.z + ff.z) s
+            target = (target - w_pred[2] * (1.0 - scale)) / scale
+            needed.append(target - w_ang[i])
+        else:
+            needed.append((target - w_ang[i]) / (scale if i < 2 else 1.0))
     # w_body = w_ang + R(q_err) w_tgt  ->  w_tgt = R(q_err)^-1 (w_body - w_ang); where the
     # acceleration limit will hold an axis back, the others are solved with that axis' real value
     # (R couples them slightly), by two Newton steps (R is within a few degrees of identity).
