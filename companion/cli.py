@@ -107,7 +107,18 @@ def _summary(report: FlightReport) -> str:
     return (f"mission {report.mission} completed with {report.controller} on {report.autopilot}: "
             f"{report.steps} steps, latency p50 {lat['p50']:.0f} us p99 {lat['p99']:.0f} us, "
             f"dropped {c.stale} stale / {c.out_of_order_attitude + c.out_of_order_position} out of order / "
-            f"{report.bad_frames} bad frames, replaced {c.nonfinite_state + c.nonfinite_command} non-finite")
+            f"{report.bad_frames} bad frames, replaced {c.nonfinite_state + c.nonfinite_command} non-finite"
+            + "".join(f"\nWARNING vehicle model: {w}" for w in report.model_warnings)
+            + _identified(report)
+            + (f"\nERROR {report.params_not_restored}" if report.params_not_restored else ""))
+
+
+def _identified(report: FlightReport) -> str:
+    """One line per identified value the flight adopted."""
+    lines = []
+    for t_s, what, old, new in report.identified.get("adoptions", []):
+        lines.append(f"\nidentified at t = {t_s:.1f} s: {what} {old:.3g} -> {new:.3g}")
+    return "".join(lines)
 
 
 def _reason(text: str) -> None:

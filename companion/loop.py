@@ -69,11 +69,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from companion import safety
+from companion import safety, vehicle_check
 from companion.actuation import ActuationError, Setpoint
 from companion.autopilots import ARDUPILOT, GUID_OPTIONS_THRUST_AS_THRUST
 from companion.control.common import GainError
 from companion.errors import CompanionError, FlightAborted, InputError, LinkError, SessionError
+from companion.identification import IdentificationError
 from companion.link import open_link
 from companion.mavlink_io import (
     MSG_ATTITUDE,
@@ -461,6 +462,26 @@ class _Flight:
                             identified=computer.identified() if computer is not None else {},
                             params_not_restored=failed)
 
+    def _check_vehicle(self, params: dict[str, float]) -> None:
+        """No [model]: warn loudly where the autopilot's parameters contradict the default model."""
+        s, ap = self.s, self.s.autopilot
+        assert ap is not None
+        probed = s.read_params((), vehicle_check.probe_params(ap.name))
+        found = vehicle_check.contradictions(self.mission.model, ap.name, {**params, **probed}, ap.hover_param)
+        ident = self.mission.identification
+        learning = "online identification adapts thrust and effectiveness" if ident.enabled else \
+            "identification is off"
+        if not found:
+            log.info("no [model] in %s: flying the default vehicle model (%g kg); %s", self.mission.source,
+                     self.mission.model.mass_kg, learning)
+            return
+        for text in found:
+            log.warning("vehicle model: no [model] in %s, and the autopilot contradicts the default: %s",
+                        self.mission.source, text)
+        log.warning("vehicle model: describe the vehicle in [model]; until then %s", learning)
+        self.model_warnings.extend(found)
+        self.loop.on_autopilot_event("vehicle_model", "; ".join(found))
+
     def _set_param(self, name: str, value: float) -> None:
         """PARAM_SET that :meth:`_restore_params` undoes at the end (the first value seen is kept)."""
         if name not in self.changed_params:
@@ -496,9 +517,12 @@ class _Flight:
         hover = params[ap.hover_param]
         try:
             loop.computer = FlightComputer(self.mission, self.controller, hover,
-                                           ap.actuation(params, self.mission.torque_scale_n_m), loop.counters)
-        except (ActuationError, GainError) as exc:
+                                           ap.actuation(params, self.mission.torque_scale_n_m), loop.counters,
+                                           self.mission.identification)
+        except (ActuationError, GainError, IdentificationError) as exc:
             raise SessionError(f"cannot fly with the autopilot's parameters ({ap.hover_param}={hover:g}): {exc}") from None
+        if not self.mission.model_given:
+            self._check_vehicle(params)
         keep_alive = ap.setpoint_timeout_s(params)
         if loop.period_s * STALE_PERIODS >= 0.5 * keep_alive:
             raise SessionError(f"control rate {self.rate_hz:g} Hz is too slow for the autopilot's setpoint timeout "

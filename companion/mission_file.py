@@ -23,8 +23,17 @@ the mission runner's and is accepted and ignored: ``description``,
     [actuation]                        # physical torque [N m] of the autopilot's
     torque_scale_n_m = [1.152, 1.152, 0.120]   # normalised torque 1 (roll, pitch, yaw)
 
+    [identification]                   # online identification (companion.identification)
+    enabled = true                     # false: fly the model as given, learn nothing
+    thrust = true                      # thrust per unit command from hover
+    effectiveness = true               # control effectiveness per axis
+
     [reference]                        # per channel, see companion.references; z required
     z = [{kind = "step", at_s = 0.0, value = 5.0}]
+
+Without ``[model]`` the companion flies VehicleModel's defaults (the paper's
+0.65 kg quad) and says so loudly where the autopilot's parameters contradict
+them (``companion.vehicle_check``); ``Mission.model_given`` tells the two apart.
 
 Every error names the file and the field.
 """
@@ -43,13 +52,14 @@ from typing import Any
 from companion.control.common import GainError
 from companion.control.flight import CHANNELS, CONTROLLER_NAMES, FlightGains, VehicleModel
 from companion.errors import InputError
+from companion.identification import IdentificationConfig, IdentificationError
 from companion.references import ChannelReference, ReferenceError, segments_from_list
 
 DEFAULT_TORQUE_SCALE_N_M = (1.152, 1.152, 0.120)
 """Normalised-torque scale of the emulated vehicle (roll, pitch, yaw) [N m]."""
 
 _TOP_KEYS = {"name", "description", "primary_channel", "seed", "timing", "vehicle", "uncertainty", "model",
-             "wind", "controller", "reference", "actuation"}
+             "wind", "controller", "reference", "actuation", "identification"}
 _TIMING_KEYS = {"warmup_s", "duration_s", "control_rate_hz", "physics_rate_hz"}
 
 
@@ -83,6 +93,9 @@ class Mission:
     model: VehicleModel
     torque_scale_n_m: tuple[float, float, float]
     references: dict[str, ChannelReference] = field(repr=False)
+    model_given: bool = False
+    """Whether the file has a ``[model]`` (else ``model`` is VehicleModel's defaults)."""
+    identification: IdentificationConfig = IdentificationConfig()
 
     def gains(self, controller: str | None = None) -> FlightGains:
         """Gains of ``controller`` (default: the file's) with the file's overrides."""
@@ -168,6 +181,21 @@ def _actuation(doc: Mapping[str, Any], where: str) -> tuple[float, float, float]
     return values  # type: ignore[return-value]
 
 
+def _identification(doc: Mapping[str, Any], where: str) -> IdentificationConfig:
+    t = _table(doc, "identification", where)
+    known = {"enabled", "thrust", "effectiveness"}
+    if set(t) - known:
+        raise MissionFileError(f"{where}: identification: unknown key(s) {', '.join(sorted(set(t) - known))} "
+                               f"(known: {', '.join(sorted(known))})")
+    for key, value in t.items():
+        if not isinstance(value, bool):
+            raise MissionFileError(f"{where}: identification.{key} must be true or false, got {value!r}")
+    try:
+        return IdentificationConfig(**t)
+    except IdentificationError as exc:
+        raise MissionFileError(f"{where}: {exc}") from None
+
+
 def _references(doc: Mapping[str, Any], where: str) -> dict[str, ChannelReference]:
     refs_doc = _table(doc, "reference", where)
     if "z" not in refs_doc:
@@ -204,6 +232,8 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<mission>") -> Mission:
         model=_model(doc, source),
         torque_scale_n_m=_actuation(doc, source),
         references=_references(doc, source),
+        model_given="model" in doc,
+        identification=_identification(doc, source),
     )
 
 

@@ -471,7 +471,8 @@ class Session:
 
     def read_params(self, required: Sequence[str], optional: Mapping[str, float]) -> dict[str, float]:
         """Read parameters by name (PARAM_REQUEST_READ, retried). A missing ``required`` one is
-        an error; a missing ``optional`` one takes the value given, with a warning."""
+        an error; a missing ``optional`` one takes the value given, with a warning (none for a
+        NaN default: a probe of a parameter the autopilot may not have)."""
         assert self.target is not None
         t = self.timeouts
         names = list(required) + [n for n in optional if n not in required]
@@ -489,7 +490,7 @@ class Session:
         if lost:
             raise SessionError(f"autopilot did not answer PARAM_REQUEST_READ for {', '.join(lost)} "
                                f"after {t.param_attempts} attempts")
-        defaulted = [n for n in missing if n not in required]
+        defaulted = [n for n in missing if n not in required and not math.isnan(optional[n])]
         if defaulted:
             log.warning("autopilot has no %s: using %s", ", ".join(defaulted),
                         ", ".join(f"{n}={optional[n]:g}" for n in defaulted))

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from companion import safety
-from companion import actuation_ardupilot
+from companion import actuation_ardupilot, identification
 from companion.actuation import ActuationState, RateLoopModel, Setpoint, ThrustModel, thrust_envelope_n, to_setpoint
 from companion.actuation_ardupilot import ArduPilotAttitudeModel, ArduPilotState
 from companion.control import flight
@@ -118,6 +118,8 @@ def finite_measurement(m: PaperMeasurement | None) -> bool:
     return m is not None and math.isfinite(sum(m))
 
 
+ADOPT_PERIOD_S = 0.5
+"""Identified values are adopted at most this often [s of mission time]."""
 Actuation = RateLoopModel | ArduPilotAttitudeModel
 """The model of the autopilot's path from SET_ATTITUDE_TARGET to torque (``Autopilot.actuation``)."""
 
@@ -132,29 +134,95 @@ class FlightComputer:
     """
 
     def __init__(self, mission: Mission, controller: str | None, hover_thrust_norm: float,
-                 actuation: Actuation, counters: Counters) -> None:
+                 actuation: Actuation, counters: Counters,
+                 ident: identification.IdentificationConfig | None = None) -> None:
         self.gains = mission.gains(controller)
-        m = mission.model
-        self.thrust = ThrustModel.from_hover(m.mass_kg, m.gravity_m_s2, hover_thrust_norm)
-        lo, hi = thrust_envelope_n(self.thrust)
-        self.model = dataclasses.replace(m, thrust_min_n=max(m.thrust_min_n, lo), thrust_max_n=min(m.thrust_max_n, hi))
-        self.inertia = (m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2)
+        self._base_model = mission.model
         self.actuation = actuation
         self.rate_max_rad_s = actuation.rate_max_rad_s
-        self.hover = safety.hover(hover_thrust_norm)
         self.counters = counters
         self._refs = tuple(mission.references[c] for c in flight.CHANNELS)
+        g = mission.model.gravity_m_s2
+        self.ident = ident or identification.IdentificationConfig(enabled=False)
+        self._id = identification.initial_state(hover_thrust_norm, g)
+        self.thrust_accel_m_s2 = g / hover_thrust_norm
+        """Thrust per unit command flown with [m/s^2] (the autopilot's hover value until identified)."""
+        self.effectiveness: Vec3 = (1.0, 1.0, 1.0)
+        """Control effectiveness flown with, per FRD axis (1: the model's inertia)."""
+        self.adoptions: list[tuple[float, str, float, float]] = []
+        """(mission time [s], quantity, from, to) of every identified value adopted."""
+        self._next_adopt_s = 0.0
+        self._apply_identified()
         self.start()
+
+    def _apply_identified(self) -> None:
+        """Build the controller's model, the thrust scaling and the hover command from the
+        values flown with (the mission's model, ``thrust_accel_m_s2``, ``effectiveness``)."""
+        m = self._base_model
+        k = self.effectiveness
+        self.thrust = ThrustModel(max_thrust_n=m.mass_kg * self.thrust_accel_m_s2)
+        lo, hi = thrust_envelope_n(self.thrust)
+        # roll/pitch/yaw effectiveness is FRD; inertia is per axis, the same in FLU.
+        self.model = dataclasses.replace(m, thrust_min_n=max(m.thrust_min_n, lo), thrust_max_n=min(m.thrust_max_n, hi),
+                                         ixx_kg_m2=m.ixx_kg_m2 / k[0], iyy_kg_m2=m.iyy_kg_m2 / k[1],
+                                         izz_kg_m2=m.izz_kg_m2 / k[2])
+        self.inertia = (self.model.ixx_kg_m2, self.model.iyy_kg_m2, self.model.izz_kg_m2)
+        self.hover = safety.hover(min(0.95, m.gravity_m_s2 / self.thrust_accel_m_s2))
+
+    def _identify(self, tick: Tick, t_s: float, dt_s: float, landed: bool, u_frd: tuple[float, ...] | None) -> None:
+        """Feed identification one tick (``u_frd`` None: the controller's command was not sent)
+        and adopt converged estimates (at most every 0.5 s of mission time)."""
+        cfg = self.ident
+        if not cfg.enabled:
+            return
+        meas = tick.measurement
+        if u_frd is None or meas is None:
+            self._id = self._id._replace(last=None, window_y=0.0, window_phi=0.0, window_n=0)
+            return
+        m = self._base_model
+        t_norm = max(0.0, min(1.0, u_frd[0] / self.thrust.max_thrust_n))
+        accel = (u_frd[1] / m.ixx_kg_m2, u_frd[2] / m.iyy_kg_m2, u_frd[3] / m.izz_kg_m2)
+        cos_tilt = math.cos(meas.roll_rad) * math.cos(meas.pitch_rad)
+        self._id = identification.update(cfg, self._id, meas.vz_m_s, tick.rates_frd_rad_s, cos_tilt, t_norm, accel,
+                                         dt_s, not landed, m.gravity_m_s2)
+        if t_s < self._next_adopt_s:
+            return
+        self._next_adopt_s = t_s + ADOPT_PERIOD_S
+        est = identification.estimates(cfg, self._id)
+        changed = False
+        theta = identification.adopt(cfg, self.thrust_accel_m_s2, est.thrust_accel_m_s2)
+        if theta != self.thrust_accel_m_s2:
+            self.adoptions.append((t_s, "thrust_accel_m_s2", self.thrust_accel_m_s2, theta))
+            self.thrust_accel_m_s2, changed = theta, True
+        ks = list(self.effectiveness)
+        for i, axis in enumerate(("roll", "pitch", "yaw")):
+            k = identification.adopt(cfg, ks[i], est.effectiveness[i])
+            if k != ks[i]:
+                self.adoptions.append((t_s, f"effectiveness_{axis}", ks[i], k))
+                ks[i], changed = k, True
+        if changed:
+            self.effectiveness = (ks[0], ks[1], ks[2])
+            self._apply_identified()
+
+    def identified(self) -> dict[str, Any]:
+        """What online identification found and what is flown with (empty when it is off)."""
+        if not self.ident.enabled:
+            return {}
+        est = identification.estimates(self.ident, self._id)
+        g = self._base_model.gravity_m_s2
+        return {
+            "thrust_accel_m_s2": est.thrust_accel_m_s2,
+            "hover_thrust_norm": g / est.thrust_accel_m_s2 if est.thrust_accel_m_s2 else None,
+            "effectiveness_frd": list(est.effectiveness),
+            "flown": {"thrust_accel_m_s2": self.thrust_accel_m_s2, "effectiveness_frd": list(self.effectiveness)},
+            "adoptions": [list(a) for a in self.adoptions],
+        }
 
     def start(self) -> None:
         """Reset the controller and the reconstructed rate-loop integrator (mission start)."""
         self._state = flight.initial_state(self.gains)
         self._act: ActuationState | ArduPilotState = (ArduPilotState() if isinstance(self.actuation, ArduPilotAttitudeModel)
                                                       else ActuationState())
-
-    def identified(self) -> dict[str, Any]:
-        """What online identification found so far (empty without it)."""
-        return {}
 
     def reference(self, t_s: float) -> flight.FlightReference:
         r = self._refs
@@ -169,9 +237,11 @@ class FlightComputer:
         h = dt_s if dt_s > 0.0 else period_s
         if meas is None:
             self._follow(self.hover, tick, h, landed)
+            self._identify(tick, t_s, dt_s, landed, None)
             return StepResult(self.hover, None, ref, "stale", False)
         if not finite_measurement(meas):
             self.counters.nonfinite_state += 1
+            self._identify(tick, t_s, dt_s, landed, None)
             return StepResult(self.hover, None, ref, "nonfinite_state", False)
         state = flight.VehicleState(meas.z_m, meas.vz_m_s, meas.roll_rad, meas.pitch_rad, meas.yaw_rad,
                                     meas.p_rad_s, meas.q_rad_s, meas.r_rad_s)
@@ -190,6 +260,7 @@ class FlightComputer:
         if not safety.is_finite_setpoint(sp) or not safety.within_limits(sp, self.rate_max_rad_s):
             self.counters.nonfinite_command += 1
             self._follow(self.hover, tick, h, landed)
+            self._identify(tick, t_s, dt_s, landed, None)
             return StepResult(self.hover, cmd, ref, "nonfinite_command", False)
         self._state = new_state
         tilted = safety.tilt_rad(meas.roll_rad, meas.pitch_rad) > self.model.tilt_max_rad
@@ -197,8 +268,10 @@ class FlightComputer:
             self.counters.tilt_limited += 1
             sp = safety.level(sp, tick.euler_frd_rad[0], tick.euler_frd_rad[1], self.rate_max_rad_s)
             self._follow(sp, tick, h, landed)
+            self._identify(tick, t_s, dt_s, landed, None)
         else:
             self._act = new_act
+            self._identify(tick, t_s, dt_s, landed, u_frd)
         return StepResult(sp, cmd, ref, "", tilted)
 
     def _follow(self, sent: Setpoint, tick: Tick, dt_s: float, landed: bool) -> None:

@@ -63,9 +63,10 @@ ARDUPILOT_ATTITUDE_PARAMS = {
     "ATC_ANG_RLL_P": 4.5, "ATC_ANG_PIT_P": 4.5, "ATC_ANG_YAW_P": 4.5,
     "ATC_ACC_R_MAX": 1100.0, "ATC_ACC_P_MAX": 1100.0, "ATC_ACC_Y_MAX": 270.0,
     "ATC_RATE_R_MAX": 0.0, "ATC_RATE_P_MAX": 0.0, "ATC_RATE_Y_MAX": 0.0, "ACRO_RP_RATE": 360.0, "ACRO_Y_RATE": 202.5,
-    "ATC_RATE_FF_ENAB": 1, "ATC_ANGLE_BOOST": 1,
+    "ATC_RATE_FF_ENAB": 1, "ATC_ANGLE_BOOST": 1, "FRAME_CLASS": 1,
 }
-"""What the companion's model of ArduCopter's attitude controller reads (ArduCopter 4.8 defaults)."""
+"""What the companion's model of ArduCopter's attitude controller and its vehicle check read
+(ArduCopter 4.8 defaults, a quad)."""
 ARDUPILOT_PARAMS.update(ARDUPILOT_ATTITUDE_PARAMS)
 _INT_PARAMS = {"GUID_OPTIONS", "DISARM_DELAY"}
 _STREAMABLE = {mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
