@@ -57,15 +57,18 @@ class IdentificationConfig:
     enabled: bool = True
     thrust: bool = True
     """Identify thrust per unit command."""
-    effectiveness: bool = True
-    """Identify control effectiveness per axis."""
+    effectiveness: bool = False
+    """Identify control effectiveness per axis and fly with it (opt-in: see the module doc)."""
     window_ticks: int = 25
     """Ticks per thrust update (0.1 s at 250 Hz)."""
     thrust_forgetting: float = 0.98
     """Per thrust update (memory 50 windows, 5 s at 250 Hz)."""
     effectiveness_forgetting: float = 0.998
     """Per tick (memory 500 ticks, 2 s at 250 Hz)."""
+    thrust_min_updates: int = 5
+    """Thrust windows before the estimate may count (0.5 s): vertical velocity is clean enough."""
     min_updates: int = 20
+    """Ticks before an effectiveness estimate may count."""
     max_rel_std: float = 0.05
     bound_low: float = 0.4
     bound_high: float = 2.5
@@ -87,8 +90,9 @@ class IdentificationConfig:
             v = getattr(self, name)
             if not math.isfinite(v) or v <= 0.0:
                 raise IdentificationError(f"identification.{name} must be > 0, got {v!r}")
-        if self.min_updates < 1:
-            raise IdentificationError(f"identification.min_updates must be >= 1, got {self.min_updates!r}")
+        for name in ("min_updates", "thrust_min_updates"):
+            if getattr(self, name) < 1:
+                raise IdentificationError(f"identification.{name} must be >= 1, got {getattr(self, name)!r}")
 
 
 class Rls1(NamedTuple):
@@ -228,7 +232,7 @@ def update(cfg: IdentificationConfig, s: IdState, vz_up_m_s: float, rates_frd_ra
 
 def estimates(cfg: IdentificationConfig, s: IdState) -> Estimates:
     """The converged estimates (None where not converged yet)."""
-    th = s.thrust.theta if (s.thrust.n >= cfg.min_updates and rel_std1(s.thrust) <= cfg.max_rel_std) else None
+    th = s.thrust.theta if (s.thrust.n >= cfg.thrust_min_updates and rel_std1(s.thrust) <= cfg.max_rel_std) else None
     ks = tuple(e.a if (e.n >= cfg.min_updates and rel_std2(e) <= cfg.max_rel_std) else None
                for e in s.effectiveness)
     return Estimates(th, ks)  # type: ignore[arg-type]

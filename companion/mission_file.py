@@ -26,7 +26,7 @@ the mission runner's and is accepted and ignored: ``description``,
     [identification]                   # online identification (companion.identification)
     enabled = true                     # false: fly the model as given, learn nothing
     thrust = true                      # thrust per unit command from hover
-    effectiveness = true               # control effectiveness per axis
+    effectiveness = false              # control effectiveness per axis (opt-in)
 
     [reference]                        # per channel, see companion.references; z required
     z = [{kind = "step", at_s = 0.0, value = 5.0}]

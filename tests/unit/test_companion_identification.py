@@ -22,7 +22,7 @@ from companion.identification import (
 
 G = 9.81
 DT = 0.004
-CFG = IdentificationConfig()
+CFG = IdentificationConfig(effectiveness=True)
 
 
 def fly(true_theta: float, true_k: tuple[float, float, float], hover: float, seconds: float,
@@ -60,15 +60,15 @@ def first_within(series, pick, true: float, tol: float) -> float:
     return t_ok
 
 
-def test_thrust_per_unit_command_converges_within_3_percent_in_3_s():
+def test_thrust_per_unit_command_converges_within_3_percent_in_1_s():
     rng = np.random.default_rng(7)
     hover_told = 0.39  # the autopilot's belief
     true_theta = G / 0.30  # the vehicle actually hovers at 0.30
     series = fly(true_theta, (1.0, 1.0, 1.0), hover_told, 6.0, rng)
-    assert first_within(series, lambda e: e.thrust_accel_m_s2, true_theta, 0.03) <= 3.0
+    assert first_within(series, lambda e: e.thrust_accel_m_s2, true_theta, 0.03) <= 1.0
 
 
-def test_effectiveness_converges_within_5_percent_in_2_s_with_an_unknown_disturbance():
+def test_effectiveness_converges_within_5_percent_in_2_s_with_an_unknown_constant_disturbance():
     rng = np.random.default_rng(8)
     true_k = (0.5, 0.55, 1.3)  # a 3 kg vehicle flown with a 0.65 kg model (roll, pitch), yaw off too
     series = fly(G / 0.37, true_k, 0.37, 4.0, rng)
@@ -83,6 +83,16 @@ def test_nothing_is_reported_before_convergence_and_on_the_ground_nothing_is_lea
     est = estimates(CFG, s)
     assert est.thrust_accel_m_s2 is None and est.effectiveness == (None, None, None)
     assert s.thrust.n == 0 and all(e.n == 0 for e in s.effectiveness)
+
+
+def test_effectiveness_is_opt_in():
+    cfg = IdentificationConfig()
+    rng = np.random.default_rng(3)
+    s = initial_state(0.37, G)
+    for k in range(1000):
+        s = update(cfg, s, 0.0, tuple(rng.normal(0, 0.01, 3)), 1.0, 0.37, (1.0, -1.0, 0.5), DT, airborne=True,
+                   gravity_m_s2=G)
+    assert estimates(cfg, s).effectiveness == (None, None, None)
 
 
 def test_switched_off_it_learns_nothing():
