@@ -12,7 +12,10 @@ showed (the difference of the reported rates): per axis a least-squares fit
 ``accel = b * torque + c`` over the airborne samples (EXTENDED_SYS_STATE not on the
 ground), both band-passed (5-sample mean minus 125-sample mean: the noise of
 differenced rates and the slow drift of an open-loop replay removed), printed as R^2
-and b at the lag (0..20 samples) that fits best. A model that describes ArduCopter explains the acceleration.
+and b at the lag (0..20 samples) that fits best. Then the model's reconstructed target
+roll against ArduCopter's own (its dataflash log, in the ``estimate-vs-truth.csv``) while
+the companion flies in GUIDED_NOGPS: the input shaping and target integration checked
+directly. A model that describes ArduCopter explains the acceleration.
 
     .venv/bin/python bench/ardupilot_forward_check.py [paper-roll-step|paper-z-step]
 """
@@ -20,6 +23,7 @@ and b at the lag (0..20 samples) that fits best. A model that describes ArduCopt
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -41,10 +45,16 @@ ON_GROUND = 1
 SCALE = (1.0, 1.0, 1.0)
 
 
+GUIDED_NOGPS = 20
+
+
 def load(name: str):
-    att, cmd, landed = [], [], []
+    """(ATTITUDE rows, SET_ATTITUDE_TARGET rows, EXTENDED_SYS_STATE rows, HEARTBEAT modes) of a recording."""
+    att, cmd, landed, modes = [], [], [], []
     m = mavutil.mavlink_connection(str(REC / f"{name}-autopilot-to-companion.tlog"))
     while (msg := m.recv_match()) is not None:
+        if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            modes.append((msg._timestamp, msg.custom_mode))
         if msg.get_type() == "ATTITUDE":
             att.append((msg.time_boot_ms, (msg.roll, msg.pitch, msg.yaw), (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
                         msg._timestamp))
@@ -54,7 +64,7 @@ def load(name: str):
     while (msg := m.recv_match()) is not None:
         if msg.get_type() == "SET_ATTITUDE_TARGET":
             cmd.append((msg.time_boot_ms, (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), msg.thrust))
-    return att, cmd, landed
+    return att, cmd, landed, modes
 
 
 def params() -> dict[str, float]:
@@ -69,8 +79,9 @@ def smooth(x: np.ndarray, n: int = 5) -> np.ndarray:
 
 
 def main(name: str) -> int:
-    att, cmd, landed = load(name)
+    att, cmd, landed, modes = load(name)
     landed_t = np.array([x[0] for x in landed])
+    mode_t = np.array([x[0] for x in modes])
     p = params()
     model = ARDUPILOT.actuation(p, SCALE)
     px4 = ARDUPILOT.rate_loop(p, SCALE)
@@ -78,6 +89,7 @@ def main(name: str) -> int:
     st = ArduPilotState()
     px4_st = ActuationState()
     ap_tau, px4_tau, accel, airborne = [], [], [], []
+    target_roll = []  # (time_boot_s, the model's target roll) while the companion flies (GUIDED_NOGPS)
     for k in range(1, len(att) - 1):
         t, euler, rates, wall = att[k]
         dt = (t - att[k - 1][0]) * 1e-3
@@ -93,6 +105,10 @@ def main(name: str) -> int:
         px4_tau.append(rate_loop_torque(px4, sent, rates, tuple(a), px4_st))
         e = np.subtract(sent, rates)
         px4_st = ActuationState(tuple(np.clip(np.add(px4_st.integral, np.multiply(px4.i, e) * dt), -0.5, 0.5)))
+        i_m = np.searchsorted(mode_t, wall) - 1
+        if flying and i_m >= 0 and modes[i_m][1] == GUIDED_NOGPS and st.target_quat is not None:
+            w, x, y, z = st.target_quat
+            target_roll.append((t * 1e-3, math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))))
         ap_tau.append(out.torque_norm)
         accel.append(a)
         airborne.append(flying)
@@ -117,6 +133,16 @@ def main(name: str) -> int:
                 best = max(best, (r2, coef[0], lag))
             row.append(f"{axis} R^2 {best[0]:5.2f} b {best[1]:7.1f} lag {best[2]:2d}")
         print(f"  {label:24s} " + " | ".join(row))
+    # ArduCopter's own attitude target (its dataflash ATT log, 10 Hz) against the model's reconstruction
+    log = np.genfromtxt(REC / f"{name}-estimate-vs-truth.csv", delimiter=",", names=True)
+    tr = np.array(target_roll)
+    inside = (log["t_boot_s"] >= tr[0, 0]) & (log["t_boot_s"] <= tr[-1, 0])
+    gaps = np.min(np.abs(log["t_boot_s"][inside, None] - tr[None, :, 0]), axis=1) < 0.01
+    t_log, ap_target = log["t_boot_s"][inside][gaps], log["roll_target_rad"][inside][gaps]
+    d = np.interp(t_log, tr[:, 0], tr[:, 1]) - ap_target
+    print(f"  target roll, model against ArduCopter's log ({len(d)} samples in GUIDED_NOGPS, "
+          f"range {ap_target.min():+.2f}..{ap_target.max():+.2f} rad): RMS {np.sqrt(np.mean(d ** 2)):.4f} rad, "
+          f"max {np.abs(d).max():.4f} rad")
     return 0
 
 
