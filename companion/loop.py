@@ -36,8 +36,11 @@ SIGINT/SIGTERM (:class:`StopRequest`) lands, a second one stops at once.
 :func:`fly` runs a whole mission and returns a :class:`FlightReport` or raises
 ``FlightAborted`` naming the reason:
 
-1. wait for the autopilot's HEARTBEAT, read its parameters (hover thrust, rate
-   loop, setpoint timeout), build the controller;
+1. wait for the autopilot's HEARTBEAT, read its parameters (hover thrust, the
+   attitude path of ``Autopilot.actuation``, setpoint timeout), build the
+   controller; without ``[model]`` in the mission, probe what the autopilot tells
+   about its vehicle and warn where it contradicts the default model
+   (``companion.vehicle_check``: log, ``vehicle_model`` event, report);
 2. ArduPilot: set GUID_OPTIONS bit 3 (other bits kept) so ``thrust`` is thrust;
    every parameter the companion changes is set back at the end (8.);
 3. SET_MESSAGE_INTERVAL: ATTITUDE and LOCAL_POSITION_NED at the control rate,
