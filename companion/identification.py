@@ -65,8 +65,9 @@ class IdentificationConfig:
     """Per thrust update (memory 50 windows, 5 s at 250 Hz)."""
     effectiveness_forgetting: float = 0.998
     """Per tick (memory 500 ticks, 2 s at 250 Hz)."""
-    thrust_min_updates: int = 5
-    """Thrust windows before the estimate may count (0.5 s): vertical velocity is clean enough."""
+    thrust_min_updates: int = 2
+    """Thrust windows before the estimate may count (0.2 s): vertical velocity is clean enough,
+    and an early adoption disturbs the climb least."""
     min_updates: int = 20
     """Ticks before an effectiveness estimate may count."""
     max_rel_std: float = 0.05

@@ -467,10 +467,9 @@ class _Flight:
 
     def _check_vehicle(self, params: dict[str, float]) -> None:
         """No [model]: warn loudly where the autopilot's parameters contradict the default model."""
-        s, ap = self.s, self.s.autopilot
+        ap = self.s.autopilot
         assert ap is not None
-        probed = s.read_params((), vehicle_check.probe_params(ap.name))
-        found = vehicle_check.contradictions(self.mission.model, ap.name, {**params, **probed}, ap.hover_param)
+        found = vehicle_check.contradictions(self.mission.model, ap.name, params, ap.hover_param)
         ident = self.mission.identification
         learning = "online identification adapts thrust and effectiveness" if ident.enabled else \
             "identification is off"
@@ -516,7 +515,8 @@ class _Flight:
     def _prepare(self) -> None:
         s, loop = self.s, self.loop
         ap = s.wait_autopilot()
-        params = s.read_params(ap.required_params, ap.optional_params)
+        probes = {} if self.mission.model_given else vehicle_check.probe_params(ap.name)
+        params = s.read_params(ap.required_params, {**ap.optional_params, **probes})
         hover = params[ap.hover_param]
         try:
             loop.computer = FlightComputer(self.mission, self.controller, hover,

@@ -471,13 +471,20 @@ class Session:
 
     def read_params(self, required: Sequence[str], optional: Mapping[str, float]) -> dict[str, float]:
         """Read parameters by name (PARAM_REQUEST_READ, retried). A missing ``required`` one is
-        an error; a missing ``optional`` one takes the value given, with a warning (none for a
-        NaN default: a probe of a parameter the autopilot may not have)."""
+        an error; a missing ``optional`` one takes the value given, with a warning.
+
+        An optional one with a NaN default is a probe of a parameter the autopilot may not
+        have: requested first, once, never waited for beyond the others (its answer comes
+        before theirs when it exists), NaN without a warning when it did not come.
+        """
         assert self.target is not None
         t = self.timeouts
-        names = list(required) + [n for n in optional if n not in required]
-        for n in names:
+        probes = [n for n in optional if n not in required and math.isnan(optional[n])]
+        names = list(required) + [n for n in optional if n not in required and n not in probes]
+        for n in probes + names:
             self.params.pop(n, None)
+        for n in probes:
+            self._send_command(self.codec.param_request_read(*self.target, n))
         missing = names
         for _ in range(t.param_attempts):
             for n in missing:
@@ -490,11 +497,11 @@ class Session:
         if lost:
             raise SessionError(f"autopilot did not answer PARAM_REQUEST_READ for {', '.join(lost)} "
                                f"after {t.param_attempts} attempts")
-        defaulted = [n for n in missing if n not in required and not math.isnan(optional[n])]
+        defaulted = [n for n in missing if n not in required]
         if defaulted:
             log.warning("autopilot has no %s: using %s", ", ".join(defaulted),
                         ", ".join(f"{n}={optional[n]:g}" for n in defaulted))
-        return {n: self.params.get(n, optional.get(n, math.nan)) for n in names}
+        return {n: self.params.get(n, optional.get(n, math.nan)) for n in probes + names}
 
     def set_param(self, name: str, value: float) -> None:
         """PARAM_SET with the type the autopilot reported, confirmed by its PARAM_VALUE echo."""

@@ -118,8 +118,10 @@ def finite_measurement(m: PaperMeasurement | None) -> bool:
     return m is not None and math.isfinite(sum(m))
 
 
+LIFTOFF_HEIGHT_M = 0.1
+"""Identification starts once the vehicle is this far above where the mission began [m]."""
 ADOPT_PERIOD_S = 0.5
-"""Identified values are adopted at most this often [s of mission time]."""
+"""After adopting identified values, wait this long before the next adoption [s of mission time]."""
 Actuation = RateLoopModel | ArduPilotAttitudeModel
 """The model of the autopilot's path from SET_ATTITUDE_TARGET to torque (``Autopilot.actuation``)."""
 
@@ -152,6 +154,8 @@ class FlightComputer:
         self.adoptions: list[tuple[float, str, float, float]] = []
         """(mission time [s], quantity, from, to) of every identified value adopted."""
         self._next_adopt_s = 0.0
+        self._z0: float | None = None
+        self._lifted = False
         self._apply_identified()
         self.start()
 
@@ -179,15 +183,19 @@ class FlightComputer:
         if u_frd is None or meas is None:
             self._id = self._id._replace(last=None, window_y=0.0, window_phi=0.0, window_n=0)
             return
+        if self._z0 is None:
+            self._z0 = meas.z_m
+        # Learn only from a vehicle that has visibly left the ground: one held down (or a test
+        # bench) with the landed flag clear would teach that any thrust hovers.
+        self._lifted = self._lifted or meas.z_m - self._z0 > LIFTOFF_HEIGHT_M
         m = self._base_model
         t_norm = max(0.0, min(1.0, u_frd[0] / self.thrust.max_thrust_n))
         accel = (u_frd[1] / m.ixx_kg_m2, u_frd[2] / m.iyy_kg_m2, u_frd[3] / m.izz_kg_m2)
         cos_tilt = math.cos(meas.roll_rad) * math.cos(meas.pitch_rad)
         self._id = identification.update(cfg, self._id, meas.vz_m_s, tick.rates_frd_rad_s, cos_tilt, t_norm, accel,
-                                         dt_s, not landed, m.gravity_m_s2)
+                                         dt_s, self._lifted and not landed, m.gravity_m_s2)
         if t_s < self._next_adopt_s:
             return
-        self._next_adopt_s = t_s + ADOPT_PERIOD_S
         est = identification.estimates(cfg, self._id)
         changed = False
         theta = identification.adopt(cfg, self.thrust_accel_m_s2, est.thrust_accel_m_s2)
@@ -203,6 +211,7 @@ class FlightComputer:
         if changed:
             self.effectiveness = (ks[0], ks[1], ks[2])
             self._apply_identified()
+            self._next_adopt_s = t_s + ADOPT_PERIOD_S
 
     def identified(self) -> dict[str, Any]:
         """What online identification found and what is flown with (empty when it is off)."""
