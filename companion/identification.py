@@ -20,8 +20,13 @@ Thrust per unit command (``thrust_accel_m_s2``, theta)
 Control effectiveness per axis (``effectiveness``, k, 1 = the model is right)
     Angular acceleration per commanded one: ``dp/dt = k u / I_model + d`` per FRD
     axis, with ``u`` the torque commanded for the interval and ``d`` an unknown
-    slowly varying disturbance (gyroscopic terms, wind, trims), by a two-parameter
-    recursive least squares with forgetting ``effectiveness_forgetting`` per tick.
+    slowly varying disturbance (gyroscopic terms, wind, trims). Both sides are
+    high-passed at ``effectiveness_highpass_hz`` (a disturbance the controller
+    cancels would otherwise show in ``u`` as its mirror image and bias ``k``
+    towards 0), then a two-parameter recursive least squares with forgetting
+    ``effectiveness_forgetting`` per tick. Opt-in: where the autopilot answers
+    high frequencies late the high-passed ``k`` is below the static one
+    (docs/identification.md).
     ``k`` lumps every error between the commanded torque and the vehicle's answer
     (inertia, torque scale, rate-loop model); the controller then believes
     ``I = I_model / k`` (``b0 = k / I_model``).
@@ -71,10 +76,12 @@ class IdentificationConfig:
     min_updates: int = 20
     """Ticks before an effectiveness estimate may count."""
     max_rel_std: float = 0.05
-    bound_low: float = 0.4
-    bound_high: float = 2.5
+    bound_low: float = 0.25
+    bound_high: float = 4.0
     deadband: float = 0.1
     max_step: float = 0.25
+    effectiveness_highpass_hz: float = 2.0
+    """Both sides of the effectiveness regression are high-passed at this frequency [Hz]."""
     max_tilt_rad: float = 0.6
     """Thrust is identified only below this tilt (cos tilt >= 0.83)."""
 
@@ -87,7 +94,7 @@ class IdentificationConfig:
                 raise IdentificationError(f"identification.{name} must be in (0.5, 1], got {v!r}")
         if not 0.0 < self.bound_low < 1.0 < self.bound_high:
             raise IdentificationError("identification needs 0 < bound_low < 1 < bound_high")
-        for name in ("max_rel_std", "deadband", "max_step", "max_tilt_rad"):
+        for name in ("max_rel_std", "deadband", "max_step", "max_tilt_rad", "effectiveness_highpass_hz"):
             v = getattr(self, name)
             if not math.isfinite(v) or v <= 0.0:
                 raise IdentificationError(f"identification.{name} must be > 0, got {v!r}")
@@ -178,6 +185,8 @@ class IdState(NamedTuple):
     window_n: int = 0
     last: tuple[float, float, Vec3, Vec3, float] | None = None
     """(vz_up [m/s], thrust_norm * cos tilt, rates FRD [rad/s], commanded accel FRD [rad/s^2], dt) of the last tick."""
+    hp: tuple[Vec3, Vec3, Vec3, Vec3] | None = None
+    """High-passed (measured, commanded) angular acceleration and their last raw values, FRD."""
 
 
 def initial_state(hover_thrust_norm: float, gravity_m_s2: float = 9.81) -> IdState:
@@ -208,7 +217,7 @@ def update(cfg: IdentificationConfig, s: IdState, vz_up_m_s: float, rates_frd_ra
     last = s.last
     here = (vz_up_m_s, thrust_norm * cos_tilt, rates_frd_rad_s, accel_cmd_frd_rad_s2, dt_s)
     if not cfg.enabled or last is None or not airborne or dt_s <= 0.0:
-        return s._replace(last=here if airborne else None, window_y=0.0, window_phi=0.0, window_n=0)
+        return s._replace(last=here if airborne else None, window_y=0.0, window_phi=0.0, window_n=0, hp=None)
     vz0, tc0, w0, a0, _ = last
     thrust, wy, wphi, wn = s.thrust, s.window_y, s.window_phi, s.window_n
     if cfg.thrust and cos_tilt >= math.cos(cfg.max_tilt_rad):
@@ -221,14 +230,25 @@ def update(cfg: IdentificationConfig, s: IdState, vz_up_m_s: float, rates_frd_ra
                 lo, hi = cfg.bound_low * s.thrust_prior, cfg.bound_high * s.thrust_prior
                 thrust = thrust._replace(theta=max(lo, min(hi, thrust.theta)))
             wy, wphi, wn = 0.0, 0.0, 0
-    eff = s.effectiveness
+    eff, hp = s.effectiveness, s.hp
     if cfg.effectiveness:
-        new = []
-        for i in range(3):
-            e = rls2_update(eff[i], a0[i], (rates_frd_rad_s[i] - w0[i]) / dt_s, cfg.effectiveness_forgetting)
-            new.append(e._replace(a=max(cfg.bound_low, min(cfg.bound_high, e.a))))
-        eff = (new[0], new[1], new[2])
-    return IdState(s.thrust_prior, thrust, eff, wy, wphi, wn, here)
+        y = tuple((rates_frd_rad_s[i] - w0[i]) / dt_s for i in range(3))
+        if hp is None:
+            hp = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), y, a0)
+        else:
+            # The same high-pass on both sides keeps y = k phi and drops what varies slowly: the
+            # disturbance the controller cancels (its mirror image would bias k towards 0).
+            rc = 1.0 / (2.0 * math.pi * cfg.effectiveness_highpass_hz)
+            g = rc / (rc + dt_s)
+            hy = tuple(g * (hp[0][i] + y[i] - hp[2][i]) for i in range(3))
+            hphi = tuple(g * (hp[1][i] + a0[i] - hp[3][i]) for i in range(3))
+            hp = (hy, hphi, y, a0)  # type: ignore[assignment]
+            new = []
+            for i in range(3):
+                e = rls2_update(eff[i], hphi[i], hy[i], cfg.effectiveness_forgetting)
+                new.append(e._replace(a=max(cfg.bound_low, min(cfg.bound_high, e.a))))
+            eff = (new[0], new[1], new[2])
+    return IdState(s.thrust_prior, thrust, eff, wy, wphi, wn, here, hp)
 
 
 def estimates(cfg: IdentificationConfig, s: IdState) -> Estimates:

@@ -181,7 +181,7 @@ class FlightComputer:
             return
         meas = tick.measurement
         if u_frd is None or meas is None:
-            self._id = self._id._replace(last=None, window_y=0.0, window_phi=0.0, window_n=0)
+            self._id = self._id._replace(last=None, window_y=0.0, window_phi=0.0, window_n=0, hp=None)
             return
         if self._z0 is None:
             self._z0 = meas.z_m
