@@ -14,7 +14,11 @@ angle boost, ``companion.actuation_ardupilot.to_setpoint``) and applies the safe
 ``companion.safety``. Its controller believes the mission file's VehicleModel
 with the thrust envelope cut to what thrust 0..1 can deliver according to the
 autopilot's hover thrust, so that the controller's own saturation (and
-anti-windup) sees the real limit.
+anti-windup) sees the real limit. With ``[identification]`` on (the default) it
+feeds ``companion.identification`` every tick it flew the controller's command
+and adopts what converged: the thrust per unit command (thrust scaling, envelope
+and hover command) and, opt-in, the control effectiveness per axis (the
+controller's inertias, so ``b0``); ``FlightComputer.identified()`` reports it.
 
 :func:`step_sample` builds the telemetry step sample (schema in
 ``companion.telemetry``).
