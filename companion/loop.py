@@ -106,6 +106,8 @@ log = logging.getLogger(__name__)
 WAITING, PREFLIGHT, MISSION, LANDING, STOPPED = "waiting", "preflight", "mission", "landing", "stopped"
 BUSY_POLL_SWITCH_INTERVAL_S = 2e-4
 """With busy polling, how soon another thread (the telemetry publisher) gets the interpreter [s]."""
+IDENTIFIED_WARNING_RATIO = 0.3
+"""Without [model], an identified value this far (relative) from the flown-with prior is a model warning."""
 STALE_PERIODS = 3.0
 """Control periods without a fresh state before the safe command is sent."""
 
@@ -459,6 +461,8 @@ class _Flight:
         self.loop.phase = STOPPED
         ap = self.s.autopilot
         computer = self.loop.computer
+        if computer is not None and not self.mission.model_given:
+            self._report_identified(computer)
         return FlightReport(self.mission.name, self.controller, ap.name if ap else "", self.loop.steps,
                             self.loop.counters, self.s.codec.bad_frames, self.loop.latencies_us,
                             model_warnings=list(self.model_warnings),
@@ -483,6 +487,20 @@ class _Flight:
         log.warning("vehicle model: describe the vehicle in [model]; until then %s", learning)
         self.model_warnings.extend(found)
         self.loop.on_autopilot_event("vehicle_model", "; ".join(found))
+
+    def _report_identified(self, computer: FlightComputer) -> None:
+        """No [model]: what identification adopted far from the default model is a model warning too."""
+        first: dict[str, float] = {}
+        for _, what, old, new in computer.adoptions:
+            first.setdefault(what, old)
+        for what, before in first.items():
+            now = (computer.thrust_target_m_s2 if what == "thrust_accel_m_s2"
+                   else computer.effectiveness[("effectiveness_roll", "effectiveness_pitch",
+                                                "effectiveness_yaw").index(what)])
+            if abs(now / before - 1.0) > IDENTIFIED_WARNING_RATIO:
+                text = f"identified {what} {now:.3g} where the default model and the autopilot gave {before:.3g}"
+                log.warning("vehicle model: %s; describe the vehicle in [model]", text)
+                self.model_warnings.append(text)
 
     def _set_param(self, name: str, value: float) -> None:
         """PARAM_SET that :meth:`_restore_params` undoes at the end (the first value seen is kept)."""

@@ -122,6 +122,8 @@ def finite_measurement(m: PaperMeasurement | None) -> bool:
     return m is not None and math.isfinite(sum(m))
 
 
+THRUST_SLEW_TC_S = 2.0
+"""Time constant [s] with which the flown thrust scale follows an adopted one."""
 LIFTOFF_HEIGHT_M = 0.1
 """Identification starts once the vehicle is this far above where the mission began [m]."""
 ADOPT_PERIOD_S = 0.5
@@ -153,6 +155,9 @@ class FlightComputer:
         self._id = identification.initial_state(hover_thrust_norm, g)
         self.thrust_accel_m_s2 = g / hover_thrust_norm
         """Thrust per unit command flown with [m/s^2] (the autopilot's hover value until identified)."""
+        self.thrust_target_m_s2 = self.thrust_accel_m_s2
+        """The adopted value ``thrust_accel_m_s2`` moves to with time constant THRUST_SLEW_TC_S."""
+        self._thrust_built = self.thrust_accel_m_s2
         self.effectiveness: Vec3 = (1.0, 1.0, 1.0)
         """Control effectiveness flown with, per FRD axis (1: the model's inertia)."""
         self.adoptions: list[tuple[float, str, float, float]] = []
@@ -198,14 +203,32 @@ class FlightComputer:
         cos_tilt = math.cos(meas.roll_rad) * math.cos(meas.pitch_rad)
         self._id = identification.update(cfg, self._id, meas.vz_m_s, tick.rates_frd_rad_s, cos_tilt, t_norm, accel,
                                          dt_s, self._lifted and not landed, m.gravity_m_s2)
-        if t_s < self._next_adopt_s:
-            return
+        changed = False
+        if self.thrust_accel_m_s2 != self.thrust_target_m_s2 and dt_s > 0.0:
+            # Slewed, not stepped: the controller's integrator, which has been making up for the
+            # wrong scale, unwinds as the scale moves, instead of the thrust jumping under it.
+            gap = self.thrust_target_m_s2 - self.thrust_accel_m_s2
+            self.thrust_accel_m_s2 += gap * min(1.0, dt_s / THRUST_SLEW_TC_S)
+            if abs(gap) < 1e-3 * self.thrust_target_m_s2:
+                self.thrust_accel_m_s2 = self.thrust_target_m_s2
+            changed = abs(self.thrust_accel_m_s2 / self._thrust_built - 1.0) > 2e-3 \
+                or self.thrust_accel_m_s2 == self.thrust_target_m_s2
+        if t_s >= self._next_adopt_s:
+            changed = self._adopt(t_s) or changed
+        if changed:
+            self._thrust_built = self.thrust_accel_m_s2
+            self._apply_identified()
+
+    def _adopt(self, t_s: float) -> bool:
+        """Take over converged estimates beyond the deadband; whether the effectiveness changed."""
+        cfg = self.ident
         est = identification.estimates(cfg, self._id)
         changed = False
-        theta = identification.adopt(cfg, self.thrust_accel_m_s2, est.thrust_accel_m_s2)
-        if theta != self.thrust_accel_m_s2:
-            self.adoptions.append((t_s, "thrust_accel_m_s2", self.thrust_accel_m_s2, theta))
-            self.thrust_accel_m_s2, changed = theta, True
+        theta = identification.adopt(cfg, self.thrust_target_m_s2, est.thrust_accel_m_s2)
+        if theta != self.thrust_target_m_s2:
+            self.adoptions.append((t_s, "thrust_accel_m_s2", self.thrust_target_m_s2, theta))
+            self.thrust_target_m_s2 = theta
+            self._next_adopt_s = t_s + ADOPT_PERIOD_S
         ks = list(self.effectiveness)
         for i, axis in enumerate(("roll", "pitch", "yaw")):
             k = identification.adopt(cfg, ks[i], est.effectiveness[i])
@@ -214,8 +237,8 @@ class FlightComputer:
                 ks[i], changed = k, True
         if changed:
             self.effectiveness = (ks[0], ks[1], ks[2])
-            self._apply_identified()
             self._next_adopt_s = t_s + ADOPT_PERIOD_S
+        return changed
 
     def identified(self) -> dict[str, Any]:
         """What online identification found and what is flown with (empty when it is off)."""
@@ -227,7 +250,7 @@ class FlightComputer:
             "thrust_accel_m_s2": est.thrust_accel_m_s2,
             "hover_thrust_norm": g / est.thrust_accel_m_s2 if est.thrust_accel_m_s2 else None,
             "effectiveness_frd": list(est.effectiveness),
-            "flown": {"thrust_accel_m_s2": self.thrust_accel_m_s2, "effectiveness_frd": list(self.effectiveness)},
+            "flown": {"thrust_accel_m_s2": self.thrust_target_m_s2, "effectiveness_frd": list(self.effectiveness)},
             "adoptions": [list(a) for a in self.adoptions],
         }
 

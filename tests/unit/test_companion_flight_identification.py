@@ -41,14 +41,17 @@ def px4_computer(hover: float, ident: IdentificationConfig | None) -> FlightComp
 
 def test_a_wrong_hover_thrust_is_identified_and_flown_with():
     fc = px4_computer(0.25, IdentificationConfig())  # the vehicle really hovers at 0.32
-    zs = fly_vertical(fc, 0.32, 4.0)
-    assert fc.thrust_accel_m_s2 == pytest.approx(G / 0.32, rel=0.1)
+    blind = fly_vertical(px4_computer(0.25, IdentificationConfig(enabled=False)), 0.32, 8.0)
+    zs = fly_vertical(fc, 0.32, 8.0)
+    assert fc.thrust_target_m_s2 == pytest.approx(G / 0.32, rel=0.03)
+    assert fc.thrust_accel_m_s2 == pytest.approx(G / 0.32, rel=0.05)  # slewed to it by now
     assert fc.hover.thrust_norm == pytest.approx(0.32, rel=0.1)
-    assert fc.thrust.max_thrust_n == pytest.approx(MISSION.model.mass_kg * fc.thrust_accel_m_s2)
+    assert fc.thrust.max_thrust_n == pytest.approx(MISSION.model.mass_kg * fc.thrust_accel_m_s2, rel=5e-3)
     found = fc.identified()
     assert found["hover_thrust_norm"] == pytest.approx(0.32, rel=0.03)
     assert found["adoptions"] and found["adoptions"][0][1] == "thrust_accel_m_s2"
-    assert zs[-1] == pytest.approx(2.0, abs=0.05)
+    assert zs[-1] == pytest.approx(2.0, abs=0.01)
+    assert max(zs) < max(blind), "the climb overshoots less than with the autopilot's wrong hover value"
 
 
 def test_without_identification_the_autopilots_hover_thrust_stays():
