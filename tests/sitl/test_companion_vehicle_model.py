@@ -36,3 +36,15 @@ def test_ardupilot_frame_class_that_is_not_a_quad_warns(fake_autopilot, mission_
     fake.params["FRAME_CLASS"] = 2
     report = companion(mission_file(0.2), fake).result()
     assert report.model_warnings == ["FRAME_CLASS=2 (hexa), the model is a quadrotor"]
+
+
+def test_the_cli_summary_carries_the_warning_whatever_the_log_level(fake_autopilot, tmp_path, capsys):
+    from companion import cli
+
+    fake = fake_autopilot("px4")
+    fake.params["SIH_MASS"] = 3.0
+    path = tmp_path / "m.toml"
+    path.write_text('name = "cli"\n[timing]\nduration_s = 0.2\n[reference]\nz = [{ kind = "step", value = 1.0 }]\n')
+    assert cli.main(["--connect", fake.companion_endpoint, "--mission", str(path), "--no-telemetry"]) == 0
+    out, err = capsys.readouterr()
+    assert out.splitlines()[1:] == ["WARNING vehicle model: SIH_MASS=3 kg, the model has mass_kg 0.65"] and err == ""
