@@ -475,8 +475,10 @@ class _Flight:
         assert ap is not None
         found = vehicle_check.contradictions(self.mission.model, ap.name, params, ap.hover_param)
         ident = self.mission.identification
-        learning = "online identification adapts thrust and effectiveness" if ident.enabled else \
-            "identification is off"
+        learning = ("identification is off" if not ident.enabled else
+                    "online identification adapts " + " and ".join(
+                        what for what, on in (("the thrust scale", ident.thrust),
+                                              ("the control effectiveness", ident.effectiveness)) if on))
         if not found:
             log.info("no [model] in %s: flying the default vehicle model (%g kg); %s", self.mission.source,
                      self.mission.model.mass_kg, learning)
@@ -491,8 +493,8 @@ class _Flight:
     def _report_identified(self, computer: FlightComputer) -> None:
         """No [model]: what identification adopted far from the default model is a model warning too."""
         first: dict[str, float] = {}
-        for _, what, old, new in computer.adoptions:
-            first.setdefault(what, old)
+        for _, what, before, _after in computer.adoptions:
+            first.setdefault(what, before)
         for what, before in first.items():
             now = (computer.thrust_target_m_s2 if what == "thrust_accel_m_s2"
                    else computer.effectiveness[("effectiveness_roll", "effectiveness_pitch",
