@@ -220,7 +220,8 @@ class FlightComputer:
             self._apply_identified()
 
     def _adopt(self, t_s: float) -> bool:
-        """Take over converged estimates beyond the deadband; whether the effectiveness changed."""
+        """Take over converged estimates beyond the deadband (thrust: as the target the flown scale
+        slews to); whether the effectiveness changed, which needs the model rebuilt now."""
         cfg = self.ident
         est = identification.estimates(cfg, self._id)
         changed = False
@@ -241,7 +242,7 @@ class FlightComputer:
         return changed
 
     def identified(self) -> dict[str, Any]:
-        """What online identification found and what is flown with (empty when it is off)."""
+        """What online identification found and what was adopted (empty when it is off)."""
         if not self.ident.enabled:
             return {}
         est = identification.estimates(self.ident, self._id)
@@ -250,7 +251,7 @@ class FlightComputer:
             "thrust_accel_m_s2": est.thrust_accel_m_s2,
             "hover_thrust_norm": g / est.thrust_accel_m_s2 if est.thrust_accel_m_s2 else None,
             "effectiveness_frd": list(est.effectiveness),
-            "flown": {"thrust_accel_m_s2": self.thrust_target_m_s2, "effectiveness_frd": list(self.effectiveness)},
+            "adopted": {"thrust_accel_m_s2": self.thrust_target_m_s2, "effectiveness_frd": list(self.effectiveness)},
             "adoptions": [list(a) for a in self.adoptions],
         }
 
