@@ -18,7 +18,8 @@ ArduPilot Copter
     ATC_ANG_{RLL,PIT,YAW}_P, input shaping ATC_ACC_{R,P,Y}_MAX [deg/s^2],
     ATC_RATE_{R,P,Y}_MAX [deg/s], ATC_RATE_FF_ENAB, ATC_ANGLE_BOOST (the
     attitude-command model of companion.actuation_ardupilot; ArduCopter 4.8
-    names, its defaults when absent). Parameters are sent as C casts to float.
+    names, its defaults when absent; the acceleration limits also under their
+    older names ATC_ACCEL_*_MAX in cdeg/s^2). Parameters are sent as C casts to float.
     Setpoints are held for GUID_TIMEOUT (3 s).
 
 Both: collective thrust is linear in the normalised command with the hover
@@ -156,15 +157,16 @@ class Autopilot:
                     params[fmt.format(axes[2])] * scale)
 
         deg = math.pi / 180.0
-        accel = (params["ATC_ACC_R_MAX"] * deg, params["ATC_ACC_P_MAX"] * deg, params["ATC_ACC_Y_MAX"] * deg)
+        accel = tuple(_accel_max_deg_s2(params, axis) * deg for axis in "RPY")
         angle_rate = (params["ATC_RATE_R_MAX"] * deg, params["ATC_RATE_P_MAX"] * deg, params["ATC_RATE_Y_MAX"] * deg)
         acro = (params["ACRO_RP_RATE"] * deg, params["ACRO_RP_RATE"] * deg, params["ACRO_Y_RATE"] * deg)
         command_max = tuple(a if a > 0.0 else b for a, b in zip(angle_rate, acro))
         return ArduPilotAttitudeModel(
             rate_p=v("ATC_RAT_{}_P"), rate_i=v("ATC_RAT_{}_I"), rate_d=v("ATC_RAT_{}_D"), rate_ff=v("ATC_RAT_{}_FF"),
             rate_imax=v("ATC_RAT_{}_IMAX"), filt_t_hz=v("ATC_RAT_{}_FLTT"), filt_e_hz=v("ATC_RAT_{}_FLTE"),
-            filt_d_hz=v("ATC_RAT_{}_FLTD"), angle_p=v("ATC_ANG_{}_P"), accel_max_rad_s2=accel,
-            angle_rate_max_rad_s=angle_rate, command_rate_max_rad_s=command_max,  # type: ignore[arg-type]
+            filt_d_hz=v("ATC_RAT_{}_FLTD"), angle_p=v("ATC_ANG_{}_P"),
+            accel_max_rad_s2=accel, angle_rate_max_rad_s=angle_rate,  # type: ignore[arg-type]
+            command_rate_max_rad_s=command_max,  # type: ignore[arg-type]
             ff_enabled=params["ATC_RATE_FF_ENAB"] != 0.0, angle_boost=params["ATC_ANGLE_BOOST"] != 0.0,
             torque_scale_n_m=torque_scale_n_m,
         )
@@ -184,6 +186,19 @@ def _px4_rate_defaults() -> dict[str, float]:
     return out
 
 
+_ACCEL_MAX_DEFAULT_DEG_S2 = {"R": 1100.0, "P": 1100.0, "Y": 270.0}
+
+
+def _accel_max_deg_s2(params: Mapping[str, float], axis: str) -> float:
+    """ArduCopter's attitude acceleration limit [deg/s^2]: ATC_ACC_{axis}_MAX (ArduCopter 4.8,
+    deg/s^2), else ATC_ACCEL_{axis}_MAX (earlier versions, cdeg/s^2), else the default."""
+    new = params.get(f"ATC_ACC_{axis}_MAX", math.nan)
+    if math.isfinite(new):
+        return new
+    old = params.get(f"ATC_ACCEL_{axis}_MAX", math.nan)
+    return old * 0.01 if math.isfinite(old) else _ACCEL_MAX_DEFAULT_DEG_S2[axis]
+
+
 def _ardupilot_rate_defaults() -> dict[str, float]:
     """ArduCopter's defaults (4.8) of everything the attitude-command model reads."""
     out: dict[str, float] = {}
@@ -192,8 +207,10 @@ def _ardupilot_rate_defaults() -> dict[str, float]:
         out.update({f"ATC_RAT_{axis}_P": p, f"ATC_RAT_{axis}_I": i, f"ATC_RAT_{axis}_D": d,
                     f"ATC_RAT_{axis}_FF": 0.0, f"ATC_RAT_{axis}_IMAX": 0.5, f"ATC_RAT_{axis}_FLTT": 20.0,
                     f"ATC_RAT_{axis}_FLTE": flte, f"ATC_RAT_{axis}_FLTD": 20.0, f"ATC_ANG_{axis}_P": 4.5})
-    out.update({"ATC_ACC_R_MAX": 1100.0, "ATC_ACC_P_MAX": 1100.0, "ATC_ACC_Y_MAX": 270.0,  # deg/s^2
-                "ATC_RATE_R_MAX": 0.0, "ATC_RATE_P_MAX": 0.0, "ATC_RATE_Y_MAX": 0.0,  # deg/s, 0: off
+    # The acceleration limits changed name and unit: probed under both (NaN: no warning when absent).
+    out.update({f"ATC_ACC_{a}_MAX": math.nan for a in "RPY"})
+    out.update({f"ATC_ACCEL_{a}_MAX": math.nan for a in "RPY"})
+    out.update({"ATC_RATE_R_MAX": 0.0, "ATC_RATE_P_MAX": 0.0, "ATC_RATE_Y_MAX": 0.0,  # deg/s, 0: off
                 "ACRO_RP_RATE": 360.0, "ACRO_Y_RATE": 202.5, "ATC_RATE_FF_ENAB": 1.0, "ATC_ANGLE_BOOST": 1.0})
     return out
 

@@ -180,3 +180,12 @@ def test_the_recorded_arducopter_parameters_build_the_model():
 def test_quaternion_of_euler_matches_the_rotation():
     q = quat_from_euler(0.2, 0.0, 0.0)
     assert quat_to_rotvec(q) == pytest.approx((0.2, 0.0, 0.0))
+
+
+def test_ardupilot_acceleration_limits_under_either_name_or_the_default():
+    base = {n: v for n, v in ARDUPILOT.optional_params.items()}
+    new = ARDUPILOT.actuation({**base, "ATC_ACC_R_MAX": 720.0}, SCALE)
+    old = ARDUPILOT.actuation({**base, "ATC_ACCEL_R_MAX": 72000.0}, SCALE)  # cdeg/s^2 in earlier versions
+    none = ARDUPILOT.actuation(base, SCALE)
+    assert new.accel_max_rad_s2[0] == old.accel_max_rad_s2[0] == pytest.approx(math.radians(720.0))
+    assert none.accel_max_rad_s2 == pytest.approx((math.radians(1100.0), math.radians(1100.0), math.radians(270.0)))
