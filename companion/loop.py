@@ -36,13 +36,9 @@ SIGINT/SIGTERM (:class:`StopRequest`) lands, a second one stops at once.
 :func:`fly` runs a whole mission and returns a :class:`FlightReport` or raises
 ``FlightAborted`` naming the reason:
 
-1. wait for the autopilot's HEARTBEAT, read its parameters (hover thrust, the
-   attitude path of ``Autopilot.actuation``, setpoint timeout), build the
-   controller; without ``[model]`` in the mission, probe what the autopilot tells
-   about its vehicle and warn where it contradicts the default model
-   (``companion.vehicle_check``: log, ``vehicle_model`` event, report);
+1. wait for the autopilot's HEARTBEAT, read its parameters (hover thrust, rate
+   loop, setpoint timeout), build the controller;
 2. ArduPilot: set GUID_OPTIONS bit 3 (other bits kept) so ``thrust`` is thrust;
-   every parameter the companion changes is set back at the end (8.);
 3. SET_MESSAGE_INTERVAL: ATTITUDE and LOCAL_POSITION_NED at the control rate,
    EXTENDED_SYS_STATE at 50 Hz (the landed flag);
 4. wait for the first paired state; idle setpoints stream from then on;
@@ -53,11 +49,17 @@ SIGINT/SIGTERM (:class:`StopRequest`) lands, a second one stops at once.
    DISARM_DELAY (10 s) would disarm it; a disarm during the mission stops it;
 7. after warmup_s + duration_s of mission time: the land mode (PX4 AUTO_LAND,
    NAV_LAND if refused; ArduPilot LAND), landed (EXTENDED_SYS_STATE ON_GROUND),
-   and the autopilot's own disarm (a disarm command if it does not come);
-8. whatever happened (completed, aborted, landed on SIGINT/SIGTERM, stopped at
-   once by a second signal, failed): the changed parameters are restored; a
-   restore that fails is logged as an error and named in the report
-   (``FlightReport.params_not_restored``) or in the abort reason.
+   and the autopilot's own disarm (a disarm command if it does not come).
+
+Around that procedure (``_Flight``): the parameters read in 1. are the whole
+attitude path of ``Autopilot.actuation`` (PX4's rate loop, ArduCopter's shaping,
+angle P, rate PID and angle boost); without ``[model]`` in the mission the
+autopilot's vehicle is compared with the default model and every contradiction
+is a loud warning (``companion.vehicle_check``: log, ``vehicle_model`` event,
+``FlightReport.model_warnings``). Whatever ends the flight (completed, aborted,
+landed on SIGINT/SIGTERM, stopped at once by a second signal, failed), every
+parameter the companion changed (2.) is set back; a restore that fails is logged
+as an error and named in ``FlightReport.params_not_restored`` or the abort reason.
 """
 
 from __future__ import annotations
@@ -106,8 +108,6 @@ log = logging.getLogger(__name__)
 WAITING, PREFLIGHT, MISSION, LANDING, STOPPED = "waiting", "preflight", "mission", "landing", "stopped"
 BUSY_POLL_SWITCH_INTERVAL_S = 2e-4
 """With busy polling, how soon another thread (the telemetry publisher) gets the interpreter [s]."""
-IDENTIFIED_WARNING_RATIO = 0.3
-"""Without [model], an identified value this far (relative) from the flown-with prior is a model warning."""
 STALE_PERIODS = 3.0
 """Control periods without a fresh state before the safe command is sent."""
 
@@ -418,6 +418,10 @@ class ControlLoop:
     def _telemetry_failed(self, exc: Exception) -> None:
         log.error("telemetry failed (%s); continuing without it", exc)
         self.sink = NullTelemetry()
+
+
+IDENTIFIED_WARNING_RATIO = 0.3
+"""Without [model], an identified value this far (relative) from the autopilot's is a model warning."""
 
 
 class _Flight:
