@@ -20,11 +20,12 @@ Thrust per unit command (``thrust_accel_m_s2``, theta)
 Control effectiveness per axis (``effectiveness``, k, 1 = the model is right)
     Angular acceleration per commanded one: ``dp/dt = k u / I_model + d`` per FRD
     axis, with ``u`` the torque commanded for the interval and ``d`` an unknown
-    slowly varying disturbance (gyroscopic terms, wind, trims). Both sides are
+    slowly varying disturbance (gyroscopic terms, wind, trims). Summed over
+    windows of ``effectiveness_window_ticks`` ticks, both sides are
     high-passed at ``effectiveness_highpass_hz`` (a disturbance the controller
     cancels would otherwise show in ``u`` as its mirror image and bias ``k``
     towards 0), then a two-parameter recursive least squares with forgetting
-    ``effectiveness_forgetting`` per tick. Opt-in: where the autopilot answers
+    ``effectiveness_forgetting`` per tick (so per window to its power). Opt-in: where the autopilot answers
     high frequencies late the high-passed ``k`` is below the static one
     (docs/identification.md).
     ``k`` lumps every error between the commanded torque and the vehicle's answer
@@ -70,12 +71,18 @@ class IdentificationConfig:
     """Per thrust update (memory 50 windows, 5 s at 250 Hz)."""
     effectiveness_forgetting: float = 0.998
     """Per tick (memory 500 ticks, 2 s at 250 Hz)."""
+    effectiveness_window_ticks: int = 5
+    """Ticks summed per effectiveness update (20 ms at 250 Hz)."""
     thrust_min_updates: int = 2
     """Thrust windows before the estimate may count (0.2 s): vertical velocity is clean enough,
     and an early adoption disturbs the climb least."""
     min_updates: int = 20
-    """Ticks before an effectiveness estimate may count."""
+    """Effectiveness windows before an estimate may count."""
+    effectiveness_max_rel_std: float = 0.05
+    """An effectiveness estimate counts once its relative standard deviation is below this
+    (15 % let wrong estimates through in closed loop: a nominal vehicle lost its roll)."""
     max_rel_std: float = 0.05
+    """A thrust estimate counts once its relative standard deviation is below this."""
     bound_low: float = 0.25
     bound_high: float = 4.0
     deadband: float = 0.1
@@ -86,15 +93,17 @@ class IdentificationConfig:
     """Thrust is identified only below this tilt (cos tilt >= 0.83)."""
 
     def __post_init__(self) -> None:
-        if self.window_ticks < 1:
-            raise IdentificationError(f"identification.window_ticks must be >= 1, got {self.window_ticks!r}")
+        for name in ("window_ticks", "effectiveness_window_ticks"):
+            if getattr(self, name) < 1:
+                raise IdentificationError(f"identification.{name} must be >= 1, got {getattr(self, name)!r}")
         for name in ("thrust_forgetting", "effectiveness_forgetting"):
             v = getattr(self, name)
             if not 0.5 < v <= 1.0:
                 raise IdentificationError(f"identification.{name} must be in (0.5, 1], got {v!r}")
         if not 0.0 < self.bound_low < 1.0 < self.bound_high:
             raise IdentificationError("identification needs 0 < bound_low < 1 < bound_high")
-        for name in ("max_rel_std", "deadband", "max_step", "max_tilt_rad", "effectiveness_highpass_hz"):
+        for name in ("max_rel_std", "effectiveness_max_rel_std", "deadband", "max_step", "max_tilt_rad",
+                     "effectiveness_highpass_hz"):
             v = getattr(self, name)
             if not math.isfinite(v) or v <= 0.0:
                 raise IdentificationError(f"identification.{name} must be > 0, got {v!r}")
@@ -187,6 +196,8 @@ class IdState(NamedTuple):
     """(vz_up [m/s], thrust_norm * cos tilt, rates FRD [rad/s], commanded accel FRD [rad/s^2], dt) of the last tick."""
     hp: tuple[Vec3, Vec3, Vec3, Vec3] | None = None
     """High-passed (measured, commanded) angular acceleration and their last raw values, FRD."""
+    eff_window: tuple[Vec3, Vec3, float, int] = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0)
+    """Effectiveness window being summed: rate change, commanded acceleration x dt, T, ticks."""
 
 
 def initial_state(hover_thrust_norm: float, gravity_m_s2: float = 9.81) -> IdState:
@@ -217,7 +228,8 @@ def update(cfg: IdentificationConfig, s: IdState, vz_up_m_s: float, rates_frd_ra
     last = s.last
     here = (vz_up_m_s, thrust_norm * cos_tilt, rates_frd_rad_s, accel_cmd_frd_rad_s2, dt_s)
     if not cfg.enabled or last is None or not airborne or dt_s <= 0.0:
-        return s._replace(last=here if airborne else None, window_y=0.0, window_phi=0.0, window_n=0, hp=None)
+        return s._replace(last=here if airborne else None, window_y=0.0, window_phi=0.0, window_n=0, hp=None,
+                          eff_window=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0))
     vz0, tc0, w0, a0, _ = last
     thrust, wy, wphi, wn = s.thrust, s.window_y, s.window_phi, s.window_n
     if cfg.thrust and cos_tilt >= math.cos(cfg.max_tilt_rad):
@@ -230,31 +242,41 @@ def update(cfg: IdentificationConfig, s: IdState, vz_up_m_s: float, rates_frd_ra
                 lo, hi = cfg.bound_low * s.thrust_prior, cfg.bound_high * s.thrust_prior
                 thrust = thrust._replace(theta=max(lo, min(hi, thrust.theta)))
             wy, wphi, wn = 0.0, 0.0, 0
-    eff, hp = s.effectiveness, s.hp
+    eff, hp, ew = s.effectiveness, s.hp, s.eff_window
     if cfg.effectiveness:
-        y = tuple((rates_frd_rad_s[i] - w0[i]) / dt_s for i in range(3))
-        if hp is None:
-            hp = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), y, a0)
-        else:
-            # The same high-pass on both sides keeps y = k phi and drops what varies slowly: the
-            # disturbance the controller cancels (its mirror image would bias k towards 0).
-            rc = 1.0 / (2.0 * math.pi * cfg.effectiveness_highpass_hz)
-            g = rc / (rc + dt_s)
-            hy = tuple(g * (hp[0][i] + y[i] - hp[2][i]) for i in range(3))
-            hphi = tuple(g * (hp[1][i] + a0[i] - hp[3][i]) for i in range(3))
-            hp = (hy, hphi, y, a0)  # type: ignore[assignment]
-            new = []
-            for i in range(3):
-                e = rls2_update(eff[i], hphi[i], hy[i], cfg.effectiveness_forgetting)
-                new.append(e._replace(a=max(cfg.bound_low, min(cfg.bound_high, e.a))))
-            eff = (new[0], new[1], new[2])
-    return IdState(s.thrust_prior, thrust, eff, wy, wphi, wn, here, hp)
+        # Sums over a few ticks: the rate change over the window against the commands that acted,
+        # so gyro noise enters once per window, not once per tick.
+        dp = tuple(ew[0][i] + rates_frd_rad_s[i] - w0[i] for i in range(3))
+        sphi = tuple(ew[1][i] + a0[i] * dt_s for i in range(3))
+        ew = (dp, sphi, ew[2] + dt_s, ew[3] + 1)  # type: ignore[assignment]
+        if ew[3] >= cfg.effectiveness_window_ticks:
+            t_w = ew[2]
+            y = tuple(dp[i] / t_w for i in range(3))
+            phi = tuple(sphi[i] / t_w for i in range(3))
+            ew = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0)
+            if hp is None:
+                hp = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), y, phi)  # type: ignore[assignment]
+            else:
+                # The same high-pass on both sides keeps y = k phi and drops what varies slowly: the
+                # disturbance the controller cancels (its mirror image would bias k towards 0).
+                rc = 1.0 / (2.0 * math.pi * cfg.effectiveness_highpass_hz)
+                g = rc / (rc + t_w)
+                hy = tuple(g * (hp[0][i] + y[i] - hp[2][i]) for i in range(3))
+                hphi = tuple(g * (hp[1][i] + phi[i] - hp[3][i]) for i in range(3))
+                hp = (hy, hphi, y, phi)  # type: ignore[assignment]
+                forgetting = cfg.effectiveness_forgetting ** cfg.effectiveness_window_ticks
+                new = []
+                for i in range(3):
+                    e = rls2_update(eff[i], hphi[i], hy[i], forgetting)
+                    new.append(e._replace(a=max(cfg.bound_low, min(cfg.bound_high, e.a))))
+                eff = (new[0], new[1], new[2])
+    return IdState(s.thrust_prior, thrust, eff, wy, wphi, wn, here, hp, ew)
 
 
 def estimates(cfg: IdentificationConfig, s: IdState) -> Estimates:
     """The converged estimates (None where not converged yet)."""
     th = s.thrust.theta if (s.thrust.n >= cfg.thrust_min_updates and rel_std1(s.thrust) <= cfg.max_rel_std) else None
-    ks = tuple(e.a if (e.n >= cfg.min_updates and rel_std2(e) <= cfg.max_rel_std) else None
+    ks = tuple(e.a if (e.n >= cfg.min_updates and rel_std2(e) <= cfg.effectiveness_max_rel_std) else None
                for e in s.effectiveness)
     return Estimates(th, ks)  # type: ignore[arg-type]
 

@@ -190,7 +190,8 @@ class FlightComputer:
             return
         meas = tick.measurement
         if u_frd is None or meas is None:
-            self._id = self._id._replace(last=None, window_y=0.0, window_phi=0.0, window_n=0, hp=None)
+            self._id = self._id._replace(last=None, window_y=0.0, window_phi=0.0, window_n=0, hp=None,
+                                         eff_window=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0))
             return
         if self._z0 is None:
             self._z0 = meas.z_m
