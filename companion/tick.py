@@ -138,7 +138,8 @@ class FlightComputer:
     ``hover_thrust_norm`` is the autopilot's hover thrust (MPC_THR_HOVER or
     MOT_THST_HOVER, 0..1); ``actuation`` the model of its path from a rate and
     thrust setpoint to torque: PX4's rate controller (``companion.actuation``)
-    or ArduCopter's attitude controller (``companion.actuation_ardupilot``).
+    or ArduCopter's attitude controller (``companion.actuation_ardupilot``);
+    ``ident`` the mission's identification settings (None: no identification).
     """
 
     def __init__(self, mission: Mission, controller: str | None, hover_thrust_norm: float,
