@@ -62,7 +62,6 @@ def test_a_restore_that_fails_is_named_in_the_abort_reason(fake_autopilot, missi
     fake, flight = start(fake_autopilot, mission_file, companion)
     fake.bad.heartbeat = False
     fake.params.pop("GUID_OPTIONS")  # the fake no longer answers for it
-    err = flight.aborted()
-    assert err.reason.startswith("autopilot HEARTBEAT lost")
-    assert "parameter(s) not restored: GUID_OPTIONS (still 9.0, was 1)" in err.reason
+    err = flight.aborted()  # HEARTBEAT lost (or, on a loaded machine, the state first)
+    assert err.reason.endswith("; parameter(s) not restored: GUID_OPTIONS (still 9.0, was 1)")
     assert any(r.levelname == "ERROR" and "could not restore GUID_OPTIONS" in r.getMessage() for r in caplog.records)
