@@ -71,6 +71,16 @@ clean (:attr:`FlightReport.clean`; the command line exits 3).
 7. after warmup_s + duration_s of mission time: the land mode (PX4 AUTO_LAND,
    NAV_LAND if refused; ArduPilot LAND), landed (EXTENDED_SYS_STATE ON_GROUND),
    and the autopilot's own disarm (a disarm command if it does not come).
+
+Around that procedure (``_Flight``): the parameters read in 1. are the whole
+attitude path of ``Autopilot.actuation`` (PX4's rate loop, ArduCopter's shaping,
+angle P, rate PID and angle boost); without ``[model]`` in the mission the
+autopilot's vehicle is compared with the default model and every contradiction
+is a loud warning (``companion.vehicle_check``: log, ``vehicle_model`` event,
+``FlightReport.model_warnings``). Whatever ends the flight (completed, aborted,
+landed on SIGINT/SIGTERM, stopped at once by a second signal, failed), every
+parameter the companion changed (2.) is set back; a restore that fails is logged
+as an error and named in ``FlightReport.params_not_restored`` or the abort reason.
 """
 
 from __future__ import annotations
@@ -85,11 +95,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from companion import safety
+from companion import safety, vehicle_check
 from companion.actuation import ActuationError, Setpoint
 from companion.autopilots import ARDUPILOT, GUID_OPTIONS_THRUST_AS_THRUST
 from companion.control.common import GainError
 from companion.errors import CompanionError, FlightAborted, InputError, LinkError, SessionError
+from companion.identification import IdentificationError
 from companion.link import open_link
 from companion.mavlink_io import (
     MSG_ATTITUDE,
@@ -217,6 +228,12 @@ class FlightReport:
     max_replaced_share: float = DEFAULT_MAX_REPLACED_SHARE
     liftoff_s: float = math.nan
     """From the arm ACK to lift-off [s of time_boot_ms]."""
+    model_warnings: list[str] = field(default_factory=list)
+    """Where the autopilot's parameters contradict the vehicle model flown (no [model] given)."""
+    identified: dict[str, Any] = field(default_factory=dict)
+    """What online identification found (``companion.identification``), by quantity."""
+    params_not_restored: str = ""
+    """'' when every parameter the companion changed was set back, else which were not."""
 
     @property
     def replaced_ticks(self) -> int:
@@ -531,6 +548,10 @@ class ControlLoop:
         self.sink = NullTelemetry()
 
 
+IDENTIFIED_WARNING_RATIO = 0.3
+"""Without [model], an identified value this far (relative) from the autopilot's is a model warning."""
+
+
 class _Flight:
     def __init__(self, session: Session, mission: Mission, config: CompanionConfig, sink: TelemetrySink,
                  trace: IO[str] | None, stop: StopRequest) -> None:
@@ -544,36 +565,122 @@ class _Flight:
                                 liftoff_timeout_s=config.liftoff_timeout_s)
         session.handler = self.loop
         session.busy_poll = config.busy_poll
+        self.changed_params: dict[str, float] = {}
+        """Parameters the companion changed on the autopilot -> their values before."""
+        self.model_warnings: list[str] = []
 
     def run(self) -> FlightReport:
+        """Fly; every parameter changed on the autopilot is restored whatever the outcome."""
         try:
-            self._prepare()
-            self._take_off()
-            self.s.wait_for(lambda: self.loop.mission_done, math.inf)
-            self._land()
-        except (ModeTakenOver, AutopilotLost, VehicleDisarmed, StopNow, LinkError) as exc:
-            self.loop.phase = STOPPED
-            raise FlightAborted(f"{exc}; stopped commanding", landed=False) from None
-        except (Interrupted, SessionError) as exc:
-            raise self._abort(str(exc)) from None
+            try:
+                self._prepare()
+                self._take_off()
+                self.s.wait_for(lambda: self.loop.mission_done, math.inf)
+                self._land()
+            except (ModeTakenOver, AutopilotLost, VehicleDisarmed, StopNow, LinkError) as exc:
+                self.loop.phase = STOPPED
+                raise FlightAborted(f"{exc}; stopped commanding", landed=False) from None
+            except (Interrupted, SessionError) as exc:
+                raise self._abort(str(exc)) from None
+        except FlightAborted as exc:
+            failed = self._restore_params()
+            if failed:
+                raise FlightAborted(f"{exc.reason}; {failed}", exc.landed) from None
+            raise
+        except BaseException:
+            self._restore_params()
+            raise
+        failed = self._restore_params()
         self.loop.phase = STOPPED
         ap = self.s.autopilot
+        computer = self.loop.computer
+        if computer is not None and not self.mission.model_given:
+            self._report_identified(computer)
         loop = self.loop
         return FlightReport(self.mission.name, self.controller, ap.name if ap else "", loop.steps,
                             loop.counters, self.s.codec.bad_frames, loop.latencies_us, ticks=loop.mission_ticks,
                             replaced=dict(loop.replaced), max_replaced_share=self.config.max_replaced_share,
-                            liftoff_s=loop.liftoff_s)
+                            liftoff_s=loop.liftoff_s, model_warnings=list(self.model_warnings),
+                            identified=computer.identified() if computer is not None else {},
+                            params_not_restored=failed)
+
+    def _check_vehicle(self, params: dict[str, float]) -> None:
+        """No [model]: warn loudly where the autopilot's parameters contradict the default model."""
+        ap = self.s.autopilot
+        assert ap is not None
+        found = vehicle_check.contradictions(self.mission.model, ap.name, params, ap.hover_param)
+        ident = self.mission.identification
+        learning = ("identification is off" if not ident.enabled else
+                    "online identification adapts " + " and ".join(
+                        what for what, on in (("the thrust scale", ident.thrust),
+                                              ("the control effectiveness", ident.effectiveness)) if on))
+        if not found:
+            log.info("no [model] in %s: flying the default vehicle model (%g kg); %s", self.mission.source,
+                     self.mission.model.mass_kg, learning)
+            return
+        for text in found:
+            log.warning("vehicle model: no [model] in %s, and the autopilot contradicts the default: %s",
+                        self.mission.source, text)
+        log.warning("vehicle model: describe the vehicle in [model]; until then %s", learning)
+        self.model_warnings.extend(found)
+        self.loop.on_autopilot_event("vehicle_model", "; ".join(found))
+
+    def _report_identified(self, computer: FlightComputer) -> None:
+        """No [model]: what identification adopted far from the default model is a model warning too."""
+        first: dict[str, float] = {}
+        for _, what, before, _after in computer.adoptions:
+            first.setdefault(what, before)
+        for what, before in first.items():
+            now = (computer.thrust_target_m_s2 if what == "thrust_accel_m_s2"
+                   else computer.effectiveness[("effectiveness_roll", "effectiveness_pitch",
+                                                "effectiveness_yaw").index(what)])
+            if abs(now / before - 1.0) > IDENTIFIED_WARNING_RATIO:
+                text = f"identified {what} {now:.3g} where the default model and the autopilot gave {before:.3g}"
+                log.warning("vehicle model: %s; describe the vehicle in [model]", text)
+                self.model_warnings.append(text)
+
+    def _set_param(self, name: str, value: float) -> None:
+        """PARAM_SET that :meth:`_restore_params` undoes at the end (the first value seen is kept)."""
+        if name not in self.changed_params:
+            self.changed_params[name] = self.s.params[name]
+        self.s.set_param(name, value)
+
+    def _restore_params(self) -> str:
+        """Set every changed parameter back; '' or what could not be restored (logged as an error).
+
+        Runs after landing, after an abort and after a stop request; the guards are
+        lifted first, since the companion no longer flies.
+        """
+        s = self.s
+        s.guard_mode = None
+        s.guard_armed = False
+        self.loop.phase = STOPPED
+        failed = []
+        for name, value in list(self.changed_params.items()):
+            try:
+                s.set_param(name, value)
+            except (SessionError, LinkError, StopNow, Interrupted) as exc:
+                log.error("could not restore %s to %g: %s", name, value, exc)
+                failed.append(f"{name} (still {s.params.get(name)!r}, was {value:g})")
+                continue
+            del self.changed_params[name]
+            log.info("%s restored to %g", name, value)
+        return f"parameter(s) not restored: {', '.join(failed)}" if failed else ""
 
     def _prepare(self) -> None:
         s, loop = self.s, self.loop
         ap = s.wait_autopilot()
-        params = s.read_params(ap.required_params, ap.optional_params)
+        probes = {} if self.mission.model_given else vehicle_check.probe_params(ap.name)
+        params = s.read_params(ap.required_params, {**ap.optional_params, **probes})
         hover = params[ap.hover_param]
         try:
             loop.computer = FlightComputer(self.mission, self.controller, hover,
-                                           ap.rate_loop(params, self.mission.torque_scale_n_m), loop.counters)
-        except (ActuationError, GainError) as exc:
+                                           ap.actuation(params, self.mission.torque_scale_n_m), loop.counters,
+                                           self.mission.identification)
+        except (ActuationError, GainError, IdentificationError) as exc:
             raise SessionError(f"cannot fly with the autopilot's parameters ({ap.hover_param}={hover:g}): {exc}") from None
+        if not self.mission.model_given:
+            self._check_vehicle(params)
         keep_alive = ap.setpoint_timeout_s(params)
         if loop.period_s * STALE_PERIODS >= 0.5 * keep_alive:
             raise SessionError(f"control rate {self.rate_hz:g} Hz is too slow for the autopilot's setpoint timeout "
@@ -584,7 +691,7 @@ class _Flight:
         if ap is ARDUPILOT:
             options = int(params["GUID_OPTIONS"])
             if not options & GUID_OPTIONS_THRUST_AS_THRUST:
-                s.set_param("GUID_OPTIONS", options | GUID_OPTIONS_THRUST_AS_THRUST)
+                self._set_param("GUID_OPTIONS", options | GUID_OPTIONS_THRUST_AS_THRUST)
         s.set_message_interval(MSG_ATTITUDE, self.rate_hz, "ATTITUDE")
         s.set_message_interval(MSG_LOCAL_POSITION_NED, self.rate_hz, "LOCAL_POSITION_NED")
         try:

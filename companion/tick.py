@@ -17,12 +17,19 @@ Everything dropped or replaced is counted in :class:`Counters`.
 
 :class:`FlightComputer` runs the controller (``companion.control.flight.step``)
 on the paired state in the paper's frame, maps U1..U4 to a body-rate and thrust
-setpoint (``companion.actuation.to_setpoint``) and applies the safety rules of
+setpoint through the inverse of the autopilot's own path (PX4's rate PID,
+``companion.actuation.to_setpoint``; ArduCopter's shaping, angle P, rate PID and
+angle boost, ``companion.actuation_ardupilot.to_setpoint``) and applies the safety rules of
 ``companion.safety``. Its controller believes the mission file's VehicleModel
 with the thrust envelope cut to what thrust 0..1 can deliver according to the
 autopilot's hover thrust, so that the controller's own saturation (and
 anti-windup) sees the real limit. Every integral and derivative in it uses the dt
-given, which the loop takes from the stamps of the steps it ran.
+given, which the loop takes from the stamps of the steps it ran. With
+``[identification]`` on (the default) it feeds ``companion.identification`` every
+tick it flew the controller's command and adopts what converged: the thrust per
+unit command (thrust scaling, envelope and hover command) and, opt-in, the control
+effectiveness per axis (the controller's inertias, so ``b0``);
+``FlightComputer.identified()`` reports it.
 
 :func:`step_sample` builds the telemetry step sample (schema in
 ``companion.telemetry``).
@@ -36,7 +43,9 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from companion import safety
+from companion import actuation_ardupilot, identification
 from companion.actuation import ActuationState, RateLoopModel, Setpoint, ThrustModel, thrust_envelope_n, to_setpoint
+from companion.actuation_ardupilot import ArduPilotAttitudeModel, ArduPilotState
 from companion.control import flight
 from companion.frames import PaperMeasurement, to_paper_frame, torques_to_frd
 from companion.mission_file import Mission
@@ -138,31 +147,146 @@ def finite_measurement(m: PaperMeasurement | None) -> bool:
     return m is not None and math.isfinite(sum(m))
 
 
+THRUST_SLEW_TC_S = 2.0
+"""Time constant [s] with which the flown thrust scale follows an adopted one."""
+LIFTOFF_HEIGHT_M = 0.1
+"""Identification starts once the vehicle is this far above where the mission began [m]."""
+ADOPT_PERIOD_S = 0.5
+"""After adopting identified values, wait this long before the next adoption [s of mission time]."""
+Actuation = RateLoopModel | ArduPilotAttitudeModel
+"""The model of the autopilot's path from SET_ATTITUDE_TARGET to torque (``Autopilot.actuation``)."""
+
+
 class FlightComputer:
     """The controller, the actuation mapping and the safety rules for one mission.
 
     ``hover_thrust_norm`` is the autopilot's hover thrust (MPC_THR_HOVER or
-    MOT_THST_HOVER, 0..1); ``rate_loop`` the model of its rate controller.
+    MOT_THST_HOVER, 0..1); ``actuation`` the model of its path from a rate and
+    thrust setpoint to torque: PX4's rate controller (``companion.actuation``)
+    or ArduCopter's attitude controller (``companion.actuation_ardupilot``);
+    ``ident`` the mission's identification settings (None: no identification).
     """
 
     def __init__(self, mission: Mission, controller: str | None, hover_thrust_norm: float,
-                 rate_loop: RateLoopModel, counters: Counters) -> None:
+                 actuation: Actuation, counters: Counters,
+                 ident: identification.IdentificationConfig | None = None) -> None:
         self.gains = mission.gains(controller)
-        m = mission.model
-        self.thrust = ThrustModel.from_hover(m.mass_kg, m.gravity_m_s2, hover_thrust_norm)
-        lo, hi = thrust_envelope_n(self.thrust)
-        self.model = dataclasses.replace(m, thrust_min_n=max(m.thrust_min_n, lo), thrust_max_n=min(m.thrust_max_n, hi))
-        self.inertia = (m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2)
-        self.rate_loop = rate_loop
-        self.hover = safety.hover(hover_thrust_norm)
+        self._base_model = mission.model
+        self.actuation = actuation
+        self.rate_max_rad_s = actuation.rate_max_rad_s
         self.counters = counters
         self._refs = tuple(mission.references[c] for c in flight.CHANNELS)
+        g = mission.model.gravity_m_s2
+        self.ident = ident or identification.IdentificationConfig(enabled=False)
+        self._id = identification.initial_state(hover_thrust_norm, g)
+        self.thrust_accel_m_s2 = g / hover_thrust_norm
+        """Thrust per unit command flown with [m/s^2] (the autopilot's hover value until identified)."""
+        self.thrust_target_m_s2 = self.thrust_accel_m_s2
+        """The adopted value ``thrust_accel_m_s2`` moves to with time constant THRUST_SLEW_TC_S."""
+        self._thrust_built = self.thrust_accel_m_s2
+        self.effectiveness: Vec3 = (1.0, 1.0, 1.0)
+        """Control effectiveness flown with, per FRD axis (1: the model's inertia)."""
+        self.adoptions: list[tuple[float, str, float, float]] = []
+        """(mission time [s], quantity, from, to) of every identified value adopted."""
+        self._next_adopt_s = 0.0
+        self._z0: float | None = None
+        self._lifted = False
+        self._apply_identified()
         self.start()
+
+    def _apply_identified(self) -> None:
+        """Build the controller's model, the thrust scaling and the hover command from the
+        values flown with (the mission's model, ``thrust_accel_m_s2``, ``effectiveness``)."""
+        m = self._base_model
+        k = self.effectiveness
+        self.thrust = ThrustModel(max_thrust_n=m.mass_kg * self.thrust_accel_m_s2)
+        lo, hi = thrust_envelope_n(self.thrust)
+        # roll/pitch/yaw effectiveness is FRD; inertia is per axis, the same in FLU.
+        self.model = dataclasses.replace(m, thrust_min_n=max(m.thrust_min_n, lo), thrust_max_n=min(m.thrust_max_n, hi),
+                                         ixx_kg_m2=m.ixx_kg_m2 / k[0], iyy_kg_m2=m.iyy_kg_m2 / k[1],
+                                         izz_kg_m2=m.izz_kg_m2 / k[2])
+        self.inertia = (self.model.ixx_kg_m2, self.model.iyy_kg_m2, self.model.izz_kg_m2)
+        self.hover = safety.hover(min(0.95, m.gravity_m_s2 / self.thrust_accel_m_s2))
+
+    def _identify(self, tick: Tick, t_s: float, dt_s: float, landed: bool, u_frd: tuple[float, ...] | None) -> None:
+        """Feed identification one tick (``u_frd`` None: the controller's command was not sent)
+        and adopt converged estimates (at most every 0.5 s of mission time)."""
+        cfg = self.ident
+        if not cfg.enabled:
+            return
+        meas = tick.measurement
+        if u_frd is None or meas is None:
+            self._id = self._id._replace(last=None, window_y=0.0, window_phi=0.0, window_n=0, hp=None,
+                                         eff_window=((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0))
+            return
+        if self._z0 is None:
+            self._z0 = meas.z_m
+        # Learn only from a vehicle that has visibly left the ground: one held down (or a test
+        # bench) with the landed flag clear would teach that any thrust hovers.
+        self._lifted = self._lifted or meas.z_m - self._z0 > LIFTOFF_HEIGHT_M
+        m = self._base_model
+        t_norm = max(0.0, min(1.0, u_frd[0] / self.thrust.max_thrust_n))
+        accel = (u_frd[1] / m.ixx_kg_m2, u_frd[2] / m.iyy_kg_m2, u_frd[3] / m.izz_kg_m2)
+        cos_tilt = math.cos(meas.roll_rad) * math.cos(meas.pitch_rad)
+        self._id = identification.update(cfg, self._id, meas.vz_m_s, tick.rates_frd_rad_s, cos_tilt, t_norm, accel,
+                                         dt_s, self._lifted and not landed, m.gravity_m_s2)
+        changed = False
+        if self.thrust_accel_m_s2 != self.thrust_target_m_s2 and dt_s > 0.0:
+            # Slewed, not stepped: the controller's integrator, which has been making up for the
+            # wrong scale, unwinds as the scale moves, instead of the thrust jumping under it.
+            gap = self.thrust_target_m_s2 - self.thrust_accel_m_s2
+            self.thrust_accel_m_s2 += gap * min(1.0, dt_s / THRUST_SLEW_TC_S)
+            if abs(gap) < 1e-3 * self.thrust_target_m_s2:
+                self.thrust_accel_m_s2 = self.thrust_target_m_s2
+            changed = abs(self.thrust_accel_m_s2 / self._thrust_built - 1.0) > 2e-3 \
+                or self.thrust_accel_m_s2 == self.thrust_target_m_s2
+        if t_s >= self._next_adopt_s:
+            changed = self._adopt(t_s) or changed
+        if changed:
+            self._thrust_built = self.thrust_accel_m_s2
+            self._apply_identified()
+
+    def _adopt(self, t_s: float) -> bool:
+        """Take over converged estimates beyond the deadband (thrust: as the target the flown scale
+        slews to); whether the effectiveness changed, which needs the model rebuilt now."""
+        cfg = self.ident
+        est = identification.estimates(cfg, self._id)
+        changed = False
+        theta = identification.adopt(cfg, self.thrust_target_m_s2, est.thrust_accel_m_s2)
+        if theta != self.thrust_target_m_s2:
+            self.adoptions.append((t_s, "thrust_accel_m_s2", self.thrust_target_m_s2, theta))
+            self.thrust_target_m_s2 = theta
+            self._next_adopt_s = t_s + ADOPT_PERIOD_S
+        ks = list(self.effectiveness)
+        for i, axis in enumerate(("roll", "pitch", "yaw")):
+            k = identification.adopt(cfg, ks[i], est.effectiveness[i])
+            if k != ks[i]:
+                self.adoptions.append((t_s, f"effectiveness_{axis}", ks[i], k))
+                ks[i], changed = k, True
+        if changed:
+            self.effectiveness = (ks[0], ks[1], ks[2])
+            self._next_adopt_s = t_s + ADOPT_PERIOD_S
+        return changed
+
+    def identified(self) -> dict[str, Any]:
+        """What online identification found and what was adopted (empty when it is off)."""
+        if not self.ident.enabled:
+            return {}
+        est = identification.estimates(self.ident, self._id)
+        g = self._base_model.gravity_m_s2
+        return {
+            "thrust_accel_m_s2": est.thrust_accel_m_s2,
+            "hover_thrust_norm": g / est.thrust_accel_m_s2 if est.thrust_accel_m_s2 else None,
+            "effectiveness_frd": list(est.effectiveness),
+            "adopted": {"thrust_accel_m_s2": self.thrust_target_m_s2, "effectiveness_frd": list(self.effectiveness)},
+            "adoptions": [list(a) for a in self.adoptions],
+        }
 
     def start(self) -> None:
         """Reset the controller and the reconstructed rate-loop integrator (mission start)."""
         self._state = flight.initial_state(self.gains)
-        self._act = ActuationState()
+        self._act: ActuationState | ArduPilotState = (ArduPilotState() if isinstance(self.actuation, ArduPilotAttitudeModel)
+                                                      else ActuationState())
 
     def reference(self, t_s: float) -> flight.FlightReference:
         r = self._refs
@@ -174,27 +298,54 @@ class FlightComputer:
         reconstructed rate-loop integrator as the autopilot freezes its own."""
         ref = self.reference(t_s)
         meas = tick.measurement
+        h = dt_s if dt_s > 0.0 else period_s
         if meas is None:
+            self._follow(self.hover, tick, h, landed)
+            self._identify(tick, t_s, dt_s, landed, None)
             return StepResult(self.hover, None, ref, "stale", False)
         if not finite_measurement(meas):
             self.counters.nonfinite_state += 1
+            self._identify(tick, t_s, dt_s, landed, None)
             return StepResult(self.hover, None, ref, "nonfinite_state", False)
         state = flight.VehicleState(meas.z_m, meas.vz_m_s, meas.roll_rad, meas.pitch_rad, meas.yaw_rad,
                                     meas.p_rad_s, meas.q_rad_s, meas.r_rad_s)
         cmd, new_state = flight.step(self.gains, self.model, self._state, state, ref, dt_s)
         u = cmd.u
         u_frd = (u[0],) + torques_to_frd(u[1], u[2], u[3])
-        sp, new_act = to_setpoint(u_frd, tick.rates_frd_rad_s, self.inertia, self.thrust, self.rate_loop,
-                                  self._act, dt_s if dt_s > 0.0 else period_s, landed)
-        if not safety.is_finite_setpoint(sp) or not safety.within_limits(sp, self.rate_loop.rate_max_rad_s):
+        act = self.actuation
+        if isinstance(act, ArduPilotAttitudeModel):
+            assert isinstance(self._act, ArduPilotState)
+            sp, new_act = actuation_ardupilot.to_setpoint(u_frd, tick.rates_frd_rad_s, tick.euler_frd_rad,
+                                                          self.inertia, self.thrust, act, self._act, h, landed)
+        else:
+            assert isinstance(self._act, ActuationState)
+            sp, new_act = to_setpoint(u_frd, tick.rates_frd_rad_s, self.inertia, self.thrust, act, self._act, h,
+                                      landed)
+        if not safety.is_finite_setpoint(sp) or not safety.within_limits(sp, self.rate_max_rad_s):
             self.counters.nonfinite_command += 1
+            self._follow(self.hover, tick, h, landed)
+            self._identify(tick, t_s, dt_s, landed, None)
             return StepResult(self.hover, cmd, ref, "nonfinite_command", False)
-        self._state, self._act = new_state, new_act
+        self._state = new_state
         tilted = safety.tilt_rad(meas.roll_rad, meas.pitch_rad) > self.model.tilt_max_rad
         if tilted:
             self.counters.tilt_limited += 1
-            sp = safety.level(sp, tick.euler_frd_rad[0], tick.euler_frd_rad[1], self.rate_loop.rate_max_rad_s)
+            sp = safety.level(sp, tick.euler_frd_rad[0], tick.euler_frd_rad[1], self.rate_max_rad_s)
+            self._follow(sp, tick, h, landed)
+            self._identify(tick, t_s, dt_s, landed, None)
+        else:
+            self._act = new_act
+            self._identify(tick, t_s, dt_s, landed, u_frd)
         return StepResult(sp, cmd, ref, "", tilted)
+
+    def _follow(self, sent: Setpoint, tick: Tick, dt_s: float, landed: bool) -> None:
+        """Advance the reconstructed ArduPilot state by a setpoint sent instead of the controller's
+        (ArduPilot integrates every sent rate into its target attitude; PX4's reconstructed
+        integrator is left as it was)."""
+        act = self.actuation
+        if isinstance(act, ArduPilotAttitudeModel) and isinstance(self._act, ArduPilotState):
+            _, self._act = actuation_ardupilot.step(act, self._act, sent.rates_frd_rad_s, sent.thrust_norm,
+                                                    tick.euler_frd_rad, tick.rates_frd_rad_s, dt_s, landed)
 
 
 def step_sample(seq: int, t_boot_ms: int, t_mission_s: float, phase: str, meas: PaperMeasurement,
