@@ -15,7 +15,7 @@ from sitl_plant.disturbance import DisturbanceError, parse_wind_spec
 from sitl_plant.link import EndpointError, parse_endpoint
 from sitl_plant.parameters import load_param_file, parse_assignment
 from sitl_plant.params import ParameterError
-from sitl_plant.server import Plant, PlantConfig
+from sitl_plant.server import PROFILES, Plant, PlantConfig
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +49,13 @@ def _parser() -> argparse.ArgumentParser:
                         "x y z roll pitch yaw and kinds constant:MAG, sine:AMP:FREQ_HZ[:PHASE[:OFFSET]], "
                         "gust:MAG:START_S:DURATION_S[:RISE_S], turbulence:SIGMA:TAU_S. Off by default. The wind "
                         "clock starts when the vehicle arms")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random draw (turbulence); default 0")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of every random draw (turbulence; px4 profile: stream timing and estimator error); "
+                        "default 0")
+    p.add_argument("--profile", default="px4", choices=PROFILES,
+                   help="realism profile: px4 (default) sends PX4 SITL's default streams with its timing and an "
+                        "estimate with EKF2's error; ideal sends exact stream grids and the truth "
+                        "(see docs/protocol.md)")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1); the component id is 1")
     p.add_argument("--zenoh-truth", action="store_true",
                    help="publish the true state on Zenoh, key uav/<sysid>/plant/truth, once per API tick")
@@ -105,6 +111,7 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
         params=params,
         wind_axes=wind_axes,
         seed=args.seed,
+        profile=args.profile,
     )
 
 

@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 from sitl_plant import frames
 from sitl_plant.autopilot import Autopilot
+from sitl_plant.estimator import AttitudeEstimate, PositionEstimate
 from sitl_plant.mavlink_io import MAVLinkMessage, mavlink
 
 LAT0_DEG, LON0_DEG, ALT0_M = 47.397742, 8.545594, 489.4
@@ -31,12 +32,36 @@ STREAMS: dict[int, str] = {
     mavlink.MAVLINK_MSG_ID_ALTITUDE: "ALTITUDE",
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: "HOME_POSITION",
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: "GPS_RAW_INT",
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: "VFR_HUD",
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: "BATTERY_STATUS",
+    mavlink.MAVLINK_MSG_ID_ODOMETRY: "ODOMETRY",
+    mavlink.MAVLINK_MSG_ID_TIMESYNC: "TIMESYNC",
+    mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: "SERVO_OUTPUT_RAW",
+    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: "DISTANCE_SENSOR",
+    mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS: "ESTIMATOR_STATUS",
+    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: "SYSTEM_TIME",
+    mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE: "SCALED_PRESSURE",
+    mavlink.MAVLINK_MSG_ID_VIBRATION: "VIBRATION",
+    mavlink.MAVLINK_MSG_ID_PING: "PING",
 }
-# PX4's default rates [Hz] per link mode (mavlink_main.cpp configure_streams_to_default).
+# PX4's default rates [Hz] per link mode, as PX4 SITL sends them (probe.json of
+# reference-autopilots/px4-sih: the onboard API link and the GCS link, whose SITL start
+# script raises several streams to 50 Hz). Measured rates there are per wall second,
+# 1.3 % below these because SIH ran that much slower than real time.
 DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
+    "onboard": {1: 5.0, 24: 10.0, 29: 1.0, 2: 1.0, 30: 100.0, 31: 50.0, 32: 30.0, 33: 50.0, 36: 10.0, 74: 10.0,
+                83: 10.0, 105: 50.0, 111: 10.0, 132: 10.0, 141: 10.0, 147: 0.5, 230: 1.0, 241: 0.5, 242: 0.5,
+                245: 5.0, 331: 30.0, 4: 1.0},
+    "normal": {1: 1.0, 24: 5.0, 29: 1.0, 30: 50.0, 31: 50.0, 32: 50.0, 33: 50.0, 36: 50.0, 74: 4.0, 83: 50.0,
+               132: 0.5, 141: 1.0, 147: 0.5, 230: 0.5, 241: 0.1, 242: 0.5, 245: 1.0, 4: 0.1},
+}
+IDEAL_RATES_HZ: dict[str, dict[int, float]] = {
     "onboard": {1: 5.0, 30: 100.0, 31: 50.0, 32: 30.0, 33: 50.0, 83: 10.0, 105: 50.0, 141: 10.0, 242: 0.5, 245: 5.0},
     "normal": {1: 1.0, 30: 15.0, 31: 10.0, 32: 1.0, 33: 5.0, 83: 2.0, 141: 1.0, 242: 0.5, 245: 1.0},
 }
+"""The ideal profile's default streams (PX4's stream set of mavlink_main.cpp without the
+SITL start script's additions, and only the messages the companion and tools need)."""
 # Requestable once (REQUEST_MESSAGE) besides the streams.
 REQUEST_ONLY = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION"}
 
@@ -54,6 +79,25 @@ SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x400 | 0x800 | 0x1000 | 0x2000 | 0x800
 PREARM_CHECK = 0x10000000
 
 
+SIM_EPOCH_UNIX_US = 1_767_225_600_000_000
+"""SYSTEM_TIME's Unix time at boot: 2026-01-01T00:00:00Z [us]."""
+
+
+def _i16(x: float) -> int:
+    """``x`` rounded and clamped to int16 (a field of that type never raises)."""
+    return max(-32768, min(32767, round(x))) if math.isfinite(x) else 0
+
+
+def _u16(x: float) -> int:
+    """``x`` rounded and clamped to uint16."""
+    return max(0, min(65535, round(x))) if math.isfinite(x) else 0
+
+
+def _i32(x: float) -> int:
+    """``x`` rounded and clamped to int32."""
+    return max(-(1 << 31), min((1 << 31) - 1, round(x))) if math.isfinite(x) else 0
+
+
 def _ned(v: tuple[float, float, float]) -> tuple[float, float, float]:
     return frames.flip_vector(v)
 
@@ -69,16 +113,30 @@ def _rotate_to_body(q: tuple[float, float, float, float], v: tuple[float, float,
 
 
 class MessageFactory:
-    """Builds each outgoing message of the autopilot ``ap`` at the current simulated time."""
+    """Builds each outgoing message of the autopilot ``ap`` at the current simulated time.
+
+    With ``att`` and ``pos`` unset (the ideal profile) the state messages carry the
+    truth of this instant. Set (the px4 profile), ATTITUDE, ATTITUDE_QUATERNION,
+    HIGHRES_IMU's gyro, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ODOMETRY, ALTITUDE and
+    VFR_HUD carry these estimate samples, stamped with the sample's time.
+    """
 
     def __init__(self, ap: Autopilot, sysid: int, stats: Callable[[], tuple[int, int, int, int, int]]) -> None:
         self.ap = ap
         self.sysid = sysid
         self._stats = stats
+        self.att: AttitudeEstimate | None = None
+        """The attitude sample to report (None: the truth now)."""
+        self.pos: PositionEstimate | None = None
+        """The position sample to report (None: the truth now)."""
+        self._ping_seq = 0
         self._builders: dict[int, Callable[[], MAVLinkMessage]] = {
             1: self.sys_status, 30: self.attitude, 31: self.attitude_quaternion, 32: self.local_position_ned,
             33: self.global_position_int, 83: self.attitude_target, 105: self.highres_imu, 141: self.altitude,
             242: self.home_position, 245: self.extended_sys_state, 148: self.autopilot_version,
+            24: self.gps_raw_int, 74: self.vfr_hud, 147: self.battery_status, 331: self.odometry,
+            111: self.timesync, 36: self.servo_output_raw, 132: self.distance_sensor, 230: self.estimator_status,
+            2: self.system_time, 29: self.scaled_pressure, 241: self.vibration, 4: self.ping,
         }
 
     def can_build(self, msg_id: int) -> bool:
@@ -96,6 +154,24 @@ class MessageFactory:
     def time_usec(self) -> int:
         return round(self.ap.vehicle.t_s * 1e6)
 
+    # What is reported ---------------------------------------------------------
+    def _reported_position(self) -> tuple[int, tuple[float, float, float], tuple[float, float, float]]:
+        """Stamp [ms], NED position [m] and velocity [m/s] to report (estimate or truth)."""
+        if self.pos is not None:
+            return self.pos.t_ms, self.pos.position_m, self.pos.velocity_m_s
+        v = self.ap.vehicle
+        return self.time_boot_ms, _ned(v.position_m), _ned(v.velocity_m_s)
+
+    def _reported_attitude(self) -> tuple[int, tuple[float, float, float], tuple[float, float, float, float],
+                                          tuple[float, float, float]]:
+        """Stamp [ms], NED Euler angles [rad], quaternion and FRD rates [rad/s] to report."""
+        if self.att is not None:
+            a = self.att
+            return a.t_ms, a.euler_rad, a.q, a.rates_rad_s
+        v = self.ap.vehicle
+        return (self.time_boot_ms, frames.flip_euler(v.euler_rad), frames.flip_quaternion(v.quaternion),
+                _ned(v.rates_rad_s))
+
     # Messages -----------------------------------------------------------------
     def heartbeat(self) -> MAVLinkMessage:
         ap = self.ap
@@ -107,12 +183,18 @@ class MessageFactory:
 
     def attitude_fields(self) -> tuple[int, float, float, float, float, float, float]:
         """ATTITUDE's fields in wire order (for :meth:`Encoder.pack_scalars`)."""
+        if self.att is not None:
+            a = self.att
+            return (a.t_ms, *a.euler_rad, *a.rates_rad_s)
         v = self.ap.vehicle
         roll, pitch, yaw = frames.flip_euler(v.euler_rad)
         p, q, r = _ned(v.rates_rad_s)
         return self.time_boot_ms, roll, pitch, yaw, p, q, r
 
     def attitude_quaternion(self) -> MAVLinkMessage:
+        if self.att is not None:
+            a = self.att
+            return mavlink.MAVLink_attitude_quaternion_message(a.t_ms, *a.q, *a.rates_rad_s, [0.0] * 4)
         v = self.ap.vehicle
         qw, qx, qy, qz = frames.flip_quaternion(v.quaternion)
         p, q, r = _ned(v.rates_rad_s)
@@ -123,6 +205,8 @@ class MessageFactory:
 
     def local_position_ned_fields(self) -> tuple[int, float, float, float, float, float, float]:
         """LOCAL_POSITION_NED's fields in wire order (for :meth:`Encoder.pack_scalars`)."""
+        if self.pos is not None:
+            return (self.pos.t_ms, *self.pos.position_m, *self.pos.velocity_m_s)
         v = self.ap.vehicle
         x, y, z = _ned(v.position_m)
         vx, vy, vz = _ned(v.velocity_m_s)
@@ -133,7 +217,18 @@ class MessageFactory:
         lon = LON0_DEG + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(LAT0_DEG))))
         return round(lat * 1e7), round(lon * 1e7)
 
+    def _heading_cdeg(self) -> int:
+        yaw = self._reported_attitude()[1][2]
+        return round(math.degrees(yaw) % 360.0 * 100.0) % 36000
+
     def global_position_int(self) -> MAVLinkMessage:
+        if self.pos is not None:
+            t_ms, (n, e, d), (vn, ve, vd) = self._reported_position()
+            lat, lon = self._lat_lon(n, e)
+            home_d = self.ap.home_ned[2]
+            return mavlink.MAVLink_global_position_int_message(
+                t_ms, lat, lon, _i32((ALT0_M - d) * 1000.0), _i32((home_d - d) * 1000.0),
+                _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), self._heading_cdeg())
         v = self.ap.vehicle
         n, e, d = _ned(v.position_m)
         vn, ve, vd = _ned(v.velocity_m_s)
@@ -157,19 +252,109 @@ class MessageFactory:
         g = v.params.gravity_m_s2
         a = v.accel_m_s2
         f_body = frames.flip_vector(_rotate_to_body(v.quaternion, (a[0], a[1], a[2] + g)))
-        gyro = _ned(v.rates_rad_s)
+        gyro = _ned(v.rates_rad_s) if self.att is None else self.att.rates_rad_s
         q_ned = frames.flip_quaternion(v.quaternion)
         mag = _rotate_to_body(q_ned, MAG_NED_GAUSS)
         alt = ALT0_M + v.position_m[2]
         pressure = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+        t_us = self.time_usec if self.att is None else self.att.t_ms * 1000
         return mavlink.MAVLink_highres_imu_message(
-            self.time_usec, f_body[0], f_body[1], f_body[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
+            t_us, f_body[0], f_body[1], f_body[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
             pressure, 0.0, alt, 20.0, 0x1FFF, 0)
 
     def altitude(self) -> MAVLinkMessage:
+        if self.pos is not None:
+            up = -self.pos.position_m[2]
+            rel = up + self.ap.home_ned[2]
+            clearance = max(self.ap.vehicle.position_m[2], 0.0)
+            return mavlink.MAVLink_altitude_message(self.pos.t_ms * 1000, ALT0_M + up, ALT0_M + up, up, rel,
+                                                    math.nan, clearance)
         z = self.ap.vehicle.position_m[2]
         rel = z + self.ap.home_ned[2]
         return mavlink.MAVLink_altitude_message(self.time_usec, ALT0_M + z, ALT0_M + z, z, rel, math.nan, z)
+
+    # The rest of PX4's default streams (px4 profile; requestable in both) ------------
+    def gps_raw_int(self) -> MAVLinkMessage:
+        """The GNSS receiver: the true position (SIH's GPS noise is below the estimate's error)."""
+        v = self.ap.vehicle
+        n, e, d = _ned(v.position_m)
+        vn, ve, _ = _ned(v.velocity_m_s)
+        lat, lon = self._lat_lon(n, e)
+        alt_mm = _i32((ALT0_M - d) * 1000.0)
+        speed = math.hypot(vn, ve)
+        cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0) % 36000 if speed > 0.05 else 0
+        return mavlink.MAVLink_gps_raw_int_message(
+            self.time_usec, mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt_mm, 70, 110, _u16(speed * 100.0), cog, 10,
+            alt_mm, 900, 1780, 400, 0, 0)
+
+    def vfr_hud(self) -> MAVLinkMessage:
+        _, (_, _, d), (vn, ve, vd) = self._reported_position()
+        heading = self._heading_cdeg() // 100
+        throttle = _u16(100.0 * self.ap.thrust_in_force) if self.ap.armed else 0
+        return mavlink.MAVLink_vfr_hud_message(math.nan, math.hypot(vn, ve), heading, throttle, ALT0_M - d, -vd)
+
+    def battery_status(self) -> MAVLinkMessage:
+        """SIH's battery: a full 4S pack that never drains."""
+        return mavlink.MAVLink_battery_status_message(
+            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, [16200] + [65535] * 9, -100, 0,
+            -1, 100, 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0] * 4, 0, 0)
+
+    def odometry(self) -> MAVLinkMessage:
+        t_ms, (x, y, z), (vx, vy, vz) = self._reported_position()
+        _, _, q, (p, qr, r) = self._reported_attitude()
+        nan = math.nan
+        pose_cov = [nan] * 21
+        vel_cov = [nan] * 21
+        for i, value in zip((0, 6, 11, 15, 18, 20), (0.04, 0.04, 0.07, 3.5e-4, 3.5e-4, 0.034)):
+            pose_cov[i] = value
+        for i, value in zip((0, 6, 11), (0.009, 0.009, 0.005)):
+            vel_cov[i] = value
+        return mavlink.MAVLink_odometry_message(
+            t_ms * 1000, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, x, y, z, list(q), vx, vy, vz, p,
+            qr, r, pose_cov, vel_cov, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0)
+
+    def timesync(self) -> MAVLinkMessage:
+        """A TIMESYNC request (tc1 = 0) stamped with the simulated time [ns]."""
+        return mavlink.MAVLink_timesync_message(0, self.time_usec * 1000)
+
+    def servo_output_raw(self) -> MAVLinkMessage:
+        """Rotor commands as PWM: 900 us disarmed, 1000-2000 us for 0..omega_max armed."""
+        v = self.ap.vehicle
+        if self.ap.armed:
+            w_max = v.params.omega_max_rad_s
+            pwm = [_u16(1000.0 + 1000.0 * min(max(w / w_max, 0.0), 1.0)) for w in v.rotor_speeds_rad_s]
+        else:
+            pwm = [900] * 4
+        return mavlink.MAVLink_servo_output_raw_message(self.time_usec % (1 << 32), 0, *pwm, *([900] * 4),
+                                                        *([900] * 8))
+
+    def distance_sensor(self) -> MAVLinkMessage:
+        """SIH's downward range finder (0-100 m) [cm]."""
+        height_cm = _u16(max(self.ap.vehicle.position_m[2], 0.0) * 100.0)
+        return mavlink.MAVLink_distance_sensor_message(
+            self.time_boot_ms % (1 << 32), 0, 10000, min(height_cm, 10000), mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
+            mavlink.MAV_SENSOR_ROTATION_PITCH_270, 0, 0.0, 0.0, [0.0] * 4, 0)
+
+    def estimator_status(self) -> MAVLinkMessage:
+        return mavlink.MAVLink_estimator_status_message(
+            self.time_usec, 0x3FF, 0.04, 0.03, 0.006, 0.1, 0.0006, math.nan, 0.29, 0.29)
+
+    def system_time(self) -> MAVLinkMessage:
+        """Unix time of the simulated clock (a fixed epoch plus simulated time), so runs repeat."""
+        return mavlink.MAVLink_system_time_message(SIM_EPOCH_UNIX_US + self.time_usec, self.time_boot_ms % (1 << 32))
+
+    def scaled_pressure(self) -> MAVLinkMessage:
+        alt = ALT0_M + self.ap.vehicle.position_m[2]
+        pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+        return mavlink.MAVLink_scaled_pressure_message(self.time_boot_ms % (1 << 32), pressure_hpa, 0.0, 1500, 0)
+
+    def vibration(self) -> MAVLinkMessage:
+        return mavlink.MAVLink_vibration_message(self.time_usec, 0.0, 0.01, 0.1, 0, 0, 0)
+
+    def ping(self) -> MAVLinkMessage:
+        """A PING request to every system (PX4 measures link latency with it)."""
+        self._ping_seq = (self._ping_seq + 1) % (1 << 32)
+        return mavlink.MAVLink_ping_message(self.time_usec, self._ping_seq, 0, 0)
 
     def home_position(self) -> MAVLinkMessage:
         n, e, d = self.ap.home_ned

@@ -27,12 +27,13 @@ from typing import Any
 
 import numpy as np
 
-from sitl_plant import autopilot as apm, kernel
+from sitl_plant import autopilot as apm, frames, kernel, px4timing
 from sitl_plant.autopilot import AttitudeTarget, Autopilot, CommandResult
 from sitl_plant.disturbance import AxisModel, Sine, Turbulence, Wind, AXES
+from sitl_plant.estimator import AttitudeEstimate, Estimator, PositionEstimate
 from sitl_plant.link import Endpoint, UdpLink
 from sitl_plant.mavlink_io import DatagramDecoder, Encoder, InputStats, MAVLinkMessage, mavlink
-from sitl_plant.messages import DEFAULT_RATES_HZ, REQUEST_ONLY, STREAMS, MessageFactory
+from sitl_plant.messages import DEFAULT_RATES_HZ, IDEAL_RATES_HZ, REQUEST_ONLY, STREAMS, MessageFactory
 from sitl_plant.parameters import INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, ParamTable
 from sitl_plant.telemetry import truth_from_vehicle
 from sitl_plant.params import ParameterError
@@ -44,6 +45,19 @@ PHYSICS_DT_S = 1e-3
 ATTITUDE_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
 LOCAL_POSITION_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 COMPID = 1
+PROFILES = ("px4", "ideal")
+"""Realism profiles (docs/protocol.md): ``px4`` - PX4 SITL's stream timing, default streams
+and an estimate with EKF2's error; ``ideal`` - exact stream grids and the truth."""
+GPS_PERIOD_MS = 125
+"""SIH's GNSS sample period [ms] (8 Hz)."""
+PX4_TOPIC_OF: dict[int, str] = {
+    ATTITUDE_ID: px4timing.IMU, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: px4timing.IMU,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: px4timing.IMU,
+    LOCAL_POSITION_ID: px4timing.EKF, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: px4timing.EKF,
+    mavlink.MAVLINK_MSG_ID_ODOMETRY: px4timing.EKF,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: "gps",
+}
+"""Streams that send only when their uORB topic has a new sample (px4 profile)."""
 
 
 @dataclass
@@ -60,17 +74,22 @@ class PlantConfig:
     params: Mapping[str, float] = field(default_factory=dict)
     wind_axes: Mapping[str, AxisModel] = field(default_factory=dict)
     seed: int = 0
+    profile: str = "px4"
+    """Realism profile, one of :data:`PROFILES`."""
 
 
 class _Link:
     """A link and its per-link protocol state (mode, stream rates, codec)."""
 
-    def __init__(self, endpoint: Endpoint, mode: str, sysid: int, stats: InputStats) -> None:
+    def __init__(self, endpoint: Endpoint, mode: str, sysid: int, stats: InputStats,
+                 default_rates_hz: Mapping[int, float]) -> None:
         self.io = UdpLink(endpoint)
         self.mode = mode
         self.decoder = DatagramDecoder(stats)
         self.encoder = Encoder(sysid, COMPID)
-        self.rates_hz: dict[int, float] = dict(DEFAULT_RATES_HZ[mode])
+        self.rates_hz: dict[int, float] = dict(default_rates_hz)
+        self.scheduler: px4timing.LinkScheduler | None = None
+        """px4 profile: this link's MAVLink main loop."""
         self.next_due_ms: dict[int, float] = {}
         self.grid_origin_ms = 0.0
         """Streams are due at origin + k * period (boot, or where lockstep engaged)."""
@@ -112,6 +131,8 @@ class Plant:
     def __init__(self, config: PlantConfig, truth_sink: Callable[[dict[str, Any]], None] | None = None) -> None:
         if not config.endpoints:
             raise ValueError("at least one --mavlink endpoint is needed")
+        if config.profile not in PROFILES:
+            raise ValueError(f"profile must be one of {', '.join(PROFILES)}, got {config.profile!r}")
         self.config = config
         self.sysid = config.sysid
         kernel.warm_up()
@@ -123,10 +144,21 @@ class Plant:
         self.vehicle = Vehicle(self.params.vehicle(), self._wind(), dt_s=PHYSICS_DT_S, wind_start_s=None)
         self.ap = Autopilot(self.params, self.vehicle)
         self.stats = InputStats()
-        self.links = [_Link(ep, "onboard" if i == 0 else "normal", config.sysid, self.stats)
-                      for i, ep in enumerate(config.endpoints)]
+        self.px4 = config.profile == "px4"
+        rates = DEFAULT_RATES_HZ if self.px4 else IDEAL_RATES_HZ
+        modes = ["onboard" if i == 0 else "normal" for i in range(len(config.endpoints))]
+        self.links = [_Link(ep, mode, config.sysid, self.stats, rates[mode])
+                      for ep, mode in zip(config.endpoints, modes)]
         self.api = self.links[0]
         self.factory = MessageFactory(self.ap, config.sysid, self._error_counts)
+        self.estimator: Estimator | None = None
+        """px4 profile: what the vehicle believes (the truth plus EKF2's error)."""
+        self._topics: dict[str, px4timing.Topic] = {}
+        self._px4_origin_ms = 0
+        self._px4_last_ms = -1
+        self._gps_next_ms = 0
+        if self.px4:
+            self._px4_start(0)
         self.truth_sink = truth_sink
         self._sel = selectors.DefaultSelector()
         for link in self.links:
@@ -232,7 +264,13 @@ class Plant:
         the control rate would send them.
         """
         now = self.time_ms
-        tick = self.api.next_due_ms.get(ATTITUDE_ID, math.inf)
+        if self.px4:
+            # The MAVLink loop runs once per SIH step; whether it sends ATTITUDE there is
+            # decided when it runs (a step without one simply leads to the next).
+            period = px4timing.IMU_PERIOD_MS
+            tick = float(now + period - (now - self._px4_origin_ms) % period)
+        else:
+            tick = self.api.next_due_ms.get(ATTITUDE_ID, math.inf)
         nxt = min(tick, float(self._next_heartbeat_ms))
         return max(1, math.ceil(nxt - now - 1e-9)) if math.isfinite(nxt) else 1
 
@@ -303,6 +341,25 @@ class Plant:
             link.next_due_ms = {mid: now for mid, rate in link.rates_hz.items() if rate > 0.0}
             link.next_any_ms = now
         self._next_heartbeat_ms = self.time_ms
+        if self.px4:
+            self._px4_start(self.time_ms)
+
+    def _px4_start(self, origin_ms: int) -> None:
+        """(Re)start the px4 profile's clock steps, MAVLink loops and estimator at ``origin_ms``.
+
+        Their random draws come from children of the plant's seed (the wind keeps the
+        seed's own stream), drawn afresh here, so what follows depends only on the seed.
+        """
+        children = np.random.SeedSequence(self.config.seed).spawn(1 + len(self.links))
+        self.estimator = Estimator(np.random.default_rng(children[0]))
+        for link, child in zip(self.links, children[1:]):
+            link.scheduler = px4timing.LinkScheduler(np.random.default_rng(child), PX4_TOPIC_OF)
+        self._topics = {px4timing.IMU: px4timing.Topic(), px4timing.EKF: px4timing.Topic(), "gps": px4timing.Topic()}
+        self._px4_origin_ms = origin_ms
+        self._px4_last_ms = origin_ms  # the first step runs one period later
+        self._gps_next_ms = origin_ms
+        self.factory.att = None
+        self.factory.pos = None
 
     def _api_streams_attitude(self) -> bool:
         return self.api.rates_hz.get(ATTITUDE_ID, 0.0) > 0.0
@@ -470,6 +527,9 @@ class Plant:
     def _after_step(self) -> None:
         """Send what is due at this step. In lockstep, messages due between ticks are
         generated on time but travel with the next tick's datagram (one send per tick)."""
+        if self.px4:
+            self._after_step_px4()
+            return
         for sev, text in self.ap.take_texts():
             self._statustext(sev, text)
         now = self.time_ms
@@ -509,6 +569,75 @@ class Plant:
             self.truth_sink(self.truth())
         if tick and self._lockstep:
             self._gate_ms = now
+        if tick or not self._lockstep:
+            for link in self.links:
+                link.flush()
+
+    def _publish_samples(self, now: int) -> None:
+        """This SIH step's samples: the IMU's attitude estimate, every EKF2 update's position."""
+        v = self.vehicle
+        est = self.estimator
+        assert est is not None
+        att = est.attitude(now, frames.flip_euler(v.euler_rad), frames.flip_vector(v.rates_rad_s))
+        self._topics[px4timing.IMU].publish(now, att)
+        step = (now - self._px4_origin_ms) // px4timing.IMU_PERIOD_MS
+        if step % px4timing.EKF_IMU_SAMPLES == 0:
+            pos = est.position(now, frames.flip_vector(v.position_m), frames.flip_vector(v.velocity_m_s),
+                               self.ap.landed)
+            self._topics[px4timing.EKF].publish(now, pos)
+        if now >= self._gps_next_ms:
+            self._gps_next_ms += GPS_PERIOD_MS
+            self._topics["gps"].publish(now, None)
+
+    def _newest_estimate(self) -> None:
+        f = self.factory
+        att = self._topics[px4timing.IMU].newest
+        pos = self._topics[px4timing.EKF].newest
+        f.att = att.data if att is not None else None
+        f.pos = pos.data if pos is not None else None
+
+    def _after_step_px4(self) -> None:
+        """The px4 profile's sending: each link's MAVLink loop once per SIH step (see
+        :mod:`sitl_plant.px4timing`), stamps those of the samples sent."""
+        for sev, text in self.ap.take_texts():
+            self._statustext(sev, text)
+        now = self.time_ms
+        if now >= self._next_heartbeat_ms:
+            self._next_heartbeat_ms = now + 1000
+            for link in self.links:
+                link.queue(self.factory.heartbeat())
+        tick_ms: int | None = None
+        if now > self._px4_last_ms and (now - self._px4_origin_ms) % px4timing.IMU_PERIOD_MS == 0:
+            self._px4_last_ms = now
+            self._publish_samples(now)
+            f = self.factory
+            for link in self.links:
+                assert link.scheduler is not None
+                attitude: tuple[int, float, float, float, float, float, float] | None = None
+                for mid, sample in link.scheduler.iterate(now, link.rates_hz, self._topics):
+                    self._newest_estimate()
+                    if sample is not None:
+                        if isinstance(sample.data, AttitudeEstimate):
+                            f.att = sample.data
+                        elif isinstance(sample.data, PositionEstimate):
+                            f.pos = sample.data
+                    if mid == ATTITUDE_ID:
+                        attitude = f.attitude_fields()
+                        if link is self.api:
+                            tick_ms = f.att.t_ms if f.att is not None else now
+                    elif mid == LOCAL_POSITION_ID:
+                        link.queue_frame(link.encoder.pack_scalars(
+                            mavlink.MAVLink_local_position_ned_message, *f.local_position_ned_fields()))
+                    else:
+                        link.queue(f.build(mid))
+                if attitude is not None:  # last: the tick of the step
+                    link.queue_frame(link.encoder.pack_scalars(mavlink.MAVLink_attitude_message, *attitude))
+            self._newest_estimate()  # what a request between steps gets
+        tick = tick_ms is not None
+        if tick and self.truth_sink is not None:
+            self.truth_sink(self.truth())
+        if tick and self._lockstep:
+            self._gate_ms = tick_ms
         if tick or not self._lockstep:
             for link in self.links:
                 link.flush()

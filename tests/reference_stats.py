@@ -1,0 +1,131 @@
+"""Statistics of the real-PX4 recordings, and the same statistics of what the plant sends.
+
+One function computes each statistic, from the recordings and from the plant alike:
+:func:`stream_timing` (ATTITUDE / LOCAL_POSITION_NED delivery) and :func:`error_stats`
+(estimate minus truth). Readers for the recordings' files sit beside them.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+PX4_SIH = Path(os.environ.get("REFERENCE_AUTOPILOTS", "/work/shared/reference-autopilots")) / "px4-sih"
+"""The PX4 SITL (SIH) recordings (override the parent folder with $REFERENCE_AUTOPILOTS)."""
+STEPS_MS = (4, 8, 12, 16)
+
+
+@dataclass(frozen=True)
+class StreamTiming:
+    """Delivery of ATTITUDE and LOCAL_POSITION_NED, per second of ``time_boot_ms``."""
+
+    attitude_hz: float
+    step_share: dict[int, float]
+    """Share of consecutive ATTITUDE stamps this many ms apart (4, 8, 12, 16)."""
+    position_hz: float
+    same_stamp_share: float
+    """Share of ATTITUDE stamps that a LOCAL_POSITION_NED has too."""
+
+
+def stream_timing(attitude_ms: Sequence[int], position_ms: Sequence[int]) -> StreamTiming:
+    """The statistics of two stamp sequences (each at least two stamps, in order)."""
+    att = np.asarray(attitude_ms, dtype=np.int64)
+    pos = np.asarray(position_ms, dtype=np.int64)
+    if len(att) < 2 or len(pos) < 2:
+        raise ValueError(f"need two stamps of each at least, got {len(att)} ATTITUDE and {len(pos)} positions")
+    steps = Counter(np.diff(att).tolist())
+    n = len(att) - 1
+    return StreamTiming(
+        attitude_hz=n / ((att[-1] - att[0]) / 1000.0),
+        step_share={s: steps.get(s, 0) / n for s in STEPS_MS},
+        position_hz=(len(pos) - 1) / ((pos[-1] - pos[0]) / 1000.0),
+        same_stamp_share=float(np.isin(att, pos).mean()),
+    )
+
+
+def tlog_stamps(path: Path, window: str) -> dict[str, list[int]]:
+    """``time_boot_ms`` of ATTITUDE and LOCAL_POSITION_NED in a tlog, per type.
+
+    ``window``: ``"requested"`` - after the last SET_MESSAGE_INTERVAL acknowledgement
+    (the rates the companion asked for in force); ``"default"`` - before the first
+    acknowledgement of any command (PX4's default rates).
+    """
+    if window not in ("requested", "default"):
+        raise ValueError(f"window must be 'requested' or 'default', got {window!r}")
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path))
+    out: dict[str, list[int]] = {"ATTITUDE": [], "LOCAL_POSITION_NED": []}
+    try:
+        while (m := log.recv_match()) is not None:
+            t = m.get_type()
+            if t == "COMMAND_ACK":
+                if window == "default":
+                    break
+                if m.command == 511:
+                    out = {k: [] for k in out}
+            elif t in out:
+                out[t].append(int(m.time_boot_ms))
+    finally:
+        log.close()
+    return out
+
+
+def recorded_timing(name: str = "paper-z-step", window: str = "requested") -> StreamTiming:
+    """:func:`stream_timing` of a recording's autopilot-to-companion tlog."""
+    s = tlog_stamps(PX4_SIH / f"{name}-autopilot-to-companion.tlog", window)
+    return stream_timing(s["ATTITUDE"], s["LOCAL_POSITION_NED"])
+
+
+@dataclass(frozen=True)
+class ErrorStats:
+    mean: float
+    std: float
+    corr_s: float
+    """Lag at which the autocorrelation first falls below 1/e [s]."""
+
+
+def error_stats(err: Sequence[float], dt_s: float) -> ErrorStats:
+    """Mean, standard deviation and 1/e correlation time of an evenly sampled error."""
+    x = np.asarray(err, dtype=float)
+    if len(x) < 10:
+        raise ValueError(f"need at least 10 samples, got {len(x)}")
+    d = x - x.mean()
+    n = len(d)
+    f = np.fft.rfft(d, 2 * n)
+    acf = np.fft.irfft(f * np.conj(f))[:n]
+    acf /= acf[0]
+    below = np.nonzero(acf < np.exp(-1.0))[0]
+    corr = below[0] * dt_s if len(below) else n * dt_s
+    return ErrorStats(float(x.mean()), float(x.std()), float(corr))
+
+
+def recorded_altitude_error(names: Sequence[str] = ("paper-z-step", "paper-roll-step",
+                                                    "px4-own-hold-and-attitude-step"),
+                            min_alt_m: float = 0.3) -> ErrorStats:
+    """In-flight (truth above ``min_alt_m``) altitude error of the estimate-vs-truth files:
+    each statistic averaged over the files."""
+    stats = []
+    for name in names:
+        d = np.genfromtxt(PX4_SIH / f"{name}-estimate-vs-truth.csv", delimiter=",", names=True)
+        fl = d["z_up_truth_m"] > min_alt_m
+        err = (d["z_up_estimate_m"] - d["z_up_truth_m"])[fl]
+        stats.append(error_stats(err, float(np.median(np.diff(d["t_boot_s"])))))
+    return ErrorStats(*(float(np.mean([getattr(s, f) for s in stats])) for f in ("mean", "std", "corr_s")))
+
+
+def recorded_roll_error(names: Sequence[str] = ("paper-z-step", "paper-roll-step",
+                                                "px4-own-hold-and-attitude-step")) -> ErrorStats:
+    """Roll error of the estimate-vs-truth files, each statistic averaged over the files."""
+    stats = []
+    for name in names:
+        d = np.genfromtxt(PX4_SIH / f"{name}-estimate-vs-truth.csv", delimiter=",", names=True)
+        stats.append(error_stats(d["roll_estimate_rad"] - d["roll_truth_rad"],
+                                 float(np.median(np.diff(d["t_boot_s"])))))
+    return ErrorStats(*(float(np.mean([getattr(s, f) for s in stats])) for f in ("mean", "std", "corr_s")))
