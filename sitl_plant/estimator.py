@@ -54,7 +54,7 @@ class ErrorModel:
 
     ground_offset_m: tuple[float, float] = (0.2, 0.45)
     """Range of the altitude offset on the ground (estimate above truth) [m], drawn per run."""
-    flight_bias_m: float = 0.2
+    flight_bias_m: float = 0.17
     """Altitude bias in the air (estimate above truth) [m]."""
     bias_tau_s: float = 3.0
     """Time constant of the bias moving between its ground and flight values [s]."""

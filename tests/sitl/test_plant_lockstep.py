@@ -13,10 +13,11 @@ pytestmark = pytest.mark.sitl
 
 
 def scripted_flight(*extra: str, seconds_sim: float = 3.0) -> list[tuple]:
-    """Fly a fixed script in lockstep: a climb with a rate law computed from the state received."""
+    """Fly a fixed script in lockstep on the ideal profile (every ATTITUDE has its position):
+    a climb with a rate law computed from the state received."""
     trail = []
-    with PlantProcess("--clock", "lockstep", "--wind", "paper", "--set", "SIM_TURB_SIG=0.3", "--set",
-                      "SIM_TURB_AXES=63", "--seed", "11", *extra) as plant:
+    with PlantProcess("--clock", "lockstep", "--profile", "ideal", "--wind", "paper", "--set", "SIM_TURB_SIG=0.3",
+                      "--set", "SIM_TURB_AXES=63", "--seed", "11", *extra) as plant:
         api = plant.api
         plant.stream_attitude(250.0)
         armed_at = plant.offboard_and_arm(thrust=0.0)
@@ -43,6 +44,55 @@ def test_same_inputs_and_seed_give_a_bit_identical_trajectory():
     assert len(first) >= 700  # 250 Hz for ~3 s
     assert first[-1][7] < -1.0  # it climbed (NED z is negative up)
     assert first == second
+
+
+STATE_STREAMS = {"ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "ODOMETRY",
+                 "HIGHRES_IMU", "VFR_HUD"}
+
+
+def scripted_flight_px4(*extra: str, seconds_sim: float = 2.0) -> list[tuple[str, str]]:
+    """The same kind of script on the px4 profile: every state message the API link carried
+    after arming, as (type, all fields with stamps counted from arming; floats as decoded
+    from the bytes). The rate law uses the newest position."""
+    sent = []
+    with PlantProcess("--clock", "lockstep", "--profile", "px4", "--wind", "paper", "--seed", "11", *extra) as plant:
+        api = plant.api
+        plant.stream_attitude(250.0)
+        armed_at = plant.offboard_and_arm(thrust=0.0)
+        api.setpoint(armed_at, 0.42)
+        z = 0.0
+        recording = False  # from the first state after arming on
+        while True:
+            for m in api.recv(10.0):
+                t = m.get_type()
+                recording = recording or (t == "ATTITUDE" and m.time_boot_ms > armed_at)
+                if recording and t in STATE_STREAMS:
+                    # Lockstep engages at a wall-clock-dependent instant: stamps count from arming.
+                    fields = m.to_dict()
+                    if "time_boot_ms" in fields:
+                        fields["time_boot_ms"] -= armed_at
+                    if "time_usec" in fields:
+                        fields["time_usec"] -= armed_at * 1000
+                    sent.append((t, repr(fields)))
+                if t == "LOCAL_POSITION_NED":
+                    z = m.z
+                elif t == "ATTITUDE" and m.time_boot_ms > armed_at:
+                    s = (m.time_boot_ms - armed_at) / 1000.0
+                    api.setpoint(m.time_boot_ms, 0.42 + 0.05 * max(-1.0, min(1.0, z + 1.0)),
+                                 (-2.0 * m.roll, -2.0 * m.pitch, -1.0 * m.yaw))
+                    if s >= seconds_sim:
+                        return sent
+
+
+def test_px4_profile_in_lockstep_repeats_bit_for_bit():
+    first = scripted_flight_px4()
+    second = scripted_flight_px4()
+    kinds = {t for t, _ in first}
+    assert STATE_STREAMS <= kinds  # the estimate-carrying streams all came
+    assert sum(t == "ATTITUDE" for t, _ in first) > 350  # ~220 Hz for 2 s, irregular
+    assert first == second
+    other = scripted_flight_px4("--seed", "12", seconds_sim=0.5)  # another seed: other timing and error
+    assert other != first[:len(other)]
 
 
 def test_a_different_seed_gives_a_different_trajectory():

@@ -42,8 +42,8 @@ def test_every_command_is_acknowledged_as_px4_does():
         api = plant.api
         assert api.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ALTITUDE, 1e5).result == 0
         assert api.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 1e5).result == mavlink.MAV_RESULT_FAILED
-        assert api.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 1e5).result == \
-            mavlink.MAV_RESULT_FAILED
+        assert api.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_RC_CHANNELS_SCALED,
+                           1e5).result == mavlink.MAV_RESULT_FAILED
         # REQUEST_MESSAGE: the message first, then the ACK.
         api.send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
                                                       mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
@@ -53,7 +53,7 @@ def test_every_command_is_acknowledged_as_px4_does():
         assert order.index("AUTOPILOT_VERSION") < order.index("COMMAND_ACK")
         version = [m for m in api.seen if m.get_type() == "AUTOPILOT_VERSION"][-1]
         assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-        assert api.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT).result == \
+        assert api.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_RC_CHANNELS_SCALED).result == \
             mavlink.MAV_RESULT_DENIED
         assert api.command(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1).result == 0
         assert api.command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500).result == mavlink.MAV_RESULT_UNSUPPORTED
@@ -169,7 +169,7 @@ def rate_of(client, type_name, seconds=1.0):
 
 
 def test_message_intervals_change_stop_and_restore():
-    with PlantProcess() as plant:
+    with PlantProcess("--profile", "ideal") as plant:  # exact rates (px4: see test_plant_px4_profile)
         api = plant.api
         assert 80 <= rate_of(api, "ATTITUDE") <= 120  # PX4's onboard default, 100 Hz
         assert api.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 1e6 / 250).result == 0
@@ -196,7 +196,7 @@ def test_timesync_and_stream_timestamps_are_simulated_time():
 
 
 def test_land_then_auto_disarm():
-    with PlantProcess("--clock", "speedup:5") as plant:
+    with PlantProcess("--clock", "speedup:5", "--profile", "ideal") as plant:  # the true height, 0 on the ground
         plant.stream_attitude(250.0)
         plant.offboard_and_arm()
         plant.fly(2.0, thrust=0.5)

@@ -1,0 +1,69 @@
+"""A Plant run in this process at full speed, with a loopback client recording what it sends."""
+
+from __future__ import annotations
+
+import os
+import selectors
+import socket
+import threading
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from sitl_plant.link import parse_endpoint  # noqa: E402
+from sitl_plant.server import Plant, PlantConfig  # noqa: E402
+
+
+class InProcessPlant:
+    """``Plant`` on a ``speedup`` clock fast enough to run flat out; ``run`` records every
+    message of the API link (and the truth at each API tick) while it runs."""
+
+    def __init__(self, **config: Any) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        config.setdefault("clock", "speedup")
+        config.setdefault("speedup", 1e6)
+        self.truth: list[dict[str, Any]] = []
+        self.plant = Plant(PlantConfig(endpoints=[parse_endpoint(f"udpout:127.0.0.1:{self.sock.getsockname()[1]}")],
+                                       **config), truth_sink=self.truth.append)
+        self._plant_addr = ("127.0.0.1", self.plant.api.io.local_address[1])
+        self._tx = mavlink.MAVLink(None, 255, 190)
+        self.messages: list[Any] = []
+
+    def command(self, cmd: int, *params: float) -> None:
+        """Queue a COMMAND_LONG for the plant (handled at its first step)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.sock.sendto(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p).pack(self._tx), self._plant_addr)
+        self._tx.seq = (self._tx.seq + 1) & 0xFF
+
+    def request(self, msg_id: int, hz: float) -> None:
+        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+    def run(self, seconds_sim: float) -> list[Any]:
+        """Run the plant for ``seconds_sim`` of simulated time; the messages it sent, in order."""
+        stop = threading.Event()
+        parser = mavlink.MAVLink(None)
+
+        def read() -> None:
+            sel = selectors.DefaultSelector()
+            sel.register(self.sock, selectors.EVENT_READ)
+            while True:
+                if sel.select(0.05):
+                    self.messages.extend(parser.parse_buffer(self.sock.recv(65536)) or [])
+                elif stop.is_set():
+                    return
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        try:
+            self.plant.run(max_steps=round(seconds_sim * 1000))
+        finally:
+            stop.set()
+            reader.join(10.0)
+            self.sock.close()
+        return self.messages
+
+    def stamps(self, msg_type: str, after_ms: int = 0) -> list[int]:
+        return [m.time_boot_ms for m in self.messages if m.get_type() == msg_type and m.time_boot_ms >= after_ms]

@@ -1,0 +1,107 @@
+"""The px4 profile on the wire: PX4 SITL's timing, default streams and estimate, against
+the recordings of real PX4 (reference-autopilots/px4-sih); the plant runs in process."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tests.reference_stats import PX4_SIH, STEPS_MS, error_stats, recorded_altitude_error, recorded_timing, \
+    stream_timing
+from tests.sitl.inprocess_plant import InProcessPlant, mavlink
+
+pytestmark = pytest.mark.sitl
+needs_recordings = pytest.mark.skipif(not PX4_SIH.is_dir(), reason="reference recordings not available")
+ATTITUDE, POSITION = mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+
+@needs_recordings
+@pytest.mark.parametrize("name", ["paper-z-step", "paper-roll-step"])
+def test_asked_for_250_hz_the_plant_delivers_like_the_recorded_px4(name):
+    ref = recorded_timing(name, "requested")
+    p = InProcessPlant(seed=5)
+    p.request(ATTITUDE, 250.0)
+    p.request(POSITION, 250.0)
+    p.run(30.0)
+    got = stream_timing(p.stamps("ATTITUDE", after_ms=100), p.stamps("LOCAL_POSITION_NED", after_ms=100))
+    assert got.attitude_hz == pytest.approx(ref.attitude_hz, rel=0.05), (got, ref)
+    assert got.position_hz == pytest.approx(ref.position_hz, rel=0.05), (got, ref)
+    for step in STEPS_MS:
+        assert abs(got.step_share[step] - ref.step_share[step]) < 0.05, (step, got, ref)
+    assert abs(got.same_stamp_share - ref.same_stamp_share) < 0.05, (got, ref)
+
+
+@needs_recordings
+def test_at_its_default_rates_the_plant_delivers_like_the_recorded_px4():
+    ref = recorded_timing("paper-z-step", "default")
+    p = InProcessPlant(seed=6)
+    p.run(30.0)
+    got = stream_timing(p.stamps("ATTITUDE"), p.stamps("LOCAL_POSITION_NED"))
+    assert got.attitude_hz == pytest.approx(ref.attitude_hz, rel=0.05), (got, ref)
+    assert got.position_hz == pytest.approx(ref.position_hz, rel=0.05), (got, ref)
+    for step in STEPS_MS:
+        assert abs(got.step_share[step] - ref.step_share[step]) < 0.05, (step, got, ref)
+
+
+def test_px4s_default_streams_come_at_its_rates_with_plausible_content():
+    p = InProcessPlant(seed=7)
+    msgs = p.run(20.0)
+    counts: dict[str, int] = {}
+    for m in msgs:
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    # PX4's onboard link (probe.json, per second of simulated time); GPS_RAW_INT follows the 8 Hz receiver.
+    expected_hz = {"ATTITUDE": 100, "ATTITUDE_QUATERNION": 50, "LOCAL_POSITION_NED": 30, "GLOBAL_POSITION_INT": 50,
+                   "ODOMETRY": 30, "HIGHRES_IMU": 50, "GPS_RAW_INT": 8, "VFR_HUD": 10, "TIMESYNC": 10,
+                   "SERVO_OUTPUT_RAW": 10, "DISTANCE_SENSOR": 10, "ALTITUDE": 10, "SYS_STATUS": 5,
+                   "EXTENDED_SYS_STATE": 5, "ESTIMATOR_STATUS": 1, "SYSTEM_TIME": 1, "SCALED_PRESSURE": 1, "PING": 1,
+                   "BATTERY_STATUS": 0.5, "VIBRATION": 0.5, "HOME_POSITION": 0.5, "HEARTBEAT": 1}
+    for name, hz in expected_hz.items():
+        assert counts.get(name, 0) == pytest.approx(hz * 20.0, rel=0.1, abs=1.5), name
+    last = {m.get_type(): m for m in msgs}
+    gps, hud, bat, odo = last["GPS_RAW_INT"], last["VFR_HUD"], last["BATTERY_STATUS"], last["ODOMETRY"]
+    assert gps.fix_type == 3 and abs(gps.lat - 473977420) < 100 and gps.satellites_visible > 5
+    assert 489.0 < hud.alt < 490.5 and hud.throttle == 0 and math.isnan(hud.airspeed)
+    assert bat.voltages[0] == 16200 and bat.battery_remaining == 100
+    assert odo.frame_id == mavlink.MAV_FRAME_LOCAL_NED and abs(odo.z) < 1.0
+    assert last["SERVO_OUTPUT_RAW"].servo1_raw == 900  # disarmed
+    assert last["DISTANCE_SENSOR"].current_distance == 0  # on the ground
+    assert last["TIMESYNC"].tc1 == 0 and last["TIMESYNC"].ts1 > 0
+
+
+def test_the_reported_state_is_an_estimate_with_the_recorded_error():
+    """Hovering in Hold for 105 s: LOCAL_POSITION_NED against the truth of the same instant.
+
+    A record of this length pins the mean to about +-0.06 m and the correlation time to
+    about +-30 % (the drift is slow); the estimator's unit test checks the same statistics
+    on a 900 s record."""
+    p = InProcessPlant(seed=8)
+    p.request(ATTITUDE, 250.0)  # the truth is sampled at each API tick: make them dense
+    p.request(POSITION, 250.0)
+    p.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    p.command(mavlink.MAV_CMD_NAV_TAKEOFF)
+    p.run(120.0)
+    truth_z = {s["t_boot_ms"]: s["position_m"][2] for s in p.truth}
+    pairs = [(m.time_boot_ms, -m.z - truth_z[m.time_boot_ms]) for m in p.messages
+             if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= 15_000 and m.time_boot_ms in truth_z]
+    assert min(truth_z[t] for t, _ in pairs) > 2.0  # in the air throughout
+    t_ms = np.array([t for t, _ in pairs])
+    err = np.interp(np.arange(t_ms[0], t_ms[-1], 8), t_ms, [e for _, e in pairs])  # the few gaps filled
+    got = error_stats(err, 0.008)
+    if PX4_SIH.is_dir():
+        ref = recorded_altitude_error()
+        for f in ("mean", "std", "corr_s"):
+            assert getattr(ref, f) / 1.5 <= getattr(got, f) <= getattr(ref, f) * 1.5, (f, got, ref)
+    assert np.std(err) > 0.05  # an estimate, not the truth
+
+
+def test_the_ideal_profile_reports_the_truth_on_an_exact_grid():
+    p = InProcessPlant(seed=8, profile="ideal")
+    p.request(ATTITUDE, 250.0)
+    p.request(POSITION, 250.0)
+    p.run(3.0)
+    att, pos = p.stamps("ATTITUDE", after_ms=20), p.stamps("LOCAL_POSITION_NED", after_ms=20)
+    assert set(np.diff(att)) == {4} and att == pos
+    assert all(m.z == 0.0 for m in p.messages if m.get_type() == "LOCAL_POSITION_NED")
+    assert "ODOMETRY" not in {m.get_type() for m in p.messages}
