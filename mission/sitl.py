@@ -181,6 +181,7 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
             group.wait_for_log("companion", "waiting for an autopilot HEARTBEAT", STARTUP_TIMEOUT_S)
             group.start("plant", [py, "-m", "sitl_plant", "--clock", "lockstep", "--mavlink",
                                   f"udpout:127.0.0.1:{api}", "--seed", str(scenario.seed),
+                                  "--profile", "ideal",  # the analysis expects a state at every control tick
                                   "--wind", wind_cli_spec(scenario.wind_spec), *plant_params(scenario),
                                   "--zenoh-truth", *pub])
             try:
