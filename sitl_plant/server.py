@@ -350,16 +350,16 @@ class Plant:
         Their random draws come from children of the plant's seed (the wind keeps the
         seed's own stream), drawn afresh here, so what follows depends only on the seed.
         """
-        children = np.random.SeedSequence(self.config.seed).spawn(1 + len(self.links))
+        children = px4_seed_sequences(self.config.seed, len(self.links))
         self.estimator = Estimator(np.random.default_rng(children[0]))
         for link, child in zip(self.links, children[1:]):
             link.scheduler = px4timing.LinkScheduler(np.random.default_rng(child), PX4_TOPIC_OF)
         self._topics = {px4timing.IMU: px4timing.Topic(), px4timing.EKF: px4timing.Topic(), "gps": px4timing.Topic()}
         self._px4_origin_ms = origin_ms
-        self._px4_last_ms = origin_ms  # the first step runs one period later
+        self._px4_last_ms = origin_ms  # the MAVLink loops first run one step later
         self._gps_next_ms = origin_ms
-        self.factory.att = None
-        self.factory.pos = None
+        self._publish_samples(origin_ms)
+        self._newest_estimate()
 
     def _api_streams_attitude(self) -> bool:
         return self.api.rates_hz.get(ATTITUDE_ID, 0.0) > 0.0
@@ -645,6 +645,13 @@ class Plant:
     def truth(self) -> dict[str, Any]:
         """The true state for analysis (paper frame), one sample (schema: :mod:`sitl_plant.telemetry`)."""
         return truth_from_vehicle(self.vehicle, self.time_ms, self.ap.armed, self.ap.nav_state)
+
+
+def px4_seed_sequences(seed: int, n_links: int) -> list[np.random.SeedSequence]:
+    """The px4 profile's random streams for plant seed ``seed``: the estimator's first, then
+    one per link (its MAVLink loop's race). Children of ``SeedSequence(seed)``, so the wind,
+    which draws from the seed itself, is the same in both profiles."""
+    return np.random.SeedSequence(seed).spawn(1 + n_links)
 
 
 def _param_name(raw: object) -> str:

@@ -8,6 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from sitl_plant.estimator import Estimator
+from sitl_plant.server import px4_seed_sequences
 from tests.reference_stats import PX4_SIH, STEPS_MS, error_stats, recorded_altitude_error, recorded_timing, \
     stream_timing
 from tests.sitl.inprocess_plant import InProcessPlant, mavlink
@@ -71,29 +73,45 @@ def test_px4s_default_streams_come_at_its_rates_with_plausible_content():
 
 
 def test_the_reported_state_is_an_estimate_with_the_recorded_error():
-    """Hovering in Hold for 105 s: LOCAL_POSITION_NED against the truth of the same instant.
-
-    A record of this length pins the mean to about +-0.06 m and the correlation time to
-    about +-30 % (the drift is slow); the estimator's unit test checks the same statistics
-    on a 900 s record."""
-    p = InProcessPlant(seed=8)
+    """Take off and hover in Hold: LOCAL_POSITION_NED minus the truth of the same instant is,
+    sample by sample, the error of the plant's estimator; that process, run on for 900 s in
+    the air, has the recorded statistics. (A hover short enough for a test pins the mean of a
+    drift this slow only to about +-0.07 m, so the statistics are taken on the long run.)"""
+    seed = 8
+    p = InProcessPlant(seed=seed)
     p.request(ATTITUDE, 250.0)  # the truth is sampled at each API tick: make them dense
     p.request(POSITION, 250.0)
     p.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     p.command(mavlink.MAV_CMD_NAV_TAKEOFF)
-    p.run(120.0)
-    truth_z = {s["t_boot_ms"]: s["position_m"][2] for s in p.truth}
-    pairs = [(m.time_boot_ms, -m.z - truth_z[m.time_boot_ms]) for m in p.messages
-             if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= 15_000 and m.time_boot_ms in truth_z]
-    assert min(truth_z[t] for t, _ in pairs) > 2.0  # in the air throughout
-    t_ms = np.array([t for t, _ in pairs])
-    err = np.interp(np.arange(t_ms[0], t_ms[-1], 8), t_ms, [e for _, e in pairs])  # the few gaps filled
-    got = error_stats(err, 0.008)
+    p.run(30.0)
+    truth = {s["t_boot_ms"]: s for s in p.truth}
+    wire = {m.time_boot_ms: -m.z - truth[m.time_boot_ms]["position_m"][2] for m in p.messages
+            if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms in truth}
+    assert len(wire) > 2500 and max(truth[t]["position_m"][2] for t in wire) > 2.0  # it flew
+
+    # The same estimator, fed the same samples: its error is what the wire carried.
+    est = Estimator(np.random.default_rng(px4_seed_sequences(seed, 1)[0]))
+    replay = {}
+    landed = True
+    for t in range(0, 30_000, 4):
+        if t in truth:
+            landed = not truth[t]["armed"] or truth[t]["position_m"][2] < 0.05
+        est.attitude(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        if t % 8 == 0:
+            replay[t] = -est.position(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), landed).position_m[2]
+    diffs = [abs(e - replay[t]) for t, e in wire.items() if t >= 5000]
+    assert max(diffs) < 2e-3, max(diffs)  # float32 on the wire, the landing detector's few ms
+    assert np.std(list(wire.values())) > 0.05  # an estimate, not the truth
+
     if PX4_SIH.is_dir():
-        ref = recorded_altitude_error()
+        err = []
+        for t in range(30_000, 930_000, 4):
+            est.attitude(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            if t % 8 == 0:
+                err.append(-est.position(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False).position_m[2])
+        got, ref = error_stats(err, 0.008), recorded_altitude_error()
         for f in ("mean", "std", "corr_s"):
             assert getattr(ref, f) / 1.5 <= getattr(got, f) <= getattr(ref, f) * 1.5, (f, got, ref)
-    assert np.std(err) > 0.05  # an estimate, not the truth
 
 
 def test_the_ideal_profile_reports_the_truth_on_an_exact_grid():
