@@ -18,6 +18,8 @@ The mechanism (PX4-Autopilot: ``src/modules/simulation/simulator_sih``,
   step, and which of them runs first is a race: with probability
   :data:`EKF_FIRST_PROBABILITY` EKF2 has already published this step's samples when
   the loop looks, otherwise the loop sees the previous step's.
+  Within EKF2's run the attitude is published before the update's local position,
+  so a loop can also see the one without the other (:data:`POSITION_LATE_PROBABILITY`).
 * Each stream (``MavlinkStream::update``) is due when the time since ``_last_sent``
   exceeds its interval less 30 % of the main-loop delay; a due stream whose uORB
   topic has no sample newer than the one it last sent sends nothing and stays due;
@@ -54,6 +56,11 @@ step looks. Fitted to the recordings: p (1 - p) / (1 - p (1 - p)) is the share o
 ATTITUDE steps at 250 Hz (13.1 % and 13.6 % recorded), and the conditional shares
 (an 8 ms step after an 8 ms step: 12.1-12.5 % recorded, 11.9 % modelled; after a 4 ms
 step: 13.1-13.9 % recorded, 13.6 % modelled) support an independent draw per step."""
+POSITION_LATE_PROBABILITY = 0.075
+"""Probability that a loop which sees a step's attitude does not yet see that step's
+estimator update (EKF2 publishes the attitude before it finishes the update). Fitted to
+the age of the newest position when an ATTITUDE arrives at 250 Hz: 0, 4 or 8 ms in
+47 %, 49 % and 3.5 % of the recorded ATTITUDE."""
 
 IMU = "imu"
 """Topic published per IMU sample (vehicle_attitude, sensor_combined)."""
@@ -138,19 +145,25 @@ class LinkScheduler:
     """
 
     def __init__(self, rng: np.random.Generator, topics: Mapping[int, str],
-                 ekf_first_probability: float = EKF_FIRST_PROBABILITY) -> None:
-        if not 0.0 <= ekf_first_probability <= 1.0:
-            raise ValueError(f"ekf_first_probability must be in [0, 1], got {ekf_first_probability}")
+                 ekf_first_probability: float = EKF_FIRST_PROBABILITY,
+                 position_late_probability: float = POSITION_LATE_PROBABILITY) -> None:
+        for name, p in (("ekf_first_probability", ekf_first_probability),
+                        ("position_late_probability", position_late_probability)):
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {p}")
         self._rng = rng
         self._topics = topics
         self._p = ekf_first_probability
+        self._p_late = position_late_probability
         self._clocks: dict[int, StreamClock] = {}
 
     def iterate(self, now_ms: int, rates_hz: Mapping[int, float],
                 topics: Mapping[str, Topic]) -> list[tuple[int, Sample | None]]:
         """One loop iteration at ``now_ms`` (a clock step): the streams to send, in
         ``rates_hz`` order, each with the topic sample it carries (None: no topic)."""
-        ekf_first = bool(self._rng.random() < self._p)
+        draw = self._rng.random(2)
+        ekf_first = bool(draw[0] < self._p)
+        visible = {IMU: ekf_first, EKF: ekf_first and bool(draw[1] >= self._p_late)}
         t_us = now_ms * 1000
         out: list[tuple[int, Sample | None]] = []
         clocks = self._clocks
@@ -169,7 +182,7 @@ class LinkScheduler:
             topic_name = self._topics.get(mid)
             sample = None
             if topic_name is not None:
-                sample = topics[topic_name].visible(now_ms, ekf_first)
+                sample = topics[topic_name].visible(now_ms, visible.get(topic_name, ekf_first))
                 if sample is None or sample.generation <= clock.generation:
                     continue  # send() found no new sample: stays due
                 clock.generation = sample.generation

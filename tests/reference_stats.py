@@ -48,20 +48,32 @@ def stream_timing(attitude_ms: Sequence[int], position_ms: Sequence[int]) -> Str
     )
 
 
-def tlog_stamps(path: Path, window: str) -> dict[str, list[int]]:
-    """``time_boot_ms`` of ATTITUDE and LOCAL_POSITION_NED in a tlog, per type.
+def position_ages(sequence: Sequence[tuple[str, int]]) -> dict[int, float]:
+    """Share of ATTITUDE by the age [ms] of the newest LOCAL_POSITION_NED received before
+    it (or in its datagram), from (type, time_boot_ms) in arrival order."""
+    ages: Counter[int] = Counter()
+    newest = None
+    for kind, stamp in sequence:
+        if kind == "LOCAL_POSITION_NED":
+            newest = stamp
+        elif kind == "ATTITUDE" and newest is not None:
+            ages[stamp - newest] += 1
+    n = sum(ages.values())
+    if n == 0:
+        raise ValueError("no ATTITUDE after a LOCAL_POSITION_NED")
+    return {age: count / n for age, count in sorted(ages.items())}
 
-    ``window``: ``"requested"`` - after the last SET_MESSAGE_INTERVAL acknowledgement
-    (the rates the companion asked for in force); ``"default"`` - before the first
-    acknowledgement of any command (PX4's default rates).
-    """
+
+def tlog_sequence(path: Path, window: str) -> list[tuple[str, int]]:
+    """(type, time_boot_ms) of ATTITUDE and LOCAL_POSITION_NED in arrival order (``window``
+    as for :func:`tlog_stamps`)."""
     if window not in ("requested", "default"):
         raise ValueError(f"window must be 'requested' or 'default', got {window!r}")
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
     log = mavutil.mavlink_connection(str(path))
-    out: dict[str, list[int]] = {"ATTITUDE": [], "LOCAL_POSITION_NED": []}
+    out: list[tuple[str, int]] = []
     try:
         while (m := log.recv_match()) is not None:
             t = m.get_type()
@@ -69,12 +81,30 @@ def tlog_stamps(path: Path, window: str) -> dict[str, list[int]]:
                 if window == "default":
                     break
                 if m.command == 511:
-                    out = {k: [] for k in out}
-            elif t in out:
-                out[t].append(int(m.time_boot_ms))
+                    out = []
+            elif t in ("ATTITUDE", "LOCAL_POSITION_NED"):
+                out.append((t, int(m.time_boot_ms)))
     finally:
         log.close()
     return out
+
+
+def tlog_stamps(path: Path, window: str) -> dict[str, list[int]]:
+    """``time_boot_ms`` of ATTITUDE and LOCAL_POSITION_NED in a tlog, per type.
+
+    ``window``: ``"requested"`` - after the last SET_MESSAGE_INTERVAL acknowledgement
+    (the rates the companion asked for in force); ``"default"`` - before the first
+    acknowledgement of any command (PX4's default rates).
+    """
+    out: dict[str, list[int]] = {"ATTITUDE": [], "LOCAL_POSITION_NED": []}
+    for kind, stamp in tlog_sequence(path, window):
+        out[kind].append(stamp)
+    return out
+
+
+def recorded_position_ages(name: str = "paper-z-step") -> dict[int, float]:
+    """:func:`position_ages` of a recording with the companion's rates in force."""
+    return position_ages(tlog_sequence(PX4_SIH / f"{name}-autopilot-to-companion.tlog", "requested"))
 
 
 def recorded_timing(name: str = "paper-z-step", window: str = "requested") -> StreamTiming:

@@ -10,8 +10,8 @@ import pytest
 
 from sitl_plant.estimator import Estimator
 from sitl_plant.server import px4_seed_sequences
-from tests.reference_stats import PX4_SIH, STEPS_MS, error_stats, recorded_altitude_error, recorded_timing, \
-    stream_timing
+from tests.reference_stats import PX4_SIH, STEPS_MS, error_stats, position_ages, recorded_altitude_error, \
+    recorded_position_ages, recorded_timing, stream_timing
 from tests.sitl.inprocess_plant import InProcessPlant, mavlink
 
 pytestmark = pytest.mark.sitl
@@ -33,6 +33,11 @@ def test_asked_for_250_hz_the_plant_delivers_like_the_recorded_px4(name):
     for step in STEPS_MS:
         assert abs(got.step_share[step] - ref.step_share[step]) < 0.05, (step, got, ref)
     assert abs(got.same_stamp_share - ref.same_stamp_share) < 0.05, (got, ref)
+    ages = position_ages([(m.get_type(), m.time_boot_ms) for m in p.messages
+                          if m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED") and m.time_boot_ms >= 100])
+    ref_ages = recorded_position_ages(name)
+    for age in (0, 4, 8):
+        assert abs(ages.get(age, 0.0) - ref_ages.get(age, 0.0)) < 0.05, (age, ages, ref_ages)
 
 
 @needs_recordings
@@ -93,7 +98,8 @@ def test_the_reported_state_is_an_estimate_with_the_recorded_error():
     est = Estimator(np.random.default_rng(px4_seed_sequences(seed, 1)[0]))
     replay = {}
     landed = True
-    for t in range(0, 30_000, 4):
+    end_ms = max(wire) + 4
+    for t in range(0, end_ms, 4):
         if t in truth:
             landed = not truth[t]["armed"] or truth[t]["position_m"][2] < 0.05
         est.attitude(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
@@ -105,7 +111,7 @@ def test_the_reported_state_is_an_estimate_with_the_recorded_error():
 
     if PX4_SIH.is_dir():
         err = []
-        for t in range(30_000, 930_000, 4):
+        for t in range(end_ms, end_ms + 900_000, 4):
             est.attitude(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
             if t % 8 == 0:
                 err.append(-est.position(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False).position_m[2])
