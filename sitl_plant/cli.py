@@ -52,7 +52,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0,
                    help="seed of every random draw (turbulence; px4 profile: stream timing and estimator error); "
                         "default 0")
-    p.add_argument("--profile", default="px4", choices=PROFILES,
+    p.add_argument("--profile", default="px4", metavar="px4|ideal",
                    help="realism profile: px4 (default) sends PX4 SITL's default streams with its timing and an "
                         "estimate with EKF2's error; ideal sends exact stream grids and the truth "
                         "(see docs/protocol.md)")
@@ -81,6 +81,8 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
         raise ValueError("--lockstep-timeout must be > 0")
     if not 0.0 <= args.lockstep_spin <= 1.0:
         raise ValueError("--lockstep-spin must be in [0, 1] s")
+    if args.profile not in PROFILES:
+        raise ValueError(f"--profile must be {' or '.join(PROFILES)}, got {args.profile!r}")
     if not 1 <= args.sysid <= 250:
         raise ValueError("--sysid must be 1..250")
     params: dict[str, float] = {}

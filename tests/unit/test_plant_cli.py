@@ -17,6 +17,7 @@ from sitl_plant import cli
     (["--wind", "paper:strong"], "--wind paper:AMP needs a number"),
     (["--params", "/nonexistent/params.txt"], "cannot read parameter file"),
     (["--sysid", "0"], "--sysid must be 1..250"),
+    (["--profile", "px5"], "--profile must be px4 or ideal, got 'px5'"),
 ])
 def test_bad_command_line_fails_with_a_named_reason(args, message, capsys):
     assert cli.main(args) == 2
@@ -29,3 +30,8 @@ def test_param_file_lines_are_checked(tmp_path, capsys):
     f.write_text("# comment\nSIM_MASS 0.7\nCOM_OF_LOSS_T=0.5\nBOGUS_NAME 3\n")
     assert cli.main(["--params", str(f)]) == 2
     assert f"{f}:4: unknown parameter 'BOGUS_NAME'" in capsys.readouterr().err
+
+
+def test_the_profile_is_px4_unless_ideal_is_asked_for():
+    assert cli.build_config(cli._parser().parse_args([])).profile == "px4"
+    assert cli.build_config(cli._parser().parse_args(["--profile", "ideal"])).profile == "ideal"
