@@ -237,8 +237,8 @@ class MessageFactory:
         hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
         home_d = self.ap.home_ned[2]
         return mavlink.MAVLink_global_position_int_message(
-            self.time_boot_ms, lat, lon, round((ALT0_M - d) * 1000.0), round((home_d - d) * 1000.0),
-            round(vn * 100.0), round(ve * 100.0), round(vd * 100.0), hdg)
+            self.time_boot_ms, lat, lon, _i32((ALT0_M - d) * 1000.0), _i32((home_d - d) * 1000.0),
+            _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), hdg)
 
     def attitude_target(self) -> MAVLinkMessage:
         ap = self.ap
@@ -256,7 +256,7 @@ class MessageFactory:
         q_ned = frames.flip_quaternion(v.quaternion)
         mag = _rotate_to_body(q_ned, MAG_NED_GAUSS)
         alt = ALT0_M + v.position_m[2]
-        pressure = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+        pressure = 1013.25 * max(1.0 - 2.25577e-5 * alt, 0.0) ** 5.25588
         t_us = self.time_usec if self.att is None else self.att.t_ms * 1000
         return mavlink.MAVLink_highres_imu_message(
             t_us, f_body[0], f_body[1], f_body[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
@@ -345,7 +345,7 @@ class MessageFactory:
 
     def scaled_pressure(self) -> MAVLinkMessage:
         alt = ALT0_M + self.ap.vehicle.position_m[2]
-        pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+        pressure_hpa = 1013.25 * max(1.0 - 2.25577e-5 * alt, 0.0) ** 5.25588
         return mavlink.MAVLink_scaled_pressure_message(self.time_boot_ms % (1 << 32), pressure_hpa, 0.0, 1500, 0)
 
     def vibration(self) -> MAVLinkMessage:
