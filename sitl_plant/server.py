@@ -151,15 +151,17 @@ class Plant:
                       for ep, mode in zip(config.endpoints, modes)]
         self.api = self.links[0]
         self.factory = MessageFactory(self.ap, config.sysid, self._error_counts)
+        self.truth_sink = truth_sink
         self.estimator: Estimator | None = None
         """px4 profile: what the vehicle believes (the truth plus EKF2's error)."""
         self._topics: dict[str, px4timing.Topic] = {}
+        self._truth_at: dict[int, dict[str, Any]] = {}
+        """px4 profile: the truth at the newest two samples' instants, by time [ms]."""
         self._px4_origin_ms = 0
         self._px4_last_ms = -1
         self._gps_next_ms = 0
         if self.px4:
             self._px4_start(0)
-        self.truth_sink = truth_sink
         self._sel = selectors.DefaultSelector()
         for link in self.links:
             self._sel.register(link.io.sock, selectors.EVENT_READ, link)
@@ -588,6 +590,9 @@ class Plant:
         if now >= self._gps_next_ms:
             self._gps_next_ms += GPS_PERIOD_MS
             self._topics["gps"].publish(now, None)
+        if self.truth_sink is not None:
+            self._truth_at = {t: sample for t, sample in self._truth_at.items() if t >= now - px4timing.IMU_PERIOD_MS}
+            self._truth_at[now] = self.truth()
 
     def _newest_estimate(self) -> None:
         f = self.factory
@@ -635,7 +640,8 @@ class Plant:
             self._newest_estimate()  # what a request between steps gets
         tick = tick_ms is not None
         if tick and self.truth_sink is not None:
-            self.truth_sink(self.truth())
+            # The truth at the instant of the state the tick carries (it may be the previous step's).
+            self.truth_sink(self._truth_at.get(tick_ms) or self.truth())
         if tick and self._lockstep:
             self._gate_ms = tick_ms
         if tick or not self._lockstep:
