@@ -50,7 +50,7 @@ STREAMS: dict[int, str] = {
 # script raises several streams to 50 Hz). Measured rates there are per wall second,
 # 1.3 % below these because SIH ran that much slower than real time.
 DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
-    "onboard": {1: 5.0, 24: 10.0, 29: 1.0, 2: 1.0, 30: 100.0, 31: 50.0, 32: 30.0, 33: 50.0, 36: 10.0, 74: 10.0,
+    "onboard": {1: 5.0, 24: 8.0, 29: 1.0, 2: 1.0, 30: 100.0, 31: 50.0, 32: 30.0, 33: 50.0, 36: 10.0, 74: 10.0,
                 83: 10.0, 105: 50.0, 111: 10.0, 132: 10.0, 141: 10.0, 147: 0.5, 230: 1.0, 241: 0.5, 242: 0.5,
                 245: 5.0, 331: 30.0, 4: 1.0},
     "normal": {1: 1.0, 24: 5.0, 29: 1.0, 30: 50.0, 31: 50.0, 32: 50.0, 33: 50.0, 36: 50.0, 74: 4.0, 83: 50.0,

@@ -48,14 +48,11 @@ COMPID = 1
 PROFILES = ("px4", "ideal")
 """Realism profiles (docs/protocol.md): ``px4`` - PX4 SITL's stream timing, default streams
 and an estimate with EKF2's error; ``ideal`` - exact stream grids and the truth."""
-GPS_PERIOD_MS = 125
-"""SIH's GNSS sample period [ms] (8 Hz)."""
 PX4_TOPIC_OF: dict[int, str] = {
     ATTITUDE_ID: px4timing.IMU, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: px4timing.IMU,
     mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: px4timing.IMU,
     LOCAL_POSITION_ID: px4timing.EKF, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: px4timing.EKF,
     mavlink.MAVLINK_MSG_ID_ODOMETRY: px4timing.EKF,
-    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: "gps",
 }
 """Streams that send only when their uORB topic has a new sample (px4 profile)."""
 
@@ -159,7 +156,6 @@ class Plant:
         """px4 profile: the truth at the newest two samples' instants, by time [ms]."""
         self._px4_origin_ms = 0
         self._px4_last_ms = -1
-        self._gps_next_ms = 0
         if self.px4:
             self._px4_start(0)
         self._sel = selectors.DefaultSelector()
@@ -356,10 +352,9 @@ class Plant:
         self.estimator = Estimator(np.random.default_rng(children[0]))
         for link, child in zip(self.links, children[1:]):
             link.scheduler = px4timing.LinkScheduler(np.random.default_rng(child), PX4_TOPIC_OF)
-        self._topics = {px4timing.IMU: px4timing.Topic(), px4timing.EKF: px4timing.Topic(), "gps": px4timing.Topic()}
+        self._topics = {px4timing.IMU: px4timing.Topic(), px4timing.EKF: px4timing.Topic()}
         self._px4_origin_ms = origin_ms
         self._px4_last_ms = origin_ms  # the MAVLink loops first run one step later
-        self._gps_next_ms = origin_ms
         self._publish_samples(origin_ms)
         self._newest_estimate()
 
@@ -587,9 +582,6 @@ class Plant:
             pos = est.position(now, frames.flip_vector(v.position_m), frames.flip_vector(v.velocity_m_s),
                                self.ap.landed)
             self._topics[px4timing.EKF].publish(now, pos)
-        if now >= self._gps_next_ms:
-            self._gps_next_ms += GPS_PERIOD_MS
-            self._topics["gps"].publish(now, None)
         if self.truth_sink is not None:
             self._truth_at = {t: sample for t, sample in self._truth_at.items() if t >= now - px4timing.IMU_PERIOD_MS}
             self._truth_at[now] = self.truth()

@@ -17,20 +17,27 @@ from sitl_plant.server import Plant, PlantConfig  # noqa: E402
 
 class InProcessPlant:
     """``Plant`` on a ``speedup`` clock fast enough to run flat out; ``run`` records every
-    message of the API link (and the truth at each API tick) while it runs."""
+    message of the API link (and of a GCS link, with ``gcs=True``) and the truth at each
+    API tick while it runs."""
 
-    def __init__(self, **config: Any) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    def __init__(self, gcs: bool = False, **config: Any) -> None:
+        self.socks = []
+        for _ in range(2 if gcs else 1):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind(("127.0.0.1", 0))
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            self.socks.append(sock)
+        self.sock = self.socks[0]
         config.setdefault("clock", "speedup")
         config.setdefault("speedup", 1e6)
         self.truth: list[dict[str, Any]] = []
-        self.plant = Plant(PlantConfig(endpoints=[parse_endpoint(f"udpout:127.0.0.1:{self.sock.getsockname()[1]}")],
-                                       **config), truth_sink=self.truth.append)
+        endpoints = [parse_endpoint(f"udpout:127.0.0.1:{s.getsockname()[1]}") for s in self.socks]
+        self.plant = Plant(PlantConfig(endpoints=endpoints, **config), truth_sink=self.truth.append)
         self._plant_addr = ("127.0.0.1", self.plant.api.io.local_address[1])
         self._tx = mavlink.MAVLink(None, 255, 190)
         self.messages: list[Any] = []
+        """API link."""
+        self.gcs_messages: list[Any] = []
 
     def command(self, cmd: int, *params: float) -> None:
         """Queue a COMMAND_LONG for the plant (handled at its first step)."""
@@ -44,15 +51,18 @@ class InProcessPlant:
     def run(self, seconds_sim: float) -> list[Any]:
         """Run the plant for ``seconds_sim`` of simulated time; the messages it sent, in order."""
         stop = threading.Event()
-        parser = mavlink.MAVLink(None)
+        sinks = [(self.messages, mavlink.MAVLink(None)), (self.gcs_messages, mavlink.MAVLink(None))]
 
         def read() -> None:
             sel = selectors.DefaultSelector()
-            sel.register(self.sock, selectors.EVENT_READ)
+            for sock, sink in zip(self.socks, sinks):
+                sel.register(sock, selectors.EVENT_READ, sink)
             while True:
-                if sel.select(0.05):
-                    self.messages.extend(parser.parse_buffer(self.sock.recv(65536)) or [])
-                elif stop.is_set():
+                ready = sel.select(0.05)
+                for key, _ in ready:
+                    out, parser = key.data
+                    out.extend(parser.parse_buffer(key.fileobj.recv(65536)) or [])
+                if not ready and stop.is_set():
                     return
 
         reader = threading.Thread(target=read, daemon=True)
@@ -62,7 +72,8 @@ class InProcessPlant:
         finally:
             stop.set()
             reader.join(10.0)
-            self.sock.close()
+            for sock in self.socks:
+                sock.close()
         return self.messages
 
     def stamps(self, msg_type: str, after_ms: int = 0) -> list[int]:

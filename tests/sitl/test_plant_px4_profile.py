@@ -3,7 +3,9 @@ the recordings of real PX4 (reference-autopilots/px4-sih); the plant runs in pro
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +19,8 @@ from tests.sitl.inprocess_plant import InProcessPlant, mavlink
 pytestmark = pytest.mark.sitl
 needs_recordings = pytest.mark.skipif(not PX4_SIH.is_dir(), reason="reference recordings not available")
 ATTITUDE, POSITION = mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+SIH_REALTIME_FACTOR = 0.987
+"""The recorded SIH's simulated seconds per wall second (29.856 s of time_boot_ms in 30.259 s)."""
 
 
 @needs_recordings
@@ -52,20 +56,28 @@ def test_at_its_default_rates_the_plant_delivers_like_the_recorded_px4():
         assert abs(got.step_share[step] - ref.step_share[step]) < 0.05, (step, got, ref)
 
 
+@needs_recordings
 def test_px4s_default_streams_come_at_its_rates_with_plausible_content():
-    p = InProcessPlant(seed=7)
-    msgs = p.run(20.0)
-    counts: dict[str, int] = {}
-    for m in msgs:
-        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
-    # PX4's onboard link (probe.json, per second of simulated time); GPS_RAW_INT follows the 8 Hz receiver.
-    expected_hz = {"ATTITUDE": 100, "ATTITUDE_QUATERNION": 50, "LOCAL_POSITION_NED": 30, "GLOBAL_POSITION_INT": 50,
-                   "ODOMETRY": 30, "HIGHRES_IMU": 50, "GPS_RAW_INT": 8, "VFR_HUD": 10, "TIMESYNC": 10,
-                   "SERVO_OUTPUT_RAW": 10, "DISTANCE_SENSOR": 10, "ALTITUDE": 10, "SYS_STATUS": 5,
-                   "EXTENDED_SYS_STATE": 5, "ESTIMATOR_STATUS": 1, "SYSTEM_TIME": 1, "SCALED_PRESSURE": 1, "PING": 1,
-                   "BATTERY_STATUS": 0.5, "VIBRATION": 0.5, "HOME_POSITION": 0.5, "HEARTBEAT": 1}
-    for name, hz in expected_hz.items():
-        assert counts.get(name, 0) == pytest.approx(hz * 20.0, rel=0.1, abs=1.5), name
+    """The default-rate part of the probe: each stream PX4 sent on each link comes at PX4's
+    rate (probe.json, per wall second of an SIH running 1.3 % slow), or is listed in
+    docs/protocol.md as not sent."""
+    probe = json.loads((PX4_SIH / "probe.json").read_text())["default_rates_hz"]
+    doc = (Path(__file__).parents[2] / "docs" / "protocol.md").read_text()
+    p = InProcessPlant(gcs=True, seed=7)
+    p.run(40.0)
+    for link, msgs in (("api", p.messages), ("gcs", p.gcs_messages)):
+        counts: dict[str, int] = {}
+        for m in msgs:
+            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+        for name, wall_hz in probe[link].items():
+            if "@" in name:
+                continue  # another component's heartbeat, forwarded: protocol, not streams
+            if name not in counts:
+                assert name in doc, f"{link}: {name} is neither sent nor listed as a difference"
+                continue
+            hz, want = counts[name] / 40.0, wall_hz / SIH_REALTIME_FACTOR
+            assert abs(hz - want) <= max(0.1 * want, 0.15), (link, name, hz, want)
+    msgs = p.messages
     last = {m.get_type(): m for m in msgs}
     gps, hud, bat, odo = last["GPS_RAW_INT"], last["VFR_HUD"], last["BATTERY_STATUS"], last["ODOMETRY"]
     assert gps.fix_type == 3 and abs(gps.lat - 473977420) < 100 and gps.satellites_visible > 5
