@@ -1,6 +1,7 @@
 """When PX4 SITL (SIH) sends each stream: its scheduling as a mechanism, not a histogram.
 
-Pure: no I/O, no clock; the one random draw comes from the Generator passed in.
+Pure: no I/O, no clock; the random draws (two per loop iteration) come from the
+Generator passed in.
 
 The mechanism (PX4-Autopilot: ``src/modules/simulation/simulator_sih``,
 ``src/modules/ekf2``, ``src/modules/mavlink/mavlink_main.cpp`` and
@@ -31,7 +32,9 @@ Asked for 250 Hz, ATTITUDE therefore skips a sample whenever the loop saw the
 previous step's sample and the next iteration sees its own step's (steps of 8 ms,
 p(1-p) of the iterations), which gives 250 (1 - p(1 - p)) Hz; LOCAL_POSITION_NED
 sends each estimator update (125 Hz), whose stamps are every second attitude
-stamp. At 100 Hz the same rules give stamps 8 and 12 ms apart, at 30 Hz 24-40 ms.
+stamp. At 100 Hz the same rules give stamps 8 and 12 ms apart, at 30 Hz 24-40 ms,
+and streams with no topic (GPS_RAW_INT at 8 Hz: 124 and 128 ms) land on the next
+step after their interval.
 """
 
 from __future__ import annotations
