@@ -18,8 +18,9 @@ px4-own-hold-and-attitude-step  0.237       0.161      3.19
 Averaged over the three files: mean 0.171 m, std 0.269 m, 1/e time 3.29 s. On the
 ground the estimate reads 0.2-0.45 m high. The roll error has std 0.009-0.026 rad
 (0.0195 averaged), 1/e time 3.2-4.2 s (3.85 averaged), mean within 0.012 rad of zero;
-step-to-step noise is below 1 mm / 0.5 mrad. The model (:data:`PX4_SIH`, whose
-defaults are these averages rounded):
+step-to-step noise is below 1 mm / 0.5 mrad. The model (:data:`PX4_SIH`; its
+altitude parameters are the averages rounded, its roll error a little below the
+average, which the manoeuvring roll-step and Hold flights raise):
 
 * altitude error = bias + drift. The bias relaxes (first order, ``bias_tau_s``)
   towards ``ground_offset_m`` (drawn once per run from a uniform range) while
