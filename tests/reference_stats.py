@@ -67,8 +67,8 @@ def position_ages(sequence: Sequence[tuple[str, int]]) -> dict[int, float]:
 def tlog_sequence(path: Path, window: str) -> list[tuple[str, int]]:
     """(type, time_boot_ms) of ATTITUDE and LOCAL_POSITION_NED in arrival order (``window``
     as for :func:`tlog_stamps`)."""
-    if window not in ("requested", "default"):
-        raise ValueError(f"window must be 'requested' or 'default', got {window!r}")
+    if window not in ("requested", "default", "all"):
+        raise ValueError(f"window must be 'requested', 'default' or 'all', got {window!r}")
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
@@ -80,7 +80,7 @@ def tlog_sequence(path: Path, window: str) -> list[tuple[str, int]]:
             if t == "COMMAND_ACK":
                 if window == "default":
                     break
-                if m.command == 511:
+                if m.command == 511 and window == "requested":
                     out = []
             elif t in ("ATTITUDE", "LOCAL_POSITION_NED"):
                 out.append((t, int(m.time_boot_ms)))
@@ -94,7 +94,7 @@ def tlog_stamps(path: Path, window: str) -> dict[str, list[int]]:
 
     ``window``: ``"requested"`` - after the last SET_MESSAGE_INTERVAL acknowledgement
     (the rates the companion asked for in force); ``"default"`` - before the first
-    acknowledgement of any command (PX4's default rates).
+    acknowledgement of any command (PX4's default rates); ``"all"`` - the whole file.
     """
     out: dict[str, list[int]] = {"ATTITUDE": [], "LOCAL_POSITION_NED": []}
     for kind, stamp in tlog_sequence(path, window):

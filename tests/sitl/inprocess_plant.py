@@ -38,15 +38,21 @@ class InProcessPlant:
         self.messages: list[Any] = []
         """API link."""
         self.gcs_messages: list[Any] = []
+        self._later: list[tuple[int, bytes]] = []
 
-    def command(self, cmd: int, *params: float) -> None:
-        """Queue a COMMAND_LONG for the plant (handled at its first step)."""
+    def command(self, cmd: int, *params: float, at_ms: int | None = None) -> None:
+        """Send a COMMAND_LONG to the plant: now (handled at its first step), or once a
+        message stamped ``at_ms`` or later has arrived (handled a few steps after)."""
         p = list(params) + [0.0] * (7 - len(params))
-        self.sock.sendto(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p).pack(self._tx), self._plant_addr)
+        frame = mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p).pack(self._tx)
         self._tx.seq = (self._tx.seq + 1) & 0xFF
+        if at_ms is None:
+            self.sock.sendto(frame, self._plant_addr)
+        else:
+            self._later.append((at_ms, frame))
 
-    def request(self, msg_id: int, hz: float) -> None:
-        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+    def request(self, msg_id: int, hz: float, at_ms: int | None = None) -> None:
+        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz, at_ms=at_ms)
 
     def run(self, seconds_sim: float) -> list[Any]:
         """Run the plant for ``seconds_sim`` of simulated time; the messages it sent, in order."""
@@ -61,7 +67,11 @@ class InProcessPlant:
                 ready = sel.select(0.05)
                 for key, _ in ready:
                     out, parser = key.data
-                    out.extend(parser.parse_buffer(key.fileobj.recv(65536)) or [])
+                    msgs = parser.parse_buffer(key.fileobj.recv(65536)) or []
+                    out.extend(msgs)
+                    newest = max((getattr(m, "time_boot_ms", -1) for m in msgs), default=-1)
+                    while self._later and newest >= self._later[0][0]:
+                        self.sock.sendto(self._later.pop(0)[1], self._plant_addr)
                 if not ready and stop.is_set():
                     return
 

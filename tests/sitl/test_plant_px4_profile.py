@@ -13,7 +13,7 @@ import pytest
 from sitl_plant.estimator import Estimator
 from sitl_plant.server import px4_seed_sequences
 from tests.reference_stats import PX4_SIH, STEPS_MS, error_stats, position_ages, recorded_altitude_error, \
-    recorded_position_ages, recorded_timing, stream_timing
+    recorded_position_ages, recorded_timing, stream_timing, tlog_sequence
 from tests.sitl.inprocess_plant import InProcessPlant, mavlink
 
 pytestmark = pytest.mark.sitl
@@ -54,6 +54,24 @@ def test_at_its_default_rates_the_plant_delivers_like_the_recorded_px4():
     assert got.position_hz == pytest.approx(ref.position_hz, rel=0.05), (got, ref)
     for step in STEPS_MS:
         assert abs(got.step_share[step] - ref.step_share[step]) < 0.05, (step, got, ref)
+
+
+@needs_recordings
+def test_a_flight_like_the_recorded_one_has_its_whole_file_statistics():
+    """The altitude-step tlog as a whole: 1.9 s at PX4's defaults, then 250 Hz asked for
+    (the figures of about 211 Hz and 118 Hz quoted for it mix both)."""
+    ref_seq = tlog_sequence(PX4_SIH / "paper-z-step-autopilot-to-companion.tlog", "all")
+    ref = stream_timing([t for k, t in ref_seq if k == "ATTITUDE"], [t for k, t in ref_seq if k == "LOCAL_POSITION_NED"])
+    p = InProcessPlant(seed=9)
+    p.request(ATTITUDE, 250.0, at_ms=1900)
+    p.request(POSITION, 250.0, at_ms=1900)
+    p.run(30.0)
+    got = stream_timing(p.stamps("ATTITUDE"), p.stamps("LOCAL_POSITION_NED"))
+    assert got.attitude_hz == pytest.approx(ref.attitude_hz, rel=0.05), (got, ref)
+    assert got.position_hz == pytest.approx(ref.position_hz, rel=0.05), (got, ref)
+    for step in STEPS_MS:
+        assert abs(got.step_share[step] - ref.step_share[step]) < 0.05, (step, got, ref)
+    assert abs(got.same_stamp_share - ref.same_stamp_share) < 0.05, (got, ref)
 
 
 @needs_recordings
