@@ -108,8 +108,8 @@ def test_px4s_default_streams_come_at_its_rates_with_plausible_content():
 
 
 def test_the_reported_state_is_an_estimate_with_the_recorded_error():
-    """Take off and hover in Hold: LOCAL_POSITION_NED minus the truth of the same instant is,
-    sample by sample, the error of the plant's estimator; that process, run on for 900 s in
+    """Take off and hover in Hold: LOCAL_POSITION_NED (and ATTITUDE) minus the truth of the
+    same instant is, sample by sample, the error of the plant's estimator; that process, run on for 900 s in
     the air, has the recorded statistics. (A hover short enough for a test pins the mean of a
     drift this slow only to about +-0.07 m, so the statistics are taken on the long run.)"""
     seed = 8
@@ -124,20 +124,24 @@ def test_the_reported_state_is_an_estimate_with_the_recorded_error():
             if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms in truth}
     assert len(wire) > 2500 and max(truth[t]["position_m"][2] for t in wire) > 2.0  # it flew
 
+    roll_wire = {m.time_boot_ms: m.roll - truth[m.time_boot_ms]["euler_rad"][0] for m in p.messages
+                 if m.get_type() == "ATTITUDE" and m.time_boot_ms in truth}  # roll: the same in both frames
+
     # The same estimator, fed the same samples: its error is what the wire carried.
     est = Estimator(np.random.default_rng(px4_seed_sequences(seed, 1)[0]))
-    replay = {}
+    replay, roll_replay = {}, {}
     landed = True
     end_ms = max(wire) + 4
     for t in range(0, end_ms, 4):
         if t in truth:
             landed = not truth[t]["armed"] or truth[t]["position_m"][2] < 0.05
-        est.attitude(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        roll_replay[t] = est.attitude(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).euler_rad[0]
         if t % 8 == 0:
             replay[t] = -est.position(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), landed).position_m[2]
     diffs = [abs(e - replay[t]) for t, e in wire.items() if t >= 5000]
     assert max(diffs) < 2e-3, max(diffs)  # float32 on the wire, the landing detector's few ms
-    assert np.std(list(wire.values())) > 0.05  # an estimate, not the truth
+    assert max(abs(e - roll_replay[t]) for t, e in roll_wire.items()) < 1e-5  # float32 of the angle
+    assert np.std(list(wire.values())) > 0.05 and np.std(list(roll_wire.values())) > 0.002  # not the truth
 
     if PX4_SIH.is_dir():
         err = []
