@@ -1,6 +1,6 @@
 """When PX4 SITL (SIH) sends each stream: its scheduling as a mechanism, not a histogram.
 
-Pure: no I/O, no clock; the random draws (two per loop iteration) come from the
+Pure: no I/O, no clock; the random draw (one per loop iteration) comes from the
 Generator passed in.
 
 The mechanism (PX4-Autopilot: ``src/modules/simulation/simulator_sih``,
@@ -19,8 +19,8 @@ The mechanism (PX4-Autopilot: ``src/modules/simulation/simulator_sih``,
   step, and which of them runs first is a race: with probability
   :data:`EKF_FIRST_PROBABILITY` EKF2 has already published this step's samples when
   the loop looks, otherwise the loop sees the previous step's.
-  Within EKF2's run the attitude is published before the update's local position,
-  so a loop can also see the one without the other (:data:`POSITION_LATE_PROBABILITY`).
+  Streams earlier in the loop's pass miss the step's sample more often than later
+  ones (:data:`SEEN_PROBABILITY`).
 * Each stream (``MavlinkStream::update``) is due when the time since ``_last_sent``
   exceeds its interval less 30 % of the main-loop delay; a due stream whose uORB
   topic has no sample newer than the one it last sent sends nothing and stays due;
@@ -59,11 +59,17 @@ step looks. Fitted to the recordings: p (1 - p) / (1 - p (1 - p)) is the share o
 ATTITUDE steps at 250 Hz (13.1 % and 13.6 % recorded), and the conditional shares
 (an 8 ms step after an 8 ms step: 12.1-12.5 % recorded, 11.9 % modelled; after a 4 ms
 step: 13.1-13.9 % recorded, 13.6 % modelled) support an independent draw per step."""
-POSITION_LATE_PROBABILITY = 0.075
-"""Probability that a loop which sees a step's attitude does not yet see that step's
-estimator update (EKF2 publishes the attitude before it finishes the update). Fitted to
-the age of the newest position when an ATTITUDE arrives at 250 Hz: 0, 4 or 8 ms in
-47 %, 49 % and 3.5 % of the recorded ATTITUDE."""
+SEEN_PROBABILITY: dict[int, float] = {32: 0.8, 31: 0.96, 105: 0.989}
+"""Streams whose place in the loop's pass differs from ATTITUDE's: probability that they
+see a step's sample. PX4 keeps its streams in configuration order, and the later a
+stream comes in the pass the likelier EKF2 has published by then; one draw per
+iteration decides for all (a stream that misses the sample means every stream before
+it missed it too). LOCAL_POSITION_NED comes before ATTITUDE (it precedes it in the
+recorded datagrams): fitted to the age of the newest position when an ATTITUDE arrives
+at 250 Hz (0, 4 or 8 ms in 47 %, 49 % and 3.5 % of the recorded ATTITUDE).
+ATTITUDE_QUATERNION and HIGHRES_IMU come later: fitted to their 4.0 % and 1.1 % of
+stamps 4 ms off the 50 Hz grid. The rest (ODOMETRY: 32/40/24 ms at 30 Hz in 75/21/4 %
+recorded) share ATTITUDE's."""
 
 IMU = "imu"
 """Topic published per IMU sample (vehicle_attitude, sensor_combined)."""
@@ -144,29 +150,29 @@ class LinkScheduler:
     """One MAVLink instance's main loop: which streams go out at each iteration.
 
     ``topics`` maps a message id to the topic (:data:`IMU`, :data:`EKF`) it needs a new
-    sample of; ids not in it (heartbeat-like status streams) send whenever due.
+    sample of; ids not in it (heartbeat-like status streams) send whenever due. A gated
+    stream sees the sample of the iteration's own step with probability
+    ``seen_probability[id]``, or ``default_seen_probability``.
     """
 
     def __init__(self, rng: np.random.Generator, topics: Mapping[int, str],
-                 ekf_first_probability: float = EKF_FIRST_PROBABILITY,
-                 position_late_probability: float = POSITION_LATE_PROBABILITY) -> None:
-        for name, p in (("ekf_first_probability", ekf_first_probability),
-                        ("position_late_probability", position_late_probability)):
+                 default_seen_probability: float = EKF_FIRST_PROBABILITY,
+                 seen_probability: Mapping[int, float] = SEEN_PROBABILITY) -> None:
+        for name, p in (("default_seen_probability", default_seen_probability),
+                        *((f"seen_probability[{mid}]", q) for mid, q in seen_probability.items())):
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {p}")
         self._rng = rng
         self._topics = topics
-        self._p = ekf_first_probability
-        self._p_late = position_late_probability
+        self._p = default_seen_probability
+        self._seen = dict(seen_probability)
         self._clocks: dict[int, StreamClock] = {}
 
     def iterate(self, now_ms: int, rates_hz: Mapping[int, float],
                 topics: Mapping[str, Topic]) -> list[tuple[int, Sample | None]]:
         """One loop iteration at ``now_ms`` (a clock step): the streams to send, in
         ``rates_hz`` order, each with the topic sample it carries (None: no topic)."""
-        draw = self._rng.random(2)
-        ekf_first = bool(draw[0] < self._p)
-        visible = {IMU: ekf_first, EKF: ekf_first and bool(draw[1] >= self._p_late)}
+        published_at = float(self._rng.random())  # when, in this pass, EKF2's samples appear
         t_us = now_ms * 1000
         out: list[tuple[int, Sample | None]] = []
         clocks = self._clocks
@@ -185,7 +191,8 @@ class LinkScheduler:
             topic_name = self._topics.get(mid)
             sample = None
             if topic_name is not None:
-                sample = topics[topic_name].visible(now_ms, visible.get(topic_name, ekf_first))
+                seen = published_at < self._seen.get(mid, self._p)
+                sample = topics[topic_name].visible(now_ms, seen)
                 if sample is None or sample.generation <= clock.generation:
                     continue  # send() found no new sample: stays due
                 clock.generation = sample.generation

@@ -64,9 +64,23 @@ def position_ages(sequence: Sequence[tuple[str, int]]) -> dict[int, float]:
     return {age: count / n for age, count in sorted(ages.items())}
 
 
-def tlog_sequence(path: Path, window: str) -> list[tuple[str, int]]:
-    """(type, time_boot_ms) of ATTITUDE and LOCAL_POSITION_NED in arrival order (``window``
-    as for :func:`tlog_stamps`)."""
+def stamp_ms(msg: object) -> int:
+    """A message's time_boot_ms, or its time_usec in ms."""
+    t = getattr(msg, "time_boot_ms", None)
+    return int(t) if t is not None else int(getattr(msg, "time_usec")) // 1000
+
+
+def step_shares(stamps: Sequence[int]) -> dict[int, float]:
+    """Share of each step [ms] between consecutive stamps."""
+    steps = Counter(np.diff(np.asarray(stamps, dtype=np.int64)).tolist())
+    n = sum(steps.values())
+    return {s: c / n for s, c in sorted(steps.items())}
+
+
+def tlog_sequence(path: Path, window: str,
+                  types: Sequence[str] = ("ATTITUDE", "LOCAL_POSITION_NED")) -> list[tuple[str, int]]:
+    """(type, stamp [ms]) of the messages of ``types`` in arrival order (``window`` as for
+    :func:`tlog_stamps`)."""
     if window not in ("requested", "default", "all"):
         raise ValueError(f"window must be 'requested', 'default' or 'all', got {window!r}")
     os.environ["MAVLINK20"] = "1"
@@ -82,8 +96,8 @@ def tlog_sequence(path: Path, window: str) -> list[tuple[str, int]]:
                     break
                 if m.command == 511 and window == "requested":
                     out = []
-            elif t in ("ATTITUDE", "LOCAL_POSITION_NED"):
-                out.append((t, int(m.time_boot_ms)))
+            elif t in types:
+                out.append((t, stamp_ms(m)))
     finally:
         log.close()
     return out

@@ -13,7 +13,7 @@ import pytest
 from sitl_plant.estimator import Estimator
 from sitl_plant.server import px4_seed_sequences
 from tests.reference_stats import PX4_SIH, STEPS_MS, error_stats, position_ages, recorded_altitude_error, \
-    recorded_position_ages, recorded_timing, stream_timing, tlog_sequence
+    recorded_position_ages, recorded_timing, stamp_ms, step_shares, stream_timing, tlog_sequence
 from tests.sitl.inprocess_plant import InProcessPlant, mavlink
 
 pytestmark = pytest.mark.sitl
@@ -42,6 +42,23 @@ def test_asked_for_250_hz_the_plant_delivers_like_the_recorded_px4(name):
     ref_ages = recorded_position_ages(name)
     for age in (0, 4, 8):
         assert abs(ages.get(age, 0.0) - ref_ages.get(age, 0.0)) < 0.05, (age, ages, ref_ages)
+
+
+@needs_recordings
+def test_the_other_state_streams_have_the_recorded_jitter():
+    """With the companion's rates in force, at PX4's defaults for the rest: 50 Hz
+    ATTITUDE_QUATERNION and HIGHRES_IMU, 30 Hz ODOMETRY, 50 Hz GLOBAL_POSITION_INT."""
+    kinds = ("ATTITUDE_QUATERNION", "HIGHRES_IMU", "ODOMETRY", "GLOBAL_POSITION_INT")
+    rec = tlog_sequence(PX4_SIH / "paper-z-step-autopilot-to-companion.tlog", "requested", kinds)
+    p = InProcessPlant(seed=10)
+    p.request(ATTITUDE, 250.0)
+    p.request(POSITION, 250.0)
+    p.run(30.0)
+    for kind in kinds:
+        ref = step_shares([t for k, t in rec if k == kind])
+        got = step_shares([stamp_ms(m) for m in p.messages if m.get_type() == kind and stamp_ms(m) >= 100])
+        for step in set(ref) | set(got):
+            assert abs(got.get(step, 0.0) - ref.get(step, 0.0)) < 0.05, (kind, step, got, ref)
 
 
 @needs_recordings
@@ -131,7 +148,7 @@ def test_the_reported_state_is_an_estimate_with_the_recorded_error():
     est = Estimator(np.random.default_rng(px4_seed_sequences(seed, 1)[0]))
     replay, roll_replay = {}, {}
     landed = True
-    end_ms = max(wire) + 4
+    end_ms = max(max(wire), max(roll_wire)) + 4
     for t in range(0, end_ms, 4):
         if t in truth:
             landed = not truth[t]["armed"] or truth[t]["position_m"][2] < 0.05
