@@ -24,14 +24,7 @@ from mission.trace import Trace
 from tests.sitl.zenoh_router import ROUTER
 
 
-def _plant_has_profiles() -> bool:
-    """Whether this sitl-plant takes ``--profile`` (which every full-stack run passes it)."""
-    out = subprocess.run([sys.executable, "-m", "sitl_plant", "--help"], capture_output=True, text=True, timeout=60)
-    return "--profile" in out.stdout
-
-
-pytestmark = [pytest.mark.sitl,
-              pytest.mark.skipif(not _plant_has_profiles(), reason="this sitl-plant has no --profile")]
+pytestmark = pytest.mark.sitl
 
 SHORT = """
 name = "short-hop"

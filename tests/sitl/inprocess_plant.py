@@ -1,0 +1,90 @@
+"""A Plant run in this process at full speed, with a loopback client recording what it sends."""
+
+from __future__ import annotations
+
+import os
+import selectors
+import socket
+import threading
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from sitl_plant.link import parse_endpoint  # noqa: E402
+from sitl_plant.server import Plant, PlantConfig  # noqa: E402
+
+
+class InProcessPlant:
+    """``Plant`` on a ``speedup`` clock fast enough to run flat out; ``run`` records every
+    message of the API link (and of a GCS link, with ``gcs=True``) and the truth at each
+    API tick while it runs."""
+
+    def __init__(self, gcs: bool = False, **config: Any) -> None:
+        self.socks = []
+        for _ in range(2 if gcs else 1):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind(("127.0.0.1", 0))
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            self.socks.append(sock)
+        self.sock = self.socks[0]
+        config.setdefault("clock", "speedup")
+        config.setdefault("speedup", 1e6)
+        self.truth: list[dict[str, Any]] = []
+        endpoints = [parse_endpoint(f"udpout:127.0.0.1:{s.getsockname()[1]}") for s in self.socks]
+        self.plant = Plant(PlantConfig(endpoints=endpoints, **config), truth_sink=self.truth.append)
+        self._plant_addr = ("127.0.0.1", self.plant.api.io.local_address[1])
+        self._tx = mavlink.MAVLink(None, 255, 190)
+        self.messages: list[Any] = []
+        """API link."""
+        self.gcs_messages: list[Any] = []
+        self._later: list[tuple[int, bytes]] = []
+
+    def command(self, cmd: int, *params: float, at_ms: int | None = None) -> None:
+        """Send a COMMAND_LONG to the plant: now (handled at its first step), or once a
+        message stamped ``at_ms`` or later has arrived (handled a few steps after)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        frame = mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p).pack(self._tx)
+        self._tx.seq = (self._tx.seq + 1) & 0xFF
+        if at_ms is None:
+            self.sock.sendto(frame, self._plant_addr)
+        else:
+            self._later.append((at_ms, frame))
+
+    def request(self, msg_id: int, hz: float, at_ms: int | None = None) -> None:
+        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz, at_ms=at_ms)
+
+    def run(self, seconds_sim: float) -> list[Any]:
+        """Run the plant for ``seconds_sim`` of simulated time; the messages it sent, in order."""
+        stop = threading.Event()
+        sinks = [(self.messages, mavlink.MAVLink(None)), (self.gcs_messages, mavlink.MAVLink(None))]
+
+        def read() -> None:
+            sel = selectors.DefaultSelector()
+            for sock, sink in zip(self.socks, sinks):
+                sel.register(sock, selectors.EVENT_READ, sink)
+            while True:
+                ready = sel.select(0.05)
+                for key, _ in ready:
+                    out, parser = key.data
+                    msgs = parser.parse_buffer(key.fileobj.recv(65536)) or []
+                    out.extend(msgs)
+                    newest = max((getattr(m, "time_boot_ms", -1) for m in msgs), default=-1)
+                    while self._later and newest >= self._later[0][0]:
+                        self.sock.sendto(self._later.pop(0)[1], self._plant_addr)
+                if not ready and stop.is_set():
+                    return
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        try:
+            self.plant.run(max_steps=round(seconds_sim * 1000))
+        finally:
+            stop.set()
+            reader.join(10.0)
+            for sock in self.socks:
+                sock.close()
+        return self.messages
+
+    def stamps(self, msg_type: str, after_ms: int = 0) -> list[int]:
+        return [m.time_boot_ms for m in self.messages if m.get_type() == msg_type and m.time_boot_ms >= after_ms]
