@@ -26,7 +26,7 @@ autopilot computes is NED / FRD, converted once at its input by
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
