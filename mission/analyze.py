@@ -39,9 +39,9 @@ window's samples, ``max_gap_s`` the longest time between two of them.
 
 Replaced ticks (the companion sent its safe command instead of the controller's,
 e.g. for a stale state) are read defensively: a step sample whose ``replaced``
-field is a non-empty string or true counts as replaced; ``mission_end`` may carry
-the companion's own count as ``replaced_ticks`` (an integer, or an object of
-integer counts per reason, summed). ``replaced_ticks`` gives ``in_window`` and
+field is a non-empty string or true counts as replaced; ``mission_end`` carries
+the companion's own counts per reason as ``replaced`` (an object of integer
+counts, summed). ``replaced_ticks`` gives ``in_window`` and
 ``in_run`` (null when no sample carries the field: unknown) and ``reported``
 (null when ``mission_end`` has no count or was not received).
 
@@ -473,10 +473,14 @@ def _replaced_flag(obj: dict[str, Any]) -> bool | None:
 
 
 def replaced_count(event: dict[str, Any] | None) -> int | None:
-    """The replaced-tick count a ``mission_end`` event carries (``replaced_ticks``: an integer, or an
-    object of integer counts, summed); None if it carries none."""
+    """The replaced-tick count a ``mission_end`` event carries (``replaced``: the companion's
+    counts per reason, summed; an empty object is 0); None if it carries none or a malformed one."""
     if event is None:
         return None
+    v = event.get("replaced")
+    if isinstance(v, dict) and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in v.values()):
+        return sum(v.values())
+    return None
     v = event.get("replaced_ticks")
     if isinstance(v, bool):
         return None

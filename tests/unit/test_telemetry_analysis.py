@@ -272,19 +272,19 @@ def test_truth_matched_by_t_boot_ms_and_its_absence_explained():
 
 def test_replaced_ticks_are_counted_from_the_samples_flags_and_mission_ends_count():
     flagged = {PRE + 10, PRE + 150, PRE + 151}  # one in the warm-up, two in the window [1, 3) s
-    msgs, _, _ = flight(replaced=flagged, end_extra={"replaced_ticks": {"stale": 3, "nonfinite_state": 1}})
+    msgs, _, _ = flight(replaced=flagged, end_extra={"replaced": {"stale": 3, "nonfinite_state": 1}})
     a = Analysis(1)
     feed(a, msgs)
     run = a.document(final=True)["runs"][0]
     assert run["replaced_ticks"] == {"in_window": 2, "in_run": 3, "reported": 4}
     assert "replaced ticks: 2 in window, 3 in run, 4 reported" in format_summary(a.document(final=True))
 
-    msgs, _, _ = flight(end_extra={"replaced_ticks": 0})
+    msgs, _, _ = flight(end_extra={"replaced": {}})
     a = Analysis(1)
     feed(a, msgs)
     assert a.document(final=True)["runs"][0]["replaced_ticks"] == {"in_window": None, "in_run": None, "reported": 0}
 
-    msgs, _, _ = flight(end_extra={"replaced_ticks": "many"})  # not a count: unknown, not fatal
+    msgs, _, _ = flight(end_extra={"replaced": "many"})  # not a count: unknown, not fatal
     a = Analysis(1)
     feed(a, msgs)
     assert a.document(final=True)["runs"][0]["replaced_ticks"]["reported"] is None
