@@ -7,16 +7,31 @@ the land detector), reduced to what a vehicle without RC, GPS or a mission needs
 
 * navigation states: Hold (AUTO_LOITER, the boot mode), Land, Return, Takeoff,
   Offboard; the manual modes (MANUAL, STABILIZED, ALTCTL, POSCTL, ACRO) exist but
-  cannot run without manual control, and Mission cannot run without a mission;
+  cannot be chosen while armed without manual control, and Mission cannot run
+  without a mission flight (uploads are stored by the runtime, not flown);
+* the user's intended mode (the last one commanded) and the navigation state in
+  force are kept apart, as PX4's commander does: a failsafe changes only the
+  latter, and the intended mode is back in force when the failsafe ends;
 * arming only when landed, in a mode that can run; refusals answer
-  TEMPORARILY_REJECTED with an "Arming denied: ..." STATUSTEXT;
+  TEMPORARILY_REJECTED with PX4's "Arming denied: ..." STATUSTEXT (the failed
+  check goes to the log). ``system_status`` is UNINIT while disarmed with a
+  failing arming check, as PX4 reports it;
 * the offboard signal: a valid SET_ATTITUDE_TARGET within COM_OF_LOSS_T. Losing
-  it in OFFBOARD runs COM_OBL_RC_ACT; as in PX4, actions that need manual
-  control (position, altitude, stabilised) fall back to NAV_RCL_ACT (default:
-  return). The failsafe latches until a new mode is commanded;
+  it in OFFBOARD is PX4's mode fallback with COM_OBL_RC_ACT: 0 Position (the
+  default), 1 Altitude, 2 Stabilized, 3 Return, 4 Land, 5 Hold, 6 terminate, 7
+  disarm. Without manual control (there is none here) the manual modes cannot
+  run their flight task, so PX4's flight-mode manager falls back to its Descend
+  task: the vehicle descends in place at MPC_LAND_SPEED, shown in the manual
+  mode. The failsafe ends when the signal returns (back to OFFBOARD), when a
+  mode is commanded, or at the disarm, after which the intended mode (OFFBOARD)
+  shows again. NAV_RCL_ACT is not consulted: manual control was never there, so
+  PX4's RC-loss failsafe stays off (``_manual_control_lost_at_arming``); PX4
+  releases after mid-2025 apply NAV_RCL_ACT here instead (docs/protocol.md);
 * Return flies home at the current altitude at MPC_XY_CRUISE and lands; Land
   descends at MPC_LAND_SPEED; both then disarm COM_DISARM_LAND after touchdown.
-  Arming without taking off disarms after COM_DISARM_PRFLT.
+  Arming without taking off disarms after COM_DISARM_PRFLT. Takeoff (also
+  chosen while disarmed, as PX4 allows) climbs MIS_TAKEOFF_ALT above home once
+  armed, then holds.
 
 Frames: the vehicle model is in the paper's frame (z up); everything the
 autopilot computes is NED / FRD, converted once at its input by
@@ -42,6 +57,8 @@ CRITICAL, WARNING, NOTICE, INFO = 2, 4, 5, 6
 # MAV_LANDED_STATE
 ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4
 FORCE_MAGIC = 21196
+ARMING_DENIED_TEXT = "Arming denied: Resolve system health failures first"
+"""PX4's STATUSTEXT for a refused arm (the reason itself travels as a MAVLink event)."""
 
 # Navigation states: name -> (PX4 main mode, sub mode, label used in texts).
 MODES: dict[str, tuple[int, int, str]] = {
@@ -60,7 +77,10 @@ MODES: dict[str, tuple[int, int, str]] = {
 _BY_MAIN_SUB = {(main, sub): name for name, (main, sub, _) in MODES.items()}
 _NEEDS_MANUAL = {"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED"}
 _AUTO_SUBS_ACCEPTED = {2, 3, 4, 5, 6, 8, 9} | set(range(11, 19))
-TAKEOFF_ALT_M = 2.5
+# COM_OBL_RC_ACT -> the navigation state of PX4's offboard-loss mode fallback.
+OFFBOARD_LOSS_MODES = {0: "POSCTL", 1: "ALTCTL", 2: "STABILIZED", 3: "AUTO_RTL", 4: "AUTO_LAND", 5: "AUTO_LOITER"}
+_DESCEND_IN_PLACE = {"POSCTL", "ALTCTL", "STABILIZED"}
+"""Manual modes a failsafe can put the vehicle in: without sticks PX4 runs its Descend task in them."""
 
 
 class AttitudeTarget(NamedTuple):
@@ -114,6 +134,8 @@ class Autopilot:
         self.vehicle = vehicle
         self.armed = False
         self.nav_state = "AUTO_LOITER"
+        self.user_intended_mode = "AUTO_LOITER"
+        """The mode last commanded (PX4's user intended mode); ``nav_state`` differs from it in a failsafe."""
         self.failsafe = False
         self.sp = Setpoint()
         self.counters = Counters()
@@ -136,6 +158,10 @@ class Autopilot:
         """Whether ``_ctl`` (the compiled path's copy) is newer than the Python controller state."""
         self._yaw_torque_lp = 0.0
         self._texts: list[tuple[int, str]] = []
+        self.denial_reason = ""
+        """The arming check that failed last (PX4 sends it as an event; the runtime logs it)."""
+        self.failure_reason = ""
+        """What the last failsafe did (for the log)."""
         self.thrust_in_force = 0.0
         self.rates_sp_in_force = (0.0, 0.0, 0.0)
         self.q_sp_in_force = (1.0, 0.0, 0.0, 0.0)
@@ -187,9 +213,10 @@ class Autopilot:
 
     @property
     def system_status(self) -> int:
-        """MAV_STATE: STANDBY (3) disarmed, ACTIVE (4) armed, CRITICAL (5) in failsafe."""
+        """MAV_STATE as PX4 reports it: disarmed UNINIT (0) while an arming check fails, else
+        STANDBY (3); armed ACTIVE (4), or CRITICAL (5) in a failsafe."""
         if not self.armed:
-            return 3
+            return 0 if self._arming_denial(self.vehicle.t_s) else 3
         return 5 if self.failsafe else 4
 
     def take_texts(self) -> list[tuple[int, str]]:
@@ -259,9 +286,13 @@ class Autopilot:
                 return CommandResult(ACCEPTED)
             reason = self._arming_denial(now_s)
             if reason:
-                return CommandResult(TEMPORARILY_REJECTED, ((CRITICAL, f"Arming denied: {reason}"),))
+                self.denial_reason = reason
+                return CommandResult(TEMPORARILY_REJECTED, ((CRITICAL, ARMING_DENIED_TEXT),))
             self._arm(now_s)
-            return CommandResult(ACCEPTED, ((INFO, "Armed by external command"),))
+            texts: tuple[tuple[int, str], ...] = ((INFO, "Armed by external command"),)
+            if self.nav_state == "AUTO_TAKEOFF":
+                texts += ((INFO, self._takeoff_text()),)
+            return CommandResult(ACCEPTED, texts)
         if not self.armed:
             return CommandResult(ACCEPTED)
         if not self.landed and not forced:
@@ -287,7 +318,8 @@ class Autopilot:
         self._took_off = False
         self.failsafe = False
         self.home_ned = self._pos_ned()
-        self._hold = _Hold(self.home_ned, self._yaw_ned())
+        self._hold = _Hold(self._takeoff_target() if self.nav_state == "AUTO_TAKEOFF" else self.home_ned,
+                           self._yaw_ned())
         self._ctl_live = False
         self._rate_state = fc.RateState()
         self._pos_state = fc.PosState()
@@ -295,9 +327,16 @@ class Autopilot:
 
     def _disarm(self) -> None:
         self.armed = False
-        self.failsafe = False
         self.arm_time_s = None
         self.thrust_in_force = 0.0
+        self._end_failsafe()
+
+    def _end_failsafe(self) -> None:
+        """Leave a failsafe: the user's intended mode is in force again."""
+        if self.failsafe:
+            self.failsafe = False
+            if self.nav_state != self.user_intended_mode:
+                self._enter(self.user_intended_mode)
 
     def set_mode(self, base_mode: float, main: float, sub: float, now_s: float) -> CommandResult:
         """MAV_CMD_DO_SET_MODE (176) with PX4 custom modes."""
@@ -321,9 +360,16 @@ class Autopilot:
         label = MODES[name][2]
         if self.armed and not self._can_run(name, now_s):
             return CommandResult(TEMPORARILY_REJECTED, ((CRITICAL, f"Switching to {label} is currently not available"),))
-        self._enter(name)
+        self._command_mode(name)
+        if name == "AUTO_TAKEOFF" and self.armed:
+            return CommandResult(ACCEPTED, ((INFO, self._takeoff_text()),))
+        return CommandResult(ACCEPTED)  # PX4 sends no text for a mode change
+
+    def _command_mode(self, name: str) -> None:
+        """The user chose mode ``name``: it is intended and in force (a failsafe ends)."""
         self.failsafe = False
-        return CommandResult(ACCEPTED, ((INFO, f"Mode: {label}"),))
+        self.user_intended_mode = name
+        self._enter(name)
 
     def _can_run(self, name: str, now_s: float) -> bool:
         if name in _NEEDS_MANUAL or name == "AUTO_MISSION":
@@ -335,24 +381,29 @@ class Autopilot:
     def _enter(self, name: str) -> None:
         self._pos_state = fc.PosState()
         self._rtl_descending = False
-        pos = self._pos_ned()
-        if name == "AUTO_TAKEOFF":
-            pos = (pos[0], pos[1], self.home_ned[2] - TAKEOFF_ALT_M)
+        pos = self._takeoff_target() if name == "AUTO_TAKEOFF" else self._pos_ned()
         self._hold = _Hold(pos, self._yaw_ned())
         self.nav_state = name
 
+    def _takeoff_target(self) -> tuple[float, float, float]:
+        """Where Takeoff climbs to: MIS_TAKEOFF_ALT above home, over the current position (NED)."""
+        pos = self._pos_ned()
+        home_d = self.home_ned[2] if self.armed else pos[2]
+        return (pos[0], pos[1], home_d - self.params["MIS_TAKEOFF_ALT"])
+
+    def _takeoff_text(self) -> str:
+        return f"Using default takeoff altitude: {self.params['MIS_TAKEOFF_ALT']:.1f} m"
+
     def land(self, now_s: float) -> CommandResult:
         """MAV_CMD_NAV_LAND (21): land at the current position (always allowed)."""
-        self._enter("AUTO_LAND")
-        self.failsafe = False
+        self._command_mode("AUTO_LAND")
         return CommandResult(ACCEPTED, ((INFO, "Landing at current position"),))
 
     def takeoff(self, now_s: float) -> CommandResult:
-        """MAV_CMD_NAV_TAKEOFF (22): climb TAKEOFF_ALT_M above home, then hold."""
-        if not self.armed:
-            return CommandResult(TEMPORARILY_REJECTED, ((CRITICAL, "Takeoff denied: disarmed"),))
-        self._enter("AUTO_TAKEOFF")
-        return CommandResult(ACCEPTED, ((INFO, "Takeoff to 2.5 m above home"),))
+        """MAV_CMD_NAV_TAKEOFF (22): Takeoff mode, armed or not (as PX4): once armed it climbs
+        MIS_TAKEOFF_ALT above home, then holds."""
+        self._command_mode("AUTO_TAKEOFF")
+        return CommandResult(ACCEPTED, ((INFO, self._takeoff_text()),) if self.armed else ())
 
     # --- the loop ----------------------------------------------------------------
     def _yaw_ned(self) -> float:
@@ -439,6 +490,10 @@ class Autopilot:
         )
         if self.landed and not was_landed:
             self._landed_at_s = now
+            if self.armed and self._took_off:
+                self._say(INFO, "Landing detected")
+        elif was_landed and not self.landed and self.armed:
+            self._say(INFO, "Takeoff detected")
         if self.landed:
             self.landed_state = ON_GROUND
         elif self.nav_state == "AUTO_LAND" or (self.nav_state == "AUTO_RTL" and self._rtl_descending):
@@ -462,14 +517,19 @@ class Autopilot:
             self._disarm()
             self._say(INFO, "Disarmed by landing")
             return
-        # Offboard loss.
-        if self.nav_state == "OFFBOARD" and not self.failsafe and not self.offboard_signal(now):
-            self._offboard_failsafe(now)
+        # Offboard loss: PX4's mode fallback, which clears when the signal returns.
+        if self.user_intended_mode == "OFFBOARD":
+            signal = self.offboard_signal(now)
+            if self.nav_state == "OFFBOARD" and not self.failsafe and not signal:
+                self._offboard_failsafe(now)
+                if not self.armed:
+                    return
+            elif self.failsafe and signal:
+                self._end_failsafe()
         # Auto modes that hand over.
         if self.nav_state == "AUTO_TAKEOFF":
             if abs(self._pos_ned()[2] - self._hold.pos[2]) < 0.2:
-                self._enter("AUTO_LOITER")
-                self._say(INFO, "Takeoff complete")
+                self._command_mode("AUTO_LOITER")  # the navigator switches to Hold (the intended mode too)
         elif self.nav_state == "AUTO_RTL" and not self._rtl_descending:
             pos = self._pos_ned()
             if math.hypot(pos[0] - self.home_ned[0], pos[1] - self.home_ned[1]) < 1.0:
@@ -479,25 +539,24 @@ class Autopilot:
                 self._pos_state = fc.PosState()
 
     def _offboard_failsafe(self, now: float) -> None:
-        p = self.params
-        act = int(p["COM_OBL_RC_ACT"])
-        if act in (0, 1, 2):  # need manual control: the manual-control-loss action applies
-            act = {0: 5, 1: 5, 2: 3, 3: 4, 5: 6, 6: 7}.get(int(p["NAV_RCL_ACT"]), 3)
-        self.failsafe = True
-        if act in (6, 7):
+        """PX4's offboard-loss mode fallback, chosen by COM_OBL_RC_ACT (see the module docstring)."""
+        act = int(self.params["COM_OBL_RC_ACT"])
+        self._say(CRITICAL, "Failsafe activated")
+        if act in (6, 7):  # terminate (no parachute here: motors off) or disarm
+            self.failure_reason = "offboard lost: disarm"
+            self.failsafe = True
             self._disarm()
-            self._say(CRITICAL, "Failsafe activated: offboard lost, disarming")
             return
-        name = {3: "AUTO_RTL", 4: "AUTO_LAND", 5: "AUTO_LOITER"}[act]
+        name = OFFBOARD_LOSS_MODES[act]
+        self.failure_reason = f"offboard lost: {MODES[name][2]}"
         self._enter(name)
         self.failsafe = True
-        self._say(CRITICAL, f"Failsafe activated: offboard lost, {MODES[name][2].lower()}")
 
     def _position_setpoint(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """Position setpoint (NaN: velocity only) and velocity feed-forward, NED."""
         s = self.nav_state
         hx, hy, hz = self._hold.pos
-        if s == "AUTO_LAND" or (s == "AUTO_RTL" and self._rtl_descending):
+        if s == "AUTO_LAND" or (s == "AUTO_RTL" and self._rtl_descending) or s in _DESCEND_IN_PLACE:
             return (hx, hy, math.nan), (0.0, 0.0, self.params["MPC_LAND_SPEED"])
         if s == "AUTO_RTL":
             pos = self._pos_ned()

@@ -144,3 +144,17 @@ class Encoder:
         crc = mavlink.x25crc(head[1:] + payload + bytes((cls.crc_extra,))).crc
         mav.seq = (mav.seq + 1) & 0xFF
         return head + payload + _CRC.pack(crc)
+
+    def pack_payload(self, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
+        """A MAVLink 2 frame of an already packed payload, for messages the dialect lacks
+        (e.g. PROTOCOL_VERSION, not in pymavlink 2.4.50's ``common``)."""
+        mav = self.mav
+        n = len(payload)
+        while n > 1 and payload[n - 1] == 0:
+            n -= 1
+        payload = payload[:n]
+        head = _HEADER_V2.pack(mavlink.PROTOCOL_MARKER_V2, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                               msg_id & 0xFFFF, msg_id >> 16)
+        crc = mavlink.x25crc(head[1:] + payload + bytes((crc_extra,))).crc
+        mav.seq = (mav.seq + 1) & 0xFF
+        return head + payload + _CRC.pack(crc)

@@ -9,6 +9,9 @@ The vehicle sits at PX4 SIH's default origin (47.397742 N, 8.545594 E,
 from __future__ import annotations
 
 import math
+import platform
+import re
+import struct
 from collections.abc import Callable
 
 from sitl_plant import frames
@@ -40,14 +43,17 @@ DEFAULT_RATES_HZ: dict[str, dict[int, float]] = {
 # Requestable once (REQUEST_MESSAGE) besides the streams.
 REQUEST_ONLY = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION"}
 
-# AUTOPILOT_VERSION capabilities PX4 advertises.
+# AUTOPILOT_VERSION capabilities: PX4's (59647 in the recording) less MAVLink FTP, which the plant lacks.
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
-FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # v1.15.0, official release
+FLIGHT_SW_VERSION = (1 << 24) | (17 << 16) | (0 << 8) | 0  # v1.17.0 development: PX4 main of mid 2025, as recorded
+BOARD_VERSION = 1  # PX4 SITL's
 # SYS_STATUS sensor bits: gyro, accel, mag, baro, GPS, angular rate and attitude control,
 # z/xy position control, motor outputs, AHRS, pre-arm check.
 SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x400 | 0x800 | 0x1000 | 0x2000 | 0x8000 | 0x200000
@@ -188,10 +194,31 @@ class MessageFactory:
             min(dropped, 65535), min(c1, 65535), min(c2, 65535), min(c3, 65535), min(c4, 65535))
 
     def autopilot_version(self) -> MAVLinkMessage:
+        """Filled as PX4 SITL fills it: flight and middleware version alike, the host's OS version."""
         return mavlink.MAVLink_autopilot_version_message(
-            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5150_0000 + self.sysid,
-            [0] * 18)
+            CAPABILITIES, FLIGHT_SW_VERSION, FLIGHT_SW_VERSION, host_os_version(), BOARD_VERSION, [0] * 8, [0] * 8,
+            [0] * 8, 0, 0, 0x5150_0000 + self.sysid, [0] * 18)
 
     def statustext(self, severity: int, text: str) -> MAVLinkMessage:
         return mavlink.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0)
 
+    def statustext_chunks(self, severity: int, text: str, text_id: int) -> list[MAVLinkMessage]:
+        """A text over 50 characters as PX4 sends it: 50-character chunks sharing ``text_id``,
+        numbered by ``chunk_seq``; a text of whole chunks ends with an empty one."""
+        raw = text.encode()
+        chunks = [raw[i:i + 50] for i in range(0, len(raw), 50)]
+        if len(raw) % 50 == 0:
+            chunks.append(b"")
+        return [mavlink.MAVLink_statustext_message(severity, c, text_id, seq) for seq, c in enumerate(chunks)]
+
+    def protocol_version_payload(self) -> bytes:
+        """PROTOCOL_VERSION (id 300) packed: MAVLink 2 (200) in use, 1.0 to 2.0 supported, no hashes."""
+        return struct.pack("<HHH8s8s", 200, 100, 200, bytes(8), bytes(8))
+
+
+def host_os_version() -> int:
+    """The host's kernel release in AUTOPILOT_VERSION's layout (major, minor, patch, 0xFF), as PX4 SITL reports."""
+    parts = [int(p) for p in re.findall(r"\d+", platform.release())[:3]]
+    parts += [0] * (3 - len(parts))
+    major, minor, patch = (min(p, 255) for p in parts)
+    return (major << 24) | (minor << 16) | (patch << 8) | 0xFF

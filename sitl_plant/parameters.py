@@ -65,10 +65,13 @@ SIM_FIELDS: dict[str, str] = {
 SPECS: tuple[ParamSpec, ...] = (
     # Commander and failsafe.
     _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "Offboard loss timeout [s]"),
-    _i("COM_OBL_RC_ACT", 0, 0, 7, "Offboard loss action: 0 position, 1 altitude, 2 stabilised, 3 return, 4 land, 5 hold, 6 terminate, 7 disarm"),
-    _i("NAV_RCL_ACT", 2, 0, 6, "Manual control loss action (used when the offboard-loss action needs manual control): 1 hold, 2 return, 3 land, 6 terminate"),
+    _i("COM_OBL_RC_ACT", 0, 0, 7, "Offboard loss action: 0 position, 1 altitude, 2 stabilised (each descends in place "
+       "without manual control), 3 return, 4 land, 5 hold, 6 terminate, 7 disarm"),
+    _i("NAV_RCL_ACT", 2, 0, 6, "Manual control loss action: 1 hold, 2 return, 3 land, 6 terminate (never triggers: "
+       "there is no manual control to lose)"),
     _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "Disarm this long after landing [s]; <= 0 never"),
     _f("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "Disarm this long after arming without take-off [s]; <= 0 never"),
+    _f("MIS_TAKEOFF_ALT", 2.5, 0.0, 80.0, "Takeoff altitude above home [m]"),
     # Multicopter attitude and rate control.
     _f("MC_ROLL_P", 4.0, 0.0, 12.0, "Roll attitude gain [1/s]"),
     _f("MC_PITCH_P", 4.0, 0.0, 12.0, "Pitch attitude gain [1/s]"),

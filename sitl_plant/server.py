@@ -23,11 +23,11 @@ import struct
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from sitl_plant import autopilot as apm, kernel
+from sitl_plant import autopilot as apm, kernel, protocol
 from sitl_plant.autopilot import AttitudeTarget, Autopilot, CommandResult
 from sitl_plant.disturbance import AxisModel, Sine, Turbulence, Wind, AXES
 from sitl_plant.link import Endpoint, UdpLink
@@ -36,6 +36,7 @@ from sitl_plant.messages import DEFAULT_RATES_HZ, REQUEST_ONLY, STREAMS, Message
 from sitl_plant.parameters import INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, ParamTable
 from sitl_plant.telemetry import truth_from_vehicle
 from sitl_plant.params import ParameterError
+from sitl_plant.protocol import Deferred, MissionManager, PeerState
 from sitl_plant.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
@@ -44,6 +45,20 @@ PHYSICS_DT_S = 1e-3
 ATTITUDE_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
 LOCAL_POSITION_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 COMPID = 1
+ACK_STREAM = 0xACC
+PROTOCOL_VERSION_ID = 300
+PROTOCOL_VERSION_CRC = 217
+"""PROTOCOL_VERSION's id and CRC extra (the message is missing from pymavlink 2.4.50's dialects)."""
+"""Second seed word of the COMMAND_ACK latency generator."""
+STATUSTEXT_LEN = 50
+
+
+class _RawFrame(NamedTuple):
+    """A reply the dialect cannot build: its packed payload, packed into a frame when sent."""
+
+    payload: bytes
+    msg_id: int
+    crc_extra: int
 
 
 @dataclass
@@ -140,6 +155,13 @@ class Plant:
         """Setpoints dropped in lockstep because they echoed a tick already answered."""
         self._wall0 = time.monotonic()
         self._next_heartbeat_ms = 0
+        self._peers: dict[_Link, PeerState] = {link: PeerState() for link in self.links}
+        self._deferred = Deferred()
+        self._ack_rng = np.random.default_rng((config.seed, ACK_STREAM))
+        """COMMAND_ACK latencies: a stream of its own, so that commands do not shift the wind's draws."""
+        self.missions = MissionManager(config.sysid, COMPID)
+        self._services_ms = 0.0
+        self._statustext_id = 0
 
     # --- public -------------------------------------------------------------------
     def stop(self) -> None:
@@ -165,6 +187,7 @@ class Plant:
                     n = min(n, max_steps - steps)
                 self.ap.advance(n)
                 steps += n
+                self._services()
                 self._after_step()
         finally:
             self.close()
@@ -252,6 +275,13 @@ class Plant:
         if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == COMPID:
             return  # our own echo
         t = msg.get_type()
+        if t == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS:
+            self._peers[link].gcs_heard = True
+        if len(self.links) > 1 and self._forwardable(msg):
+            frame = bytes(msg.get_msgbuf())
+            for other in self.links:
+                if other is not link:
+                    other.queue_frame(frame)
         handler = self._handlers.get(t)
         if handler is None:
             return  # e.g. a GCS HEARTBEAT: nothing to answer
@@ -260,6 +290,17 @@ class Plant:
         except Exception:  # noqa: BLE001 - no message may stop the vehicle
             self.stats.invalid += 1
             log.exception("dropped a %s that could not be handled", t)
+
+    def _forwardable(self, msg: MAVLinkMessage) -> bool:
+        """PX4's forwarding rule: everything from another component that is not addressed to us alone.
+
+        A message is forwarded once, to the other links, never back to the link it came
+        from; our own messages are never forwarded (their echo is dropped above), so
+        two links of this plant cannot make a loop.
+        """
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        return not (ts == self.sysid and tc == COMPID)
 
     def _target_ok(self, msg: MAVLinkMessage, allow_broadcast: bool) -> bool:
         ts, tc = msg.target_system, msg.target_component
@@ -319,6 +360,7 @@ class Plant:
         if not self._target_ok(msg, allow_broadcast=cmd in (519, 520)):
             return
         now = self.vehicle.t_s
+        replies: list[MAVLinkMessage] = []
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             res = self.ap.arm_disarm(p[0], p[1], now)
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
@@ -330,18 +372,27 @@ class Plant:
         elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             res = CommandResult(self._set_interval(link, p[0], p[1]))
         elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            res = CommandResult(self._request_message(link, p[0]))
+            res = CommandResult(self._request_message(link, p[0], replies))
         elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            res = CommandResult(self._request_message(link, float(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)))
+            res = CommandResult(self._request_message(link, float(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION), replies))
         elif cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
-            res = CommandResult(self._request_message(link, float(mavlink.MAVLINK_MSG_ID_HOME_POSITION)))
+            res = CommandResult(self._request_message(link, float(mavlink.MAVLINK_MSG_ID_HOME_POSITION), replies))
+        elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            res = CommandResult(self._get_interval(link, p[0], replies))
+        elif cmd == mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION:
+            res = CommandResult(self._request_message(link, float(PROTOCOL_VERSION_ID), replies))
         else:
             res = CommandResult(apm.UNSUPPORTED)
         if res.result != apm.ACCEPTED:
-            log.info("command %d from %d/%d: result %d", cmd, msg.get_srcSystem(), msg.get_srcComponent(), res.result)
+            log.info("command %d from %d/%d: result %d%s", cmd, msg.get_srcSystem(), msg.get_srcComponent(), res.result,
+                     f" ({self.ap.denial_reason})" if res.result == apm.TEMPORARILY_REJECTED and cmd == 400 else "")
         for sev, text in res.texts:
             self._statustext(sev, text)
-        link.send(mavlink.MAVLink_command_ack_message(cmd, res.result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        replies.append(mavlink.MAVLink_command_ack_message(cmd, res.result, 0, 0, msg.get_srcSystem(),
+                                                           msg.get_srcComponent()))
+        # As PX4: the answer leaves a few milliseconds (of simulated time) later.
+        delay_ms = protocol.ack_delay_ms(cmd, float(self.time_ms), self._ack_rng)
+        self._deferred.schedule(self.time_ms + delay_ms, link, *replies)
 
     def _set_interval(self, link: _Link, msg_id: float, interval_us: float) -> int:
         if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
@@ -360,16 +411,33 @@ class Plant:
         log.info("%s: %s at %.4g Hz", link.io.endpoint, STREAMS[mid], link.rates_hz[mid])
         return apm.ACCEPTED
 
-    def _request_message(self, link: _Link, msg_id: float) -> int:
+    def _request_message(self, link: _Link, msg_id: float, replies: list) -> int:
+        """REQUEST_MESSAGE: the message goes into ``replies`` (sent before the ACK)."""
         if not math.isfinite(msg_id):
             return apm.DENIED
         mid = int(round(msg_id))
         if mid == 0:
-            link.send(self.factory.heartbeat())
+            replies.append(self.factory.heartbeat())
+            return apm.ACCEPTED
+        if mid == PROTOCOL_VERSION_ID:
+            replies.append(_RawFrame(self.factory.protocol_version_payload(), PROTOCOL_VERSION_ID, PROTOCOL_VERSION_CRC))
             return apm.ACCEPTED
         if not self.factory.can_build(mid) or (mid not in STREAMS and mid not in REQUEST_ONLY):
             return apm.DENIED
-        link.send(self.factory.build(mid))
+        replies.append(self.factory.build(mid))
+        return apm.ACCEPTED
+
+    def _get_interval(self, link: _Link, msg_id: float, replies: list) -> int:
+        """GET_MESSAGE_INTERVAL as PX4: MESSAGE_INTERVAL with the link's interval [us] (0: not streamed)."""
+        if not math.isfinite(msg_id) or not 0 <= msg_id <= 0xFFFF:
+            return apm.DENIED
+        mid = int(round(msg_id))
+        if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            interval = 1_000_000
+        else:
+            rate = link.rates_hz.get(mid, 0.0)
+            interval = round(1e6 / rate) if rate > 0.0 else 0
+        replies.append(mavlink.MAVLink_message_interval_message(mid, interval))
         return apm.ACCEPTED
 
     def _on_timesync(self, link: _Link, msg: MAVLinkMessage) -> None:
@@ -391,9 +459,9 @@ class Plant:
         return self._target_ok(msg, allow_broadcast=False)
 
     def _on_param_request_list(self, link: _Link, msg: MAVLinkMessage) -> None:
+        # Streamed a few per step by :meth:`_services`; a new request restarts the link's transfer (as PX4).
         if self._param_target_ok(msg):
-            for name in self.params.names:
-                link.send(self._param_value(name))
+            self._peers[link].params.restart()
 
     def _on_param_request_read(self, link: _Link, msg: MAVLinkMessage) -> None:
         if not self._param_target_ok(msg):
@@ -448,6 +516,31 @@ class Plant:
         """The wind of the command line plus the sine and turbulence of the SIM_WIND/TURB parameters."""
         return wind_from_params(self.params, self.config.wind_axes, self._rng)
 
+    def _on_mission(self, link: _Link, msg: MAVLinkMessage) -> None:
+        if not self.missions.for_us(msg):
+            self.stats.wrong_target += 1
+            return
+        self.missions.handle(link, msg, float(self.time_ms), link.queue, self._statustext)
+        if not self._lockstep:
+            link.flush()
+
+    def _services(self) -> None:
+        """Once per loop, after the physics: replies now due, parameter streams, mission timeouts."""
+        now = float(self.time_ms)
+        elapsed = now - self._services_ms
+        self._services_ms = now
+        for link, msgs in self._deferred.due(now):
+            for m in msgs:
+                if isinstance(m, _RawFrame):
+                    link.queue_frame(link.encoder.pack_payload(m.msg_id, m.crc_extra, m.payload))
+                else:
+                    link.queue(m)
+        names = self.params.names
+        for link, peer in self._peers.items():
+            for i in peer.params.take(elapsed, len(names)):
+                link.queue(self._param_value(names[i]))
+            self.missions.step(link, now, link.queue, self._statustext)
+
     _handlers: dict[str, Callable[[Plant, _Link, MAVLinkMessage], None]] = {
         "SET_ATTITUDE_TARGET": _on_set_attitude_target,
         "COMMAND_LONG": _on_command_long,
@@ -456,12 +549,30 @@ class Plant:
         "PARAM_REQUEST_LIST": _on_param_request_list,
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
+        "MISSION_REQUEST_LIST": _on_mission,
+        "MISSION_REQUEST_INT": _on_mission,
+        "MISSION_REQUEST": _on_mission,
+        "MISSION_ACK": _on_mission,
+        "MISSION_COUNT": _on_mission,
+        "MISSION_ITEM_INT": _on_mission,
+        "MISSION_ITEM": _on_mission,
+        "MISSION_CLEAR_ALL": _on_mission,
     }
 
     # --- output -------------------------------------------------------------------------
     def _statustext(self, severity: int, text: str) -> None:
+        """As PX4: only to links that have heard a GCS HEARTBEAT; texts over 50 characters in chunks."""
         log.info("STATUSTEXT %d: %s", severity, text)
-        self.links_send_all(self.factory.statustext(severity, text))
+        if text == "Failsafe activated" and self.ap.failure_reason:
+            log.warning("failsafe: %s", self.ap.failure_reason)
+        if len(text) > STATUSTEXT_LEN:
+            self._statustext_id = self._statustext_id % 0xFFFF + 1
+            msgs = self.factory.statustext_chunks(severity, text, self._statustext_id)
+        else:
+            msgs = [self.factory.statustext(severity, text)]
+        for link, peer in self._peers.items():
+            if peer.gcs_heard:
+                link.send(*msgs)
 
     def _error_counts(self) -> tuple[int, int, int, int, int]:
         s = self.stats

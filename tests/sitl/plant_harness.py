@@ -36,6 +36,10 @@ class MavClient:
         self.seen: list = []
         self.last_attitude_ms = -1
         """time_boot_ms of the newest ATTITUDE received (in lockstep: the tick the plant waits on)."""
+        self.lockstep = False
+        """The plant runs in lockstep: while waiting for an ACK, answer each tick with the last setpoint
+        (as the companion does), since the ACK leaves only after simulated time moves on."""
+        self._last_setpoint: tuple | None = None
 
     def recv(self, timeout: float) -> list:
         """Messages of one datagram (empty on timeout)."""
@@ -98,12 +102,27 @@ class MavClient:
         """Send COMMAND_LONG and return its COMMAND_ACK."""
         p = list(params) + [0.0] * (7 - len(params))
         self.send(mavlink.MAVLink_command_long_message(target[0], target[1], cmd, 0, *p))
-        return self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, timeout)
+        answered = self.last_attitude_ms
+
+        def ack_or_tick(m) -> bool:
+            nonlocal answered
+            if self.lockstep and self._last_setpoint is not None and m.get_type() == "ATTITUDE" \
+                    and m.time_boot_ms > answered:
+                answered = m.time_boot_ms
+                self.setpoint(m.time_boot_ms, *self._last_setpoint)
+            return m.get_type() == "COMMAND_ACK" and m.command == cmd
+
+        return self.wait(ack_or_tick, timeout)
 
     def setpoint(self, time_boot_ms: int, thrust: float, rates=(0.0, 0.0, 0.0), mask: int = 128,
                  q=(1.0, 0.0, 0.0, 0.0), target: tuple[int, int] = (1, 1)) -> None:
+        self._last_setpoint = (thrust, rates, mask, q, target)
         self.send(mavlink.MAVLink_set_attitude_target_message(
             time_boot_ms, target[0], target[1], mask, list(q), rates[0], rates[1], rates[2], thrust))
+
+    def heartbeat(self, mav_type: int = mavlink.MAV_TYPE_GCS) -> None:
+        """Announce this client (a GCS by default: the plant then sends it STATUSTEXT, as PX4 does)."""
+        self.send(mavlink.MAVLink_heartbeat_message(mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
 
     def close(self) -> None:
         self.sock.close()
@@ -122,12 +141,17 @@ class PlantProcess:
             cmd += ["--mavlink", f"udpout:127.0.0.1:{gcs_port if gcs_port is not None else self.gcs.port}"]
         self._log = tempfile.TemporaryFile(mode="w+")
         self.proc = subprocess.Popen(cmd + list(args), stderr=self._log, stdout=subprocess.DEVNULL)
+        if self.api is not None:
+            self.api.lockstep = "lockstep" in args
 
     def __enter__(self) -> PlantProcess:
+        """Wait for the plant's HEARTBEAT on every link; the GCS client then announces itself as a GCS."""
         try:
             for client in (self.api, self.gcs):
                 if client is not None:
                     client.wait("HEARTBEAT", timeout=30.0)
+            if self.gcs is not None:
+                self.gcs.heartbeat()
         except AssertionError:
             self.__exit__(None, None, None)
             raise

@@ -14,12 +14,16 @@ pytestmark = pytest.mark.sitl
 HOLD = (4 << 16) | (3 << 24)
 LAND = (4 << 16) | (6 << 24)
 RTL = (4 << 16) | (5 << 24)
+TAKEOFF = (4 << 16) | (2 << 24)
+POSCTL = 3 << 16
 OFFBOARD = 6 << 16
 ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def heartbeat(client, pred=lambda hb: True, timeout=10.0):
-    return client.wait(lambda m: m.get_type() == "HEARTBEAT" and pred(m), timeout)
+    """The plant's next HEARTBEAT matching ``pred`` (other components' are forwarded too)."""
+    return client.wait(lambda m: m.get_type() == "HEARTBEAT" and (m.get_srcSystem(), m.get_srcComponent()) == (1, 1)
+                       and pred(m), timeout)
 
 
 def test_heartbeat_identifies_a_px4_quadrotor_on_every_link():
@@ -71,15 +75,17 @@ def test_offboard_is_refused_without_a_setpoint_stream_and_accepted_with_one():
         api = plant.api
         # Disarmed: the mode is taken (as PX4), but arming is then refused.
         assert api.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == 0
+        assert heartbeat(api, lambda hb: hb.custom_mode == OFFBOARD).system_status == mavlink.MAV_STATE_UNINIT
         ack = api.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-        assert any("Arming denied" in t and "offboard" in t for t in api.texts())
+        plant.gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("Arming denied: Resolve"))
         # Armed in Hold, OFFBOARD without setpoints is refused.
         assert api.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == 0
         assert api.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
         ack = api.command(mavlink.MAV_CMD_DO_SET_MODE, 1 | ARMED, 6, 0)
         assert ack.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-        assert "Switching to Offboard is currently not available" in api.texts()
+        plant.gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Switching to Offboard is currently not "
+                       "available")
         # MAVSDK's order: one setpoint, then the mode, then stream at 20 Hz.
         att = api.wait("ATTITUDE")
         api.setpoint(att.time_boot_ms, 0.2)
@@ -92,10 +98,11 @@ def test_offboard_is_refused_without_a_setpoint_stream_and_accepted_with_one():
         assert hb.custom_mode == OFFBOARD and hb.base_mode & ARMED and hb.system_status == mavlink.MAV_STATE_ACTIVE
 
 
-@pytest.mark.parametrize("action, mode", [(None, RTL), (4, LAND), (5, HOLD)])
+@pytest.mark.parametrize("action, mode", [(None, POSCTL), (3, RTL), (4, LAND), (5, HOLD)])
 def test_offboard_loss_triggers_the_failsafe_within_the_timeout(action, mode):
     args = ["--set", f"COM_OBL_RC_ACT={action}"] if action is not None else []
     with PlantProcess(*args) as plant:
+        plant.api.heartbeat()  # a GCS on the API link too, to hear the failsafe's STATUSTEXT
         plant.stream_attitude(250.0)
         plant.offboard_and_arm(thrust=0.0)
         last = plant.fly(1.0, thrust=0.45)  # climb for a second
@@ -207,7 +214,7 @@ def test_land_then_auto_disarm():
                                    and m.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND, 60.0)
         assert touchdown
         hb = heartbeat(plant.api, lambda hb: not hb.base_mode & ARMED, timeout=15.0)
-        assert hb.system_status == mavlink.MAV_STATE_STANDBY
+        assert hb.system_status == mavlink.MAV_STATE_UNINIT  # as PX4: disarmed in Land, arming would be refused
         assert plant.api.wait("LOCAL_POSITION_NED").z == pytest.approx(0.0, abs=1e-6)
 
 
@@ -215,5 +222,5 @@ def test_arming_without_take_off_disarms_after_the_preflight_timeout():
     with PlantProcess("--set", "COM_DISARM_PRFLT=1") as plant:
         assert plant.api.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
         assert heartbeat(plant.api, lambda hb: hb.base_mode & ARMED).base_mode & ARMED
-        text = plant.api.wait(lambda m: m.get_type() == "STATUSTEXT" and "Disarmed" in m.text, 5.0).text
+        text = plant.gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and "Disarmed" in m.text, 5.0).text
         assert "auto preflight disarming" in text
