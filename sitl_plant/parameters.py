@@ -72,6 +72,8 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "Disarm this long after landing [s]; <= 0 never"),
     _f("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "Disarm this long after arming without take-off [s]; <= 0 never"),
     _f("MIS_TAKEOFF_ALT", 2.5, 0.0, 80.0, "Takeoff altitude above home [m]"),
+    _f("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "Delay of a deferrable failsafe's action [s]; PX4 never defers the "
+       "offboard-loss fallback, the only failsafe here, so it has no effect"),
     # Multicopter attitude and rate control.
     _f("MC_ROLL_P", 4.0, 0.0, 12.0, "Roll attitude gain [1/s]"),
     _f("MC_PITCH_P", 4.0, 0.0, 12.0, "Pitch attitude gain [1/s]"),

@@ -1,0 +1,711 @@
+"""A conformance probe of a PX4-like autopilot over MAVLink, and the diff of two probes (runtime layer).
+
+The probe asks an autopilot the questions that make up
+``reference-autopilots/px4-sih/probe.json`` (recorded from a real PX4 SITL) and
+writes the answers in the same layout, so that the answers of any autopilot -
+``sitl-plant``, PX4 SITL, a real vehicle - can be set side by side with PX4's by
+:func:`compare`. It listens on two links, as PX4 SITL's API and GCS clients do:
+the API client speaks as an onboard controller (1/191), the GCS client as a
+ground station (255/190).
+
+Durations are measured on the autopilot's clock (the newest ``time_boot_ms``
+heard on the API link), so the probe gives the same answers whether the
+autopilot runs in real time or faster; ACK latencies are wall time multiplied
+by ``time_scale`` (the autopilot's speed-up).
+
+Use::
+
+    python -m sitl_plant.probe --api udpin:127.0.0.1:14540 --gcs udpin:127.0.0.1:14550 --out probe.json
+    python -m sitl_plant.probe --diff reference.json probe.json
+
+Library use: ``Probe(api_port, gcs_port).run()`` returns the probe as a dict;
+:func:`compare` lists the :class:`Difference`\\ s of two probes; a conformance suite
+passes its own documented exceptions to :func:`undocumented`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import json
+import logging
+import math
+import os
+import re
+import select
+import socket
+import struct
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+API_ID = (1, 191)
+GCS_ID = (255, 190)
+NAN = float("nan")
+MODE_NAMES = {(1, 0): "MANUAL", (2, 0): "ALTCTL", (3, 0): "POSCTL", (4, 1): "AUTO_READY", (4, 2): "AUTO_TAKEOFF",
+              (4, 3): "AUTO_LOITER", (4, 4): "AUTO_MISSION", (4, 5): "AUTO_RTL", (4, 6): "AUTO_LAND",
+              (5, 0): "ACRO", (6, 0): "OFFBOARD", (7, 0): "STABILIZED"}
+WATCHED = {"TIMESYNC", "AUTOPILOT_VERSION", "HOME_POSITION", "CURRENT_MODE", "AVAILABLE_MODES", "MESSAGE_INTERVAL",
+           "MISSION_COUNT", "MISSION_ACK", "MISSION_REQUEST_INT", "PROTOCOL_VERSION"}
+"""Non-stream messages kept in ``watch_all``."""
+PARAMS_READ = ("MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "NAV_RCL_ACT", "COM_FAIL_ACT_T", "MC_ROLLRATE_P",
+               "MC_ROLLRATE_MAX", "MC_RR_INT_LIM", "MC_ROLLRATE_K", "MAV_SYS_ID", "COM_DISARM_LAND", "NOT_A_PARAM")
+RESULT_NAMES = {v.name: k for k, v in mavlink.enums["MAV_RESULT"].items()}
+
+
+class ProbeError(RuntimeError):
+    """The autopilot did not answer what the probe needs to go on (no HEARTBEAT, say)."""
+
+
+def mode_name(custom_mode: int) -> str:
+    """PX4's custom mode as a navigation-state name (``main<N>`` when unknown)."""
+    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    return MODE_NAMES.get((main, sub)) or MODE_NAMES.get((main, 0)) or f"main{main}"
+
+
+def _fields(msg: Any) -> dict[str, Any]:
+    out = {}
+    for name in msg.get_fieldnames():
+        v = getattr(msg, name)
+        if isinstance(v, bytes):
+            v = v.decode(errors="replace").rstrip("\x00")
+        elif isinstance(v, (list, tuple)):
+            v = list(v)
+        out[name] = v
+    return out
+
+
+class _Link:
+    def __init__(self, name: str, port: int, ident: tuple[int, int], mav_type: int) -> None:
+        self.name = name
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.setblocking(False)
+        self.peer: tuple[str, int] | None = None
+        self.rx = mavlink.MAVLink(None)
+        self.rx.robust_parsing = True
+        self.tx = mavlink.MAVLink(None, ident[0], ident[1])
+        self.mav_type = mav_type
+        self.next_heartbeat = 0.0
+        self.log: list[tuple[float, Any]] = []
+
+    def send(self, msg: Any) -> None:
+        if self.peer is not None:
+            self.sock.sendto(msg.pack(self.tx), self.peer)
+            self.tx.seq = (self.tx.seq + 1) & 0xFF
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class Probe:
+    """The probe's two clients, bound to ``api_port`` and ``gcs_port`` on 127.0.0.1 (where the
+    autopilot sends), and the questions of ``probe.json`` in its order."""
+
+    def __init__(self, api_port: int, gcs_port: int, time_scale: float = 1.0, hb_timeout_s: float = 30.0) -> None:
+        self.api = _Link("api", api_port, API_ID, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
+        self.gcs = _Link("gcs", gcs_port, GCS_ID, mavlink.MAV_TYPE_GCS)
+        self.links = (self.api, self.gcs)
+        self.scale = time_scale
+        self.hb_timeout_s = hb_timeout_s
+        self.target: tuple[int, int] | None = None
+        self.ap_ms = -1.0
+        self.t0 = time.monotonic()
+        self.hb_state: dict[str, Any] = {}
+        self.landed_state = 0
+        self.statustexts: list[list[Any]] = []
+        self.acks: list[list[Any]] = []
+        self.watch: list[list[Any]] = []
+        self.stream: tuple[int, float, tuple[float, float, float, float]] | None = None
+        """The setpoint stream in force: (type_mask, thrust, q), sent at 50 Hz of autopilot time."""
+        self._stream_next_ms = 0.0
+        self._listeners: list[Callable[[_Link, Any], None]] = []
+        self.matched_at = 0.0
+        """Wall time at which :meth:`wait_for` last found its message."""
+
+    # -- time and input --------------------------------------------------------------
+    def now_s(self) -> float:
+        """Seconds since the probe started, scaled to the autopilot's clock."""
+        return (time.monotonic() - self.t0) * self.scale
+
+    def pump(self, wall_s: float) -> None:
+        """Receive and dispatch for ``wall_s`` wall seconds; heartbeats and setpoints go out meanwhile."""
+        end = time.monotonic() + wall_s
+        while True:
+            now = time.monotonic()
+            for link in self.links:
+                if now >= link.next_heartbeat and link.peer is not None:
+                    link.send(mavlink.MAVLink_heartbeat_message(link.mav_type, mavlink.MAV_AUTOPILOT_INVALID,
+                                                                0, 0, 0, 3))
+                    link.next_heartbeat = now + 1.0 / self.scale
+            left = end - now
+            ready, _, _ = select.select([lk.sock for lk in self.links], [], [], max(0.0, min(left, 0.005)))
+            for link in self.links:
+                if link.sock in ready:
+                    self._receive(link)
+            if left <= 0:
+                return
+
+    def _receive(self, link: _Link) -> None:
+        while True:
+            try:
+                data, peer = link.sock.recvfrom(65536)
+            except BlockingIOError:
+                return
+            link.peer = peer
+            for msg in link.rx.parse_buffer(data) or []:
+                self._dispatch(link, msg)
+
+    def _dispatch(self, link: _Link, msg: Any) -> None:
+        t = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        now = self.now_s()
+        if t.startswith("UNKNOWN") or t == "BAD_DATA":  # not in the dialect (e.g. PROTOCOL_VERSION): noted only
+            self.watch.append([round(now, 3), link.name, t, {}])
+            return
+        link.log.append((now, msg))
+        if t == "HEARTBEAT" and self.target is None and src[1] == 1 and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+            self.target = src
+        ours = src == self.target
+        if ours and link is self.api and hasattr(msg, "time_boot_ms") and t != "SET_ATTITUDE_TARGET":
+            self.ap_ms = max(self.ap_ms, float(msg.time_boot_ms))
+            if self.stream is not None and self.ap_ms >= self._stream_next_ms:
+                mask, thrust, q = self.stream
+                self.api.send(mavlink.MAVLink_set_attitude_target_message(
+                    int(self.ap_ms), self.target[0], self.target[1], mask, list(q), 0.0, 0.0, 0.0, thrust))
+                self._stream_next_ms = self.ap_ms + 20.0
+        if ours and t == "HEARTBEAT" and link is self.api:
+            self.hb_state = {"mode": mode_name(msg.custom_mode), "armed": bool(msg.base_mode & 128),
+                             "base_mode": msg.base_mode, "system_status": msg.system_status, "t": now}
+        elif ours and t == "EXTENDED_SYS_STATE" and link is self.api:
+            self.landed_state = msg.landed_state
+        elif t == "STATUSTEXT":
+            self.statustexts.append([round(now, 3), link.name, msg.severity, _fields(msg)["text"]])
+        elif t == "COMMAND_ACK":
+            self.acks.append([now, link.name, msg.command, msg.result, msg.progress, msg.result_param2,
+                              msg.target_system, msg.target_component, src[1]])
+        if t in WATCHED and ours:
+            self.watch.append([round(now, 3), link.name, t, _fields(msg)])
+        for fn in self._listeners:
+            fn(link, msg)
+
+    def wait_ap(self, seconds: float) -> None:
+        """Wait ``seconds`` of the autopilot's clock (of wall time, scaled, until it streams a stamp)."""
+        start = self.ap_ms
+        if start < 0:
+            self.pump(seconds / self.scale)
+            return
+        wall_end = time.monotonic() + seconds / self.scale * 3.0 + 1.0  # in case its clock stops
+        while time.monotonic() < wall_end and self.ap_ms - start < seconds * 1000.0:
+            self.pump(0.005)
+
+    def wait_for(self, link: _Link, pred: Callable[[Any], bool], seconds: float) -> Any | None:
+        """The first message on ``link`` (from now) that ``pred`` accepts, within ``seconds`` of autopilot time."""
+        got: list[Any] = []
+
+        def listen(lk: _Link, m: Any) -> None:
+            if lk is link and not got and pred(m):
+                got.append(m)
+                self.matched_at = time.monotonic()
+
+        self._listeners.append(listen)
+        try:
+            start, wall_end = self.ap_ms, time.monotonic() + seconds / self.scale * 3.0 + 0.5
+            while not got and time.monotonic() < wall_end:
+                self.pump(0.005)
+                if start >= 0 and self.ap_ms - start >= seconds * 1000.0:
+                    break
+        finally:
+            self._listeners.remove(listen)
+        return got[0] if got else None
+
+    def _ours(self, m: Any) -> bool:
+        return (m.get_srcSystem(), m.get_srcComponent()) == self.target
+
+    # -- questions ----------------------------------------------------------------------
+    def command(self, cmd: int, *params: float, use_int: bool = False, link: _Link | None = None) -> dict[str, Any]:
+        """Send a command; its ACK as a record (result, target, latency ...; ``None`` fields if no ACK)."""
+        link = link or self.api
+        assert self.target is not None
+        p = list(params) + [0.0] * (7 - len(params))
+        if use_int:
+            msg = mavlink.MAVLink_command_int_message(self.target[0], self.target[1], 0, cmd, 0, 0, p[0], p[1], p[2],
+                                                      p[3], int(p[4]), int(p[5]), p[6])
+        else:
+            msg = mavlink.MAVLink_command_long_message(self.target[0], self.target[1], cmd, 0, *p)
+        sent = time.monotonic()
+        link.send(msg)
+        ack = self.wait_for(link, lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd and self._ours(m), 3.0)
+        if ack is None:
+            return {"result": None, "result_name": None, "latency_ms": None, "label": None}
+        name = mavlink.enums["MAV_RESULT"][ack.result].name if ack.result in mavlink.enums["MAV_RESULT"] else None
+        return {"result": ack.result, "result_name": name, "progress": ack.progress, "result_param2": ack.result_param2,
+                "target": [ack.target_system, ack.target_component], "ack_compid": ack.get_srcComponent(),
+                "latency_ms": round((self.matched_at - sent) * 1000.0 * self.scale, 1), "label": None}
+
+    def _with_reply(self, record: dict[str, Any], link: _Link, start: int, reply_type: str | None,
+                    baseline: set[str], settle_s: float = 0.5) -> dict[str, Any]:
+        self.wait_ap(settle_s)
+        after = [m for _, m in link.log[start:] if self._ours(m)]
+        replies = [_fields(m) for m in after if m.get_type() == reply_type] if reply_type else []
+        record["reply"] = (replies if reply_type == "AVAILABLE_MODES" else (replies[0] if replies else None))
+        record["other_msgs_after"] = sorted({m.get_type() for m in after} - baseline - {"COMMAND_ACK", "STATUSTEXT"})
+        return record
+
+    def request(self, msg_id: int, reply_type: str | None, baseline: set[str], use_int: bool = False,
+                cmd: int = mavlink.MAV_CMD_REQUEST_MESSAGE) -> dict[str, Any]:
+        start = len(self.api.log)
+        rec = self.command(cmd, float(msg_id), use_int=use_int)
+        return self._with_reply(rec, self.api, start, reply_type, baseline)
+
+    def rates(self, link: _Link, seconds: float) -> dict[str, float]:
+        """Messages per second of autopilot time on ``link``, by type (other components' HEARTBEAT as HEARTBEAT@s/c)."""
+        start, ap0 = len(link.log), self.ap_ms
+        self.wait_ap(seconds)
+        span = (self.ap_ms - ap0) / 1000.0 if ap0 >= 0 else seconds
+        counts: Counter[str] = Counter()
+        for _, m in link.log[start:]:
+            t = m.get_type()
+            if self._ours(m):
+                counts[t] += 1
+            elif t == "HEARTBEAT":
+                counts[f"HEARTBEAT@{m.get_srcSystem()}/{m.get_srcComponent()}"] += 1
+        return {k: round(v / span, 1) for k, v in sorted(counts.items())}
+
+    def heartbeat_now(self, after_s: float = 0.1) -> dict[str, Any]:
+        """The autopilot's state from its next HEARTBEAT at least ``after_s`` of autopilot time from now."""
+        self.wait_ap(after_s)
+        hb = self.wait_for(self.api, lambda m: m.get_type() == "HEARTBEAT" and self._ours(m), 3.0)
+        if hb is None:
+            return {"mode": None, "armed": None, "base_mode": None, "system_status": None}
+        return {"mode": mode_name(hb.custom_mode), "armed": bool(hb.base_mode & 128), "base_mode": hb.base_mode,
+                "system_status": hb.system_status}
+
+    def read_param(self, name: str) -> dict[str, Any] | None:
+        assert self.target is not None
+        self.api.send(mavlink.MAVLink_param_request_read_message(self.target[0], self.target[1], name.encode(), -1))
+        pv = self.wait_for(self.api, lambda m: m.get_type() == "PARAM_VALUE" and _fields(m)["param_id"] == name, 1.0)
+        if pv is None:
+            return None
+        value: Any = pv.param_value
+        if pv.param_type == mavlink.MAV_PARAM_TYPE_INT32:
+            value = {"raw_float": pv.param_value, "bytewise_int": struct.unpack("<i", struct.pack("<f", pv.param_value))[0]}
+        return {"value": value, "type": pv.param_type, "index": pv.param_index, "count": pv.param_count}
+
+    # -- the probe -------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        """Ask every question; the answers in ``probe.json``'s layout."""
+        out: dict[str, Any] = {"t_start_wall": time.time()}
+        first: dict[str, float] = {}
+        end = time.monotonic() + self.hb_timeout_s
+        while len(first) < 2 and time.monotonic() < end:
+            self.pump(0.01)
+            for link in self.links:
+                if link.name not in first and any(m.get_type() == "HEARTBEAT" for _, m in link.log):
+                    first[link.name] = self.now_s()
+        if self.target is None or len(first) < 2:
+            raise ProbeError(f"no autopilot HEARTBEAT on both links within {self.hb_timeout_s:g} s "
+                             f"(heard on: {', '.join(first) or 'none'})")
+        out["first_hb_s"] = first
+        self.wait_ap(1.0)  # let each side hear the other's HEARTBEAT (forwarding)
+        out["default_rates_hz"] = {}
+        for link in self.links:
+            out["default_rates_hz"][link.name] = self.rates(link, 5.0)
+        baseline = {link.name: {k for k in out["default_rates_hz"][link.name] if "@" not in k} for link in self.links}
+        out["heartbeat"] = {}
+        for link in self.links:
+            comps: dict[str, Any] = {}
+            for _, m in link.log:
+                if m.get_type() == "HEARTBEAT":
+                    key = f"{m.get_srcSystem()}/{m.get_srcComponent()}"
+                    comps.setdefault(key, {"type": m.type, "autopilot": m.autopilot, "base_mode": m.base_mode,
+                                           "custom_mode": m.custom_mode, "mode": mode_name(m.custom_mode),
+                                           "system_status": m.system_status, "mavlink_version": m.mavlink_version})
+            out["heartbeat"][link.name] = {"components": comps,
+                                           "rate_hz": out["default_rates_hz"][link.name].get("HEARTBEAT", 0.0)}
+        sys_status = next((m for _, m in reversed(self.api.log) if m.get_type() == "SYS_STATUS" and self._ours(m)), None)
+        if sys_status is not None:
+            health = sys_status.onboard_control_sensors_health
+            out["ready"] = {"how": "prearm healthy" if health & 0x10000000 else "no prearm bit in SYS_STATUS"}
+            out["sys_status"] = {k: getattr(sys_status, k) for k in (
+                "onboard_control_sensors_present", "onboard_control_sensors_enabled", "onboard_control_sensors_health",
+                "load", "voltage_battery", "battery_remaining", "errors_comm")}
+        out["requests"] = self._requests(baseline)
+        out["params"] = self._params()
+        out["ground_commands"] = self._ground()
+        out["flight"] = self._flight()
+        out["statustext_all"] = self.statustexts
+        out["acks_all"] = self.acks
+        out["watch_all"] = self.watch
+        return out
+
+    def _requests(self, baseline: Mapping[str, set[str]]) -> dict[str, Any]:
+        b = baseline["api"]
+        r: dict[str, Any] = {}
+        r["REQUEST_MESSAGE(AUTOPILOT_VERSION)"] = self.request(148, "AUTOPILOT_VERSION", b)
+        r["REQUEST_MESSAGE(AUTOPILOT_VERSION)"].pop("other_msgs_after")
+        for key, kwargs in (("REQUEST_MESSAGE(AUTOPILOT_VERSION) as COMMAND_INT", {"use_int": True}),
+                            ("REQUEST_AUTOPILOT_CAPABILITIES(520)", {"cmd": 520})):
+            msg_id = 1 if "520" in key else 148
+            rec = self.request(msg_id, "AUTOPILOT_VERSION", b, **kwargs)
+            rec["reply_seen"] = rec.pop("reply") is not None
+            rec.pop("other_msgs_after")
+            r[key] = rec
+        for name, mid, reply in (("PROTOCOL_VERSION", 300, "PROTOCOL_VERSION"), ("COMPONENT_METADATA", 397, None),
+                                 ("COMPONENT_INFORMATION", 395, "COMPONENT_INFORMATION"),
+                                 ("AVAILABLE_MODES", 435, "AVAILABLE_MODES"), ("HOME_POSITION", 242, "HOME_POSITION"),
+                                 ("ID9999", 9999, None)):
+            r[f"REQUEST_MESSAGE({name})"] = self.request(mid, reply, b)
+        rec = self.request(1, "PROTOCOL_VERSION", b, cmd=519)
+        rec["reply_seen"] = rec.pop("reply") is not None
+        rec.pop("other_msgs_after")
+        r["REQUEST_PROTOCOL_VERSION(519)"] = rec
+        r["GET_MESSAGE_INTERVAL(ATTITUDE)"] = self.request(30, "MESSAGE_INTERVAL", b, cmd=510)
+        rec = self.request(1, None, b, cmd=519)
+        rec.pop("reply")
+        r["REQUEST_PROTOCOL_VERSION(519) again"] = rec
+        interval = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+        r["SET_MESSAGE_INTERVAL(ATTITUDE,250Hz)"] = self.command(interval, 30, 4000)
+        r["SET_MESSAGE_INTERVAL(LOCAL_POSITION_NED,250Hz)"] = self.command(interval, 32, 4000)
+        r["SET_MESSAGE_INTERVAL(EXTENDED_SYS_STATE,50Hz)"] = self.command(interval, 245, 20000)
+        start = len(self.api.log)
+        rates = self.rates(self.api, 4.0)
+        r["rates_after_set_interval_hz"] = {k: rates.get(k, 0.0) for k in ("ATTITUDE", "LOCAL_POSITION_NED",
+                                                                            "EXTENDED_SYS_STATE")}
+        r["time_boot_ms_pairing(companion rule, 250 Hz)"], r["ATTITUDE time_boot_ms steps"] = \
+            _pairing([m for _, m in self.api.log[start:] if self._ours(m)])
+        r["SET_MESSAGE_INTERVAL(HEARTBEAT,10Hz)"] = self.command(interval, 0, 100000)
+        r["SET_MESSAGE_INTERVAL(AUTOPILOT_VERSION,1Hz)"] = self.command(interval, 148, 1000000)
+        r["SET_MESSAGE_INTERVAL(ID9999,1Hz)"] = self.command(interval, 9999, 1000000)
+        r["SET_MESSAGE_INTERVAL(ATTITUDE,-1 stop)"] = self.command(interval, 30, -1)
+        self.wait_ap(0.3)
+        r["ATTITUDE_rate_after_stop_hz"] = self.rates(self.api, 2.0).get("ATTITUDE", 0.0)
+        r["SET_MESSAGE_INTERVAL(ATTITUDE,0 default)"] = self.command(interval, 30, 0)
+        self.wait_ap(0.3)
+        r["ATTITUDE_rate_after_default_hz"] = self.rates(self.api, 2.0).get("ATTITUDE", 0.0)
+        r["unknown command 31010 (USER_1)"] = self.command(31010)
+        assert self.target is not None
+        self.api.send(mavlink.MAVLink_timesync_message(0, 123456789))
+        ts = self.wait_for(self.api, lambda m: m.get_type() == "TIMESYNC" and m.ts1 == 123456789 and self._ours(m), 2.0)
+        r["TIMESYNC reply"] = {"tc1": ts.tc1, "ts1": ts.ts1} if ts is not None else None
+        start = len(self.gcs.log)
+        self.gcs.send(mavlink.MAVLink_mission_request_list_message(self.target[0], 0, 0))
+        count = self.wait_for(self.gcs, lambda m: m.get_type() == "MISSION_COUNT" and self._ours(m), 2.0)
+        r["MISSION_REQUEST_LIST(mission) reply"] = (
+            {k: getattr(count, k) for k in ("target_system", "target_component", "count", "mission_type")}
+            if count is not None else None)
+        r["MISSION_REQUEST_LIST other_msgs_after(gcs)"] = self._with_reply({}, self.gcs, start, None,
+                                                                           baseline["gcs"])["other_msgs_after"]
+        start = len(self.gcs.log)
+        self.gcs.send(mavlink.MAVLink_param_request_read_message(self.target[0], self.target[1], b"NOT_A_PARAM", -1))
+        r["PARAM_REQUEST_READ(unknown name) other_msgs_after(gcs)"] = self._with_reply(
+            {}, self.gcs, start, None, baseline["gcs"], settle_s=1.0)["other_msgs_after"]
+        return r
+
+    def _params(self) -> dict[str, Any]:
+        assert self.target is not None
+        got: list[tuple[float, Any]] = []
+
+        def listen(lk: _Link, m: Any) -> None:
+            if lk is self.api and m.get_type() == "PARAM_VALUE" and self._ours(m):
+                got.append((self.now_s(), m))
+
+        self._listeners.append(listen)
+        try:
+            self.api.send(mavlink.MAVLink_param_request_list_message(self.target[0], self.target[1]))
+            while True:
+                n = len(got)
+                self.wait_ap(1.0)
+                if len(got) == n:
+                    break
+        finally:
+            self._listeners.remove(listen)
+        names = {_fields(m)["param_id"]: m for _, m in got}
+        listing = {"param_count_field": sorted({m.param_count for _, m in got}), "unique_received": len(names),
+                   "messages_received": len(got),
+                   "duration_s": round(got[-1][0] - got[0][0], 2) if got else 0.0,
+                   "int_typed": sum(1 for m in names.values() if m.param_type == mavlink.MAV_PARAM_TYPE_INT32),
+                   "float_typed": sum(1 for m in names.values() if m.param_type == mavlink.MAV_PARAM_TYPE_REAL32)}
+        return {"PARAM_REQUEST_LIST": listing, "PARAM_REQUEST_READ": {n: self.read_param(n) for n in PARAMS_READ}}
+
+    def _ground(self) -> dict[str, Any]:
+        g: dict[str, Any] = {"0 boot mode": self.heartbeat_now()}
+        mode, arm, takeoff, land = (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                                    mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_LAND)
+        offboard, hold = (1, 6, 0), (1, 4, 3)
+        steps: list[tuple[str, tuple[Any, ...], bool]] = [
+            ("1 DO_SET_MODE OFFBOARD, disarmed, no setpoints", (mode, *offboard), True),
+            ("2 DO_SET_MODE Hold", (mode, *hold), True),
+            ("3 ARM in Hold on ground", (arm, 1), True),
+            ("4 ARM again (already armed)", (arm, 1), False),
+            ("5 DISARM", (arm, 0), True),
+            ("6 DISARM again (already disarmed)", (arm, 0), False),
+            ("7 NAV_TAKEOFF disarmed", (takeoff, 0, 0, 0, NAN, NAN, NAN, NAN), True),
+            ("8 NAV_LAND disarmed on ground", (land, 0, 0, 0, NAN, NAN, NAN, NAN), True),
+            ("9 DO_SET_MODE Hold", (mode, *hold), False),
+        ]
+        for key, cmd, hb in steps:
+            g[key] = self.command(*cmd)
+            if hb:
+                g[f"{key.split()[0]} -> heartbeat"] = self.heartbeat_now()
+        self.stream = (128, 0.0, (1.0, 0.0, 0.0, 0.0))  # rate setpoints, thrust 0
+        self.wait_ap(1.5)
+        g["10 DO_SET_MODE OFFBOARD, disarmed, after 1.5 s of rate setpoints (50 Hz)"] = self.command(mode, *offboard)
+        g["10 -> heartbeat"] = self.heartbeat_now()
+        g["11 ARM in OFFBOARD with setpoints (thrust 0)"] = self.command(arm, 1)
+        g["11 -> heartbeat"] = self.heartbeat_now()
+        g["12 DISARM"] = self.command(arm, 0)
+        self.stream = None
+        self.wait_ap(2.5)
+        g["12 -> heartbeat (stream stopped 2.5 s, disarmed)"] = self.heartbeat_now(0.0)
+        g["13 ARM in OFFBOARD, stream stopped"] = self.command(arm, 1)
+        g["13 -> heartbeat"] = self.heartbeat_now()
+        g["14 DO_SET_MODE Hold"] = self.command(mode, *hold)
+        g["14 -> heartbeat"] = self.heartbeat_now()
+        return g
+
+    def _altitude(self) -> float | None:
+        lpn = next((m for _, m in reversed(self.api.log) if m.get_type() == "LOCAL_POSITION_NED" and self._ours(m)),
+                   None)
+        return None if lpn is None else -lpn.z
+
+    def _track(self, seconds: float, fields: Callable[[], tuple[Any, ...]], stop: Callable[[], bool] | None = None,
+               alt: list[float] | None = None) -> list[list[Any]]:
+        """``fields()`` sampled each heartbeat over ``seconds`` of autopilot time, kept when it changes."""
+        t0, out, last = self.now_s(), [], None
+        start = self.ap_ms
+        while self.ap_ms - start < seconds * 1000.0:
+            self.pump(0.02)
+            if self.hb_state:
+                cur = fields()
+                if cur != last:
+                    out.append([round(self.now_s() - t0, 2), *cur])
+                    last = cur
+            if alt is not None:
+                a = self._altitude()
+                if a is not None:
+                    alt.append(a)
+            if stop is not None and stop():
+                break
+        return out
+
+    def _flight(self) -> dict[str, Any]:
+        f: dict[str, Any] = {}
+        arm, mode = mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE
+        hover_rec = self.read_param("MPC_THR_HOVER")
+        hover = float(hover_rec["value"]) if hover_rec else 0.5
+        f["ARM in Hold"] = self.command(arm, 1)
+        f["NAV_TAKEOFF armed"] = self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN)
+        alts: list[float] = []
+        seen_takeoff = [False]
+
+        def takeoff_done() -> bool:
+            seen_takeoff[0] = seen_takeoff[0] or self.hb_state.get("mode") == "AUTO_TAKEOFF"
+            return seen_takeoff[0] and self.hb_state.get("mode") == "AUTO_LOITER"
+
+        f["takeoff modes (t from command)"] = self._track(
+            20.0, lambda: (self.hb_state["mode"], self.hb_state["armed"]), takeoff_done, alts)
+        f["takeoff alt_max_m"] = round(max(alts), 2) if alts else None
+        self.stream = (7, hover, (1.0, 0.0, 0.0, 0.0))  # attitude + thrust, body rates ignored
+        self.wait_ap(1.0)
+        f["DO_SET_MODE OFFBOARD in the air (attitude+thrust setpoints)"] = self.command(mode, 1, 6, 0)
+        f["-> heartbeat"] = self.heartbeat_now()
+        self.wait_ap(1.0)
+        self.stream = None
+        n_texts = len(self.statustexts)
+        t_stop = self.now_s()
+        f["after setpoints stop: (t_s, mode, armed, system_status)"] = self._track(
+            16.0, lambda: (self.hb_state["mode"], self.hb_state["armed"], self.hb_state["system_status"]))
+        f["after setpoints stop: statustext"] = [[round(t - t_stop, 2), sev, text]
+                                                 for t, _, sev, text in self.statustexts[n_texts:]]
+        alt = self._altitude()
+        f["alt_m at +16 s"] = round(alt, 2) if alt is not None else None
+        f["NAV_LAND in the air"] = self.command(mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, NAN, NAN, NAN, NAN)
+        self.wait_ap(0.05)
+        f["after NAV_LAND: (t_s, mode, armed, landed_state)"] = [
+            [0.05, self.hb_state.get("mode"), self.hb_state.get("armed"), self.landed_state]]
+        return f
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+
+def _pairing(msgs: Sequence[Any]) -> tuple[dict[str, Any], dict[str, int]]:
+    """The companion's pairing rule at 250 Hz: an ATTITUDE pairs with the newest LOCAL_POSITION_NED
+    no older than 1.5 periods (6 ms); histogram of the position's age and of ATTITUDE's stamp steps."""
+    newest_pos, paired, stale, ages, steps, last_att = None, 0, 0, Counter(), Counter(), None
+    for m in msgs:
+        t = m.get_type()
+        if t == "LOCAL_POSITION_NED":
+            newest_pos = m.time_boot_ms
+        elif t == "ATTITUDE":
+            if last_att is not None and m.time_boot_ms > last_att:
+                steps[str(m.time_boot_ms - last_att)] += 1
+            last_att = m.time_boot_ms
+            if newest_pos is not None and 0 <= m.time_boot_ms - newest_pos <= 6:
+                paired += 1
+                ages[str(m.time_boot_ms - newest_pos)] += 1
+            else:
+                stale += 1
+    return ({"paired": paired, "stale": stale, "age_ms_hist": dict(sorted(ages.items(), key=lambda kv: int(kv[0])))},
+            dict(sorted(steps.items(), key=lambda kv: int(kv[0]))))
+
+
+# -- the diff ------------------------------------------------------------------------------------
+IGNORED = ("t_start_wall", "first_hb_s.*", "ready.*", "statustext_all*", "acks_all*", "watch_all*", "*.label",
+           "requests.TIMESYNC reply.tc1")
+"""Paths that are logs or clocks, not answers."""
+LATENCY_MS = (0.5, 20.0)
+"""A COMMAND_ACK latency within this range [ms] counts as PX4's (the recording: 0.9 to 15.2 ms)."""
+TOLERANCES: tuple[tuple[str, float, float], ...] = (
+    # (path pattern, absolute tolerance, relative tolerance)
+    ("heartbeat.*.rate_hz", 0.15, 0.0),
+    ("default_rates_hz.*", 0.0, 0.1),
+    ("requests.rates_after_set_interval_hz.*", 0.0, 0.05),
+    ("requests.ATTITUDE_rate_after_*", 0.0, 0.1),
+    ("flight.takeoff modes (t from command).*.0", 1.5, 0.0),
+    ("flight.after setpoints stop: (t_s, mode, armed, system_status).*.0", 1.5, 0.0),
+    ("flight.after setpoints stop: statustext.*.0", 1.5, 0.0),
+    ("flight.takeoff alt_max_m", 0.3, 0.0),
+    ("flight.alt_m at +16 s", 0.3, 0.0),
+    ("params.PARAM_REQUEST_LIST.duration_s", 0.0, 0.25),
+)
+
+
+@dataclass(frozen=True)
+class Difference:
+    """One answer that differs: where (a dotted path into the probe), PX4's and the other's value."""
+
+    path: str
+    reference: Any
+    candidate: Any
+
+    def __str__(self) -> str:
+        return f"{self.path}: reference {self.reference!r}, candidate {self.candidate!r}"
+
+
+_MISSING = "<missing>"
+
+
+def _flatten(doc: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(doc, Mapping):
+        if not doc:
+            return {prefix: {}}
+        out: dict[str, Any] = {}
+        for k, v in doc.items():
+            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    if isinstance(doc, list):
+        if not doc:
+            return {prefix: []}
+        out = {}
+        for i, v in enumerate(doc):
+            out.update(_flatten(v, f"{prefix}.{i}"))
+        return out
+    return {prefix: doc}
+
+
+def _normalise(v: Any) -> Any:
+    if isinstance(v, str):
+        return v.rstrip("\t")  # PX4's event-rendered texts end in a tab
+    if isinstance(v, bool) or v is None:
+        return v
+    if isinstance(v, float) and math.isnan(v):
+        return "nan"
+    return v
+
+
+def _same(path: str, a: Any, b: Any) -> bool:
+    a, b = _normalise(a), _normalise(b)
+    if path.endswith(".latency_ms") and isinstance(b, (int, float)) and not isinstance(b, bool):
+        return LATENCY_MS[0] <= b <= LATENCY_MS[1]
+    if a == b:
+        return True
+    numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in (a, b))
+    if numeric:
+        for pattern, abs_tol, rel_tol in TOLERANCES:
+            if fnmatch.fnmatchcase(path, pattern):
+                return abs(a - b) <= abs_tol + rel_tol * abs(a)
+    return False
+
+
+def compare(reference: Mapping[str, Any], candidate: Mapping[str, Any]) -> list[Difference]:
+    """Every answer of ``candidate`` that differs from ``reference`` (both in ``probe.json``'s layout)."""
+    ra, ca = _flatten(reference), _flatten(candidate)
+    out = []
+    for path in sorted(set(ra) | set(ca)):
+        if any(fnmatch.fnmatchcase(path, p) for p in IGNORED):
+            continue
+        a, b = ra.get(path, _MISSING), ca.get(path, _MISSING)
+        if not _same(path, a, b):
+            out.append(Difference(path, a, b))
+    return out
+
+
+def undocumented(differences: Iterable[Difference], documented: Iterable[str]) -> list[Difference]:
+    """The differences no documented path pattern (fnmatch, e.g. ``params.*.index``) covers."""
+    patterns = list(documented)
+    return [d for d in differences if not any(fnmatch.fnmatchcase(d.path, p) for p in patterns)]
+
+
+_ROW = re.compile(r"^\|\s*`([^`]+)`\s*\|")
+
+
+def documented_patterns(markdown: str) -> list[str]:
+    """The path patterns of the differences table between ``<!-- probe-differences -->`` markers."""
+    m = re.search(r"<!-- probe-differences:start -->(.*?)<!-- probe-differences:end -->", markdown, re.S)
+    if m is None:
+        raise ValueError("no <!-- probe-differences:start --> ... :end --> table found")
+    return [row.group(1) for line in m.group(1).splitlines() if (row := _ROW.match(line.strip()))]
+
+
+def _port(endpoint: str) -> int:
+    m = re.fullmatch(r"udpin:127\.0\.0\.1:(\d+)", endpoint)
+    if not m:
+        raise ValueError(f"expected udpin:127.0.0.1:PORT (where the autopilot sends), got {endpoint!r}")
+    return int(m.group(1))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sitl_plant.probe", description=__doc__.split("\n\n")[0])
+    p.add_argument("--api", default="udpin:127.0.0.1:14540", help="where the autopilot's API link sends")
+    p.add_argument("--gcs", default="udpin:127.0.0.1:14550", help="where the autopilot's GCS link sends")
+    p.add_argument("--time-scale", type=float, default=1.0, help="the autopilot's speed-up (for ACK latencies)")
+    p.add_argument("--out", help="write the probe here (default: stdout)")
+    p.add_argument("--diff", nargs=2, metavar=("REFERENCE", "CANDIDATE"), help="compare two probe files instead")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        if args.diff:
+            ref, cand = (json.loads(open(f, encoding="utf-8").read()) for f in args.diff)
+            for d in compare(ref, cand):
+                print(d)
+            return 0
+        probe = Probe(_port(args.api), _port(args.gcs), args.time_scale)
+        try:
+            result = probe.run()
+        finally:
+            probe.close()
+    except (ValueError, OSError, ProbeError) as exc:
+        print(f"probe: {exc}", file=sys.stderr)
+        return 2
+    text = json.dumps(result, indent=1, default=str)
+    if args.out:
+        with open(args.out, "w", encoding="utf-8") as f:
+            f.write(text)
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
