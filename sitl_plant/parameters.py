@@ -5,7 +5,8 @@ physics of the simulated vehicle, as PX4's SIH simulator names its own. Integer
 parameters are MAV_PARAM_TYPE_INT32, sent byte-wise in PARAM_VALUE's float field
 (PX4 advertises PARAM_ENCODE_BYTEWISE); the others are REAL32.
 
-Values are validated on set: a value outside its range, or one that would make
+Ranges are PX4's where PX4 has the parameter (its ``*_params.yaml``; no maximum
+there is none here either). Values are validated on set: a value outside its range, or one that would make
 the vehicle unphysical (checked by :class:`~sitl_plant.params.QuadParams`), is
 refused and the old value kept. Parameters can also come from a file of
 ``NAME VALUE`` lines (``#`` comments allowed) or ``NAME=VALUE`` command-line sets.
@@ -78,24 +79,24 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("MC_ROLL_P", 4.0, 0.0, 12.0, "Roll attitude gain [1/s]"),
     _f("MC_PITCH_P", 4.0, 0.0, 12.0, "Pitch attitude gain [1/s]"),
     _f("MC_YAW_P", 2.8, 0.0, 5.0, "Yaw attitude gain [1/s]"),
-    _f("MC_ROLLRATE_P", 0.15, 0.0, 0.5, "Roll rate P [normalised torque per rad/s]"),
-    _f("MC_ROLLRATE_I", 0.2, 0.0, 10.0, "Roll rate I"),
+    _f("MC_ROLLRATE_P", 0.15, 0.01, 0.5, "Roll rate P [normalised torque per rad/s]"),
+    _f("MC_ROLLRATE_I", 0.2, 0.0, math.inf, "Roll rate I"),
     _f("MC_ROLLRATE_D", 0.003, 0.0, 0.01, "Roll rate D"),
-    _f("MC_ROLLRATE_FF", 0.0, 0.0, 10.0, "Roll rate feed-forward"),
+    _f("MC_ROLLRATE_FF", 0.0, 0.0, math.inf, "Roll rate feed-forward"),
     _f("MC_ROLLRATE_K", 1.0, 0.01, 5.0, "Roll rate controller gain"),
-    _f("MC_PITCHRATE_P", 0.15, 0.0, 0.6, "Pitch rate P"),
-    _f("MC_PITCHRATE_I", 0.2, 0.0, 10.0, "Pitch rate I"),
-    _f("MC_PITCHRATE_D", 0.003, 0.0, 0.01, "Pitch rate D"),
-    _f("MC_PITCHRATE_FF", 0.0, 0.0, 10.0, "Pitch rate feed-forward"),
+    _f("MC_PITCHRATE_P", 0.15, 0.01, 0.6, "Pitch rate P"),
+    _f("MC_PITCHRATE_I", 0.2, 0.0, math.inf, "Pitch rate I"),
+    _f("MC_PITCHRATE_D", 0.003, 0.0, math.inf, "Pitch rate D"),
+    _f("MC_PITCHRATE_FF", 0.0, 0.0, math.inf, "Pitch rate feed-forward"),
     _f("MC_PITCHRATE_K", 1.0, 0.01, 5.0, "Pitch rate controller gain"),
     _f("MC_YAWRATE_P", 0.2, 0.0, 0.6, "Yaw rate P"),
-    _f("MC_YAWRATE_I", 0.1, 0.0, 10.0, "Yaw rate I"),
-    _f("MC_YAWRATE_D", 0.0, 0.0, 0.01, "Yaw rate D"),
-    _f("MC_YAWRATE_FF", 0.0, 0.0, 10.0, "Yaw rate feed-forward"),
+    _f("MC_YAWRATE_I", 0.1, 0.0, math.inf, "Yaw rate I"),
+    _f("MC_YAWRATE_D", 0.0, 0.0, math.inf, "Yaw rate D"),
+    _f("MC_YAWRATE_FF", 0.0, 0.0, math.inf, "Yaw rate feed-forward"),
     _f("MC_YAWRATE_K", 1.0, 0.01, 5.0, "Yaw rate controller gain"),
-    _f("MC_RR_INT_LIM", 0.3, 0.0, 1.0, "Roll rate integrator limit"),
-    _f("MC_PR_INT_LIM", 0.3, 0.0, 1.0, "Pitch rate integrator limit"),
-    _f("MC_YR_INT_LIM", 0.3, 0.0, 1.0, "Yaw rate integrator limit"),
+    _f("MC_RR_INT_LIM", 0.3, 0.0, math.inf, "Roll rate integrator limit"),
+    _f("MC_PR_INT_LIM", 0.3, 0.0, math.inf, "Pitch rate integrator limit"),
+    _f("MC_YR_INT_LIM", 0.3, 0.0, math.inf, "Yaw rate integrator limit"),
     _f("MC_ROLLRATE_MAX", 220.0, 0.0, 1800.0, "Max roll rate [deg/s]"),
     _f("MC_PITCHRATE_MAX", 220.0, 0.0, 1800.0, "Max pitch rate [deg/s]"),
     _f("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0, "Max yaw rate [deg/s]"),

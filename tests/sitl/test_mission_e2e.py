@@ -146,7 +146,8 @@ def test_killing_the_companion_fails_the_run_while_the_plants_failsafe_lands(tmp
     assert isinstance(error, ProcessFailed) and error.name == "companion" and error.returncode == -signal.SIGKILL
     assert "the plant's failsafe landed and disarmed the vehicle" in str(error)
     plant_log = (tmp_path / "run" / "plant.log").read_text()
-    assert "Failsafe activated: offboard lost" in plant_log and "Disarmed by landing" in plant_log
+    assert "Failsafe activated" in plant_log and "offboard lost: Position" in plant_log  # descends in place
+    assert "Disarmed by landing" in plant_log
     assert all(c.popen.poll() is not None for c in group.children.values())  # nothing left running
 
 

@@ -42,7 +42,7 @@ def test_statustext_goes_only_to_links_that_heard_a_gcs_heartbeat():
         api.collect(0.2)
         assert api.command(mavlink.MAV_CMD_NAV_LAND).result == 0
         assert text(gcs, "Landing at current position")
-        assert "Landing at current position" not in texts_within(api, 1.0)
+        assert "Landing at current position" not in api.texts() + texts_within(api, 1.0)
         api.heartbeat()  # now the API client is a GCS too
         api.collect(0.2)
         assert api.command(mavlink.MAV_CMD_NAV_LAND).result == 0  # the text comes just before the ACK
