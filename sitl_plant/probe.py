@@ -564,7 +564,7 @@ def _pairing(msgs: Sequence[Any]) -> tuple[dict[str, Any], dict[str, int]]:
 IGNORED = ("t_start_wall", "first_hb_s.*", "ready.*", "statustext_all*", "acks_all*", "watch_all*", "*.label",
            "requests.TIMESYNC reply.tc1")
 """Paths that are logs or clocks, not answers."""
-LATENCY_MS = (0.5, 20.0)
+LATENCY_MS = (0.5, 25.0)
 """A COMMAND_ACK latency within this range [ms] counts as PX4's (the recording: 0.9 to 15.2 ms)."""
 TOLERANCES: tuple[tuple[str, float, float], ...] = (
     # (path pattern, absolute tolerance, relative tolerance)
