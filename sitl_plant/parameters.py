@@ -112,7 +112,7 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("MPC_XY_CRUISE", 5.0, 3.0, 20.0, "Horizontal speed in Return [m/s]"),
     _f("MPC_TILTMAX_AIR", 45.0, 20.0, 89.0, "Max tilt in position control [deg]"),
     _f("MPC_XY_P", 0.95, 0.0, 2.0, "Horizontal position gain [1/s]"),
-    _f("MPC_Z_P", 1.0, 0.0, 1.5, "Vertical position gain [1/s]"),
+    _f("MPC_Z_P", 1.0, 0.1, 1.5, "Vertical position gain [1/s]"),
     _f("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0, "Horizontal velocity P [1/s]"),
     _f("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0, "Horizontal velocity I [1/s^2]"),
     _f("MPC_XY_VEL_D_ACC", 0.2, 0.1, 2.0, "Horizontal velocity D"),
