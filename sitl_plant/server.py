@@ -46,10 +46,10 @@ ATTITUDE_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
 LOCAL_POSITION_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 COMPID = 1
 ACK_STREAM = 0xACC
+"""Second seed word of the COMMAND_ACK latency generator."""
 PROTOCOL_VERSION_ID = 300
 PROTOCOL_VERSION_CRC = 217
 """PROTOCOL_VERSION's id and CRC extra (the message is missing from pymavlink 2.4.50's dialects)."""
-"""Second seed word of the COMMAND_ACK latency generator."""
 STATUSTEXT_LEN = 50
 
 
