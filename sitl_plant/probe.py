@@ -129,12 +129,17 @@ class Probe:
         self._stream_next_ms = 0.0
         self._listeners: list[Callable[[_Link, Any], None]] = []
         self.matched_at = 0.0
+        self._ap_origin: tuple[float, float] | None = None
+        """(first time_boot_ms heard, the probe's time then [s])."""
         """Wall time at which :meth:`wait_for` last found its message."""
 
     # -- time and input --------------------------------------------------------------
     def now_s(self) -> float:
-        """Seconds since the probe started, scaled to the autopilot's clock."""
-        return (time.monotonic() - self.t0) * self.scale
+        """Seconds since the probe started on the autopilot's clock (its newest ``time_boot_ms`` on the
+        API link, from the first one on; before it, wall time scaled by ``time_scale``)."""
+        if self._ap_origin is None:
+            return (time.monotonic() - self.t0) * self.scale
+        return self._ap_origin[1] + (self.ap_ms - self._ap_origin[0]) / 1000.0
 
     def pump(self, wall_s: float) -> None:
         """Receive and dispatch for ``wall_s`` wall seconds; heartbeats and setpoints go out meanwhile."""
@@ -176,6 +181,8 @@ class Probe:
             self.target = src
         ours = src == self.target
         if ours and link is self.api and hasattr(msg, "time_boot_ms") and t != "SET_ATTITUDE_TARGET":
+            if self._ap_origin is None:
+                self._ap_origin = (float(msg.time_boot_ms), now)
             self.ap_ms = max(self.ap_ms, float(msg.time_boot_ms))
             if self.stream is not None and self.ap_ms >= self._stream_next_ms:
                 mask, thrust, q = self.stream
