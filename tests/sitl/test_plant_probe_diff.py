@@ -15,7 +15,8 @@ from tests.sitl.plant_harness import free_udp_port
 pytestmark = pytest.mark.sitl
 
 ROOT = Path(__file__).resolve().parents[2]
-REFERENCE = ROOT.parent / "shared" / "reference-autopilots" / "px4-sih" / "probe.json"
+REFERENCE = ROOT / "tests" / "data" / "px4-sih-probe.json"
+"""The recorded PX4's probe, less its logs (see tests/data/README.md)."""
 SPEEDUP = 2.0
 
 
@@ -36,8 +37,6 @@ def plant_probe():
 
 
 def reference() -> dict:
-    if not REFERENCE.exists():
-        pytest.skip(f"no recorded PX4 probe at {REFERENCE}")
     return json.loads(REFERENCE.read_text(encoding="utf-8"))
 
 
