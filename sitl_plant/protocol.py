@@ -56,17 +56,19 @@ MISSION_FRAMES = frozenset({
 """Frames PX4 accepts in mission items; others are refused with MAV_MISSION_UNSUPPORTED_FRAME."""
 
 
-def ack_delay_ms(command: int, now_ms: float, rng: np.random.Generator) -> float:
-    """How long after ``now_ms`` PX4 answers ``command`` [ms of simulated time].
+def ack_delay_ms(command: int, rng: np.random.Generator) -> float:
+    """How long after its arrival PX4 answers ``command`` [ms of simulated time].
 
-    Commander commands wait for the commander's next 10 ms cycle; every answer
-    then takes 2-8 ms to reach the wire. Together: 2-18 ms, as recorded (the
-    probe saw 1-15 ms). ``rng`` is a seeded generator of its own, so replies do
-    not shift the disturbance's random stream.
+    Commander commands wait for the commander's next 10 ms cycle, whose phase
+    is uniform (drawn, not taken from the clock, so that a lockstep run does not
+    depend on the instant lockstep engaged); every answer then takes 2-8 ms to
+    reach the wire. Together: 2-18 ms, as recorded (the probe saw 1-15 ms).
+    ``rng`` is a seeded generator of its own, so replies do not shift the
+    disturbance's random stream.
     """
     delay = float(rng.uniform(*ACK_JITTER_MS))
     if command not in MAVLINK_HANDLED:
-        delay += COMMANDER_PERIOD_MS * (math.floor(now_ms / COMMANDER_PERIOD_MS) + 1) - now_ms
+        delay += float(rng.uniform(0.0, COMMANDER_PERIOD_MS))
     return delay
 
 

@@ -391,7 +391,7 @@ class Plant:
         replies.append(mavlink.MAVLink_command_ack_message(cmd, res.result, 0, 0, msg.get_srcSystem(),
                                                            msg.get_srcComponent()))
         # As PX4: the answer leaves a few milliseconds (of simulated time) later.
-        delay_ms = protocol.ack_delay_ms(cmd, float(self.time_ms), self._ack_rng)
+        delay_ms = protocol.ack_delay_ms(cmd, self._ack_rng)
         self._deferred.schedule(self.time_ms + delay_ms, link, *replies)
 
     def _set_interval(self, link: _Link, msg_id: float, interval_us: float) -> int:

@@ -12,12 +12,12 @@ from sitl_plant.protocol import MISSION_MAX_ITEMS, MissionManager, ParamStream, 
 
 def test_ack_delays_are_2_to_18_ms_waiting_for_the_commander_and_seeded():
     rng = np.random.default_rng(3)
-    commander = [ack_delay_ms(mavlink.MAV_CMD_DO_SET_MODE, t, rng) for t in np.linspace(0.0, 997.0, 400)]
-    mavlink_module = [ack_delay_ms(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, t, rng) for t in np.linspace(0.0, 997.0, 400)]
+    commander = [ack_delay_ms(mavlink.MAV_CMD_DO_SET_MODE, rng) for _ in range(400)]
+    mavlink_module = [ack_delay_ms(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, rng) for _ in range(400)]
     assert 2.0 <= min(commander) and max(commander) <= 18.0 and max(commander) > 14.0
     assert 2.0 <= min(mavlink_module) and max(mavlink_module) <= 8.0
     again = np.random.default_rng(3)
-    assert [ack_delay_ms(mavlink.MAV_CMD_DO_SET_MODE, t, again) for t in np.linspace(0.0, 997.0, 400)] == commander
+    assert [ack_delay_ms(mavlink.MAV_CMD_DO_SET_MODE, again) for _ in range(400)] == commander
 
 
 def test_a_parameter_list_goes_out_a_few_per_step_and_a_new_request_restarts_it():
