@@ -182,26 +182,32 @@ def position_control(
         vsp[1] *= g.xy_vel_max / h
     vsp[2] = max(-g.z_vel_max_up, min(g.z_vel_max_dn, vsp[2]))
     acc = []
-    integ = []
+    errors = []
     for i in range(3):
-        kp, ki, kd = (g.z_vel_p, g.z_vel_i, g.z_vel_d) if i == 2 else (g.xy_vel_p, g.xy_vel_i, g.xy_vel_d)
+        kp, kd = (g.z_vel_p, g.z_vel_d) if i == 2 else (g.xy_vel_p, g.xy_vel_d)
         e = vsp[i] - vel[i]
         dv = 0.0 if st.vel_prev is None or dt <= 0.0 else (vel[i] - st.vel_prev[i]) / dt
         acc.append(kp * e + st.vel_integral[i] - kd * dv)
-        integ.append(max(-g_m_s2, min(g_m_s2, st.vel_integral[i] + ki * e * dt)))
-    # Specific force the thrust must provide, in NED: a - g (gravity is +z).
-    fx, fy, fz = acc[0], acc[1], acc[2] - g_m_s2
-    # Limit the tilt.
+        errors.append(e)
+    # The attitude comes from the horizontal acceleration against gravity alone (PX4's
+    # MPC_ACC_DECOUPLE, on by default), so the thrust always points up, however hard the
+    # vertical channel asks to go down; NED, gravity +z.
+    fx, fy, fz = acc[0], acc[1], -g_m_s2
     horiz = math.hypot(fx, fy)
-    max_h = -fz * math.tan(g.tilt_max_rad) if fz < 0.0 else 0.0
-    if horiz > max_h and horiz > 0.0:
+    max_h = g_m_s2 * math.tan(g.tilt_max_rad)
+    if horiz > max_h:
         fx *= max_h / horiz
         fy *= max_h / horiz
     norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-    if norm < 1e-6:
-        direction = (0.0, 0.0, -1.0)
-    else:
-        direction = (fx / norm, fy / norm, fz / norm)
-    thrust = norm * g.hover_thrust / g_m_s2
+    direction = (fx / norm, fy / norm, fz / norm)
+    # Collective thrust from the vertical acceleration via the hover thrust, projected on the tilt.
+    thrust = g.hover_thrust * (1.0 - acc[2] / g_m_s2) / -direction[2]
     thrust = max(g.thrust_min, min(g.thrust_max, thrust))
+    # Vertical anti-windup, as PX4: no integration further into a saturated thrust.
+    if (thrust <= g.thrust_min and errors[2] >= 0.0) or (thrust >= g.thrust_max and errors[2] <= 0.0):
+        errors[2] = 0.0
+    integ = []
+    for i in range(3):
+        ki = g.z_vel_i if i == 2 else g.xy_vel_i
+        integ.append(max(-g_m_s2, min(g_m_s2, st.vel_integral[i] + ki * errors[i] * dt)))
     return direction, thrust, PosState((integ[0], integ[1], integ[2]), vel)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
+import gc
 import json
 import logging
 import math
@@ -129,6 +130,7 @@ class Probe:
         self._stream_next_ms = 0.0
         self._listeners: list[Callable[[_Link, Any], None]] = []
         self.matched_at = 0.0
+        self._rx_at = 0.0
         self._ap_origin: tuple[float, float] | None = None
         """(first time_boot_ms heard, the probe's time then [s])."""
         """Wall time at which :meth:`wait_for` last found its message."""
@@ -166,6 +168,7 @@ class Probe:
             except BlockingIOError:
                 return
             link.peer = peer
+            self._rx_at = time.monotonic()
             for msg in link.rx.parse_buffer(data) or []:
                 self._dispatch(link, msg)
 
@@ -221,7 +224,7 @@ class Probe:
         def listen(lk: _Link, m: Any) -> None:
             if lk is link and not got and pred(m):
                 got.append(m)
-                self.matched_at = time.monotonic()
+                self.matched_at = self._rx_at
 
         self._listeners.append(listen)
         try:
@@ -239,7 +242,11 @@ class Probe:
 
     # -- questions ----------------------------------------------------------------------
     def command(self, cmd: int, *params: float, use_int: bool = False, link: _Link | None = None) -> dict[str, Any]:
-        """Send a command; its ACK as a record (result, target, latency ...; ``None`` fields if no ACK)."""
+        """Send a command; its ACK as a record (result, target, latency ...; ``None`` fields if no ACK).
+
+        The latency runs from the send to the reception of the ACK's datagram, with the
+        probe's garbage collector off meanwhile (its pauses would count as latency).
+        """
         link = link or self.api
         assert self.target is not None
         p = list(params) + [0.0] * (7 - len(params))
@@ -248,9 +255,16 @@ class Probe:
                                                       p[3], int(p[4]), int(p[5]), p[6])
         else:
             msg = mavlink.MAVLink_command_long_message(self.target[0], self.target[1], cmd, 0, *p)
-        sent = time.monotonic()
-        link.send(msg)
-        ack = self.wait_for(link, lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd and self._ours(m), 3.0)
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            sent = time.monotonic()
+            link.send(msg)
+            ack = self.wait_for(link, lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd and self._ours(m),
+                                3.0)
+        finally:
+            if collecting:
+                gc.enable()
         if ack is None:
             return {"result": None, "result_name": None, "latency_ms": None, "label": None}
         name = mavlink.enums["MAV_RESULT"][ack.result].name if ack.result in mavlink.enums["MAV_RESULT"] else None

@@ -89,7 +89,7 @@ def test_offboard_loss_without_rc_descends_in_place_then_disarms_back_into_offbo
         a = api.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= start.time_boot_ms + 2500)
         b = api.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= a.time_boot_ms + 1000)
         rate = (b.z - a.z) / ((b.time_boot_ms - a.time_boot_ms) / 1000.0)
-        assert b.z < -0.2 and rate == pytest.approx(0.7, abs=0.25)  # MPC_LAND_SPEED, as the velocity loop settles
+        assert b.z < -0.2 and rate == pytest.approx(0.7, abs=0.15)  # descending at MPC_LAND_SPEED
         texts = []
         while "Disarmed by landing" not in texts:
             texts += [m.text for m in gcs.recv(10.0) if m.get_type() == "STATUSTEXT"]
