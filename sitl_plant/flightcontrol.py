@@ -9,9 +9,10 @@ Everything here is NED / FRD, as inside PX4:
 * :func:`attitude_control` - quaternion error to body-rate setpoint
   ``P * 2 sign(qe_w) qe_xyz`` plus feed-forward, limited to the maximum rates;
 * :func:`position_control` - PX4-style cascade for hold and land: position P to
-  velocity setpoint, velocity PID to an acceleration, which becomes a thrust
-  vector and from it an attitude setpoint and collective thrust via the hover
-  thrust.
+  velocity setpoint, velocity PID to an acceleration; the attitude setpoint comes
+  from the horizontal acceleration against gravity (PX4's MPC_ACC_DECOUPLE), the
+  collective thrust from the vertical one via the hover thrust, and the vertical
+  integral stops growing into a saturated thrust (PX4's anti-windup).
 
 Gains are passed as plain floats so the caller can take them from the live
 parameter table (MC_ROLLRATE_P and friends).
