@@ -5,7 +5,8 @@ physics of the simulated vehicle, as PX4's SIH simulator names its own. Integer
 parameters are MAV_PARAM_TYPE_INT32, sent byte-wise in PARAM_VALUE's float field
 (PX4 advertises PARAM_ENCODE_BYTEWISE); the others are REAL32.
 
-Values are validated on set: a value outside its range, or one that would make
+Ranges are PX4's where PX4 has the parameter (its ``*_params.yaml``; no maximum
+there is none here either). Values are validated on set: a value outside its range, or one that would make
 the vehicle unphysical (checked by :class:`~sitl_plant.params.QuadParams`), is
 refused and the old value kept. Parameters can also come from a file of
 ``NAME VALUE`` lines (``#`` comments allowed) or ``NAME=VALUE`` command-line sets.
@@ -65,32 +66,37 @@ SIM_FIELDS: dict[str, str] = {
 SPECS: tuple[ParamSpec, ...] = (
     # Commander and failsafe.
     _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "Offboard loss timeout [s]"),
-    _i("COM_OBL_RC_ACT", 0, 0, 7, "Offboard loss action: 0 position, 1 altitude, 2 stabilised, 3 return, 4 land, 5 hold, 6 terminate, 7 disarm"),
-    _i("NAV_RCL_ACT", 2, 0, 6, "Manual control loss action (used when the offboard-loss action needs manual control): 1 hold, 2 return, 3 land, 6 terminate"),
+    _i("COM_OBL_RC_ACT", 0, 0, 7, "Offboard loss action: 0 position, 1 altitude, 2 stabilised (each descends in place "
+       "without manual control), 3 return, 4 land, 5 hold, 6 terminate, 7 disarm"),
+    _i("NAV_RCL_ACT", 2, 0, 6, "Manual control loss action: 1 hold, 2 return, 3 land, 6 terminate (never triggers: "
+       "there is no manual control to lose)"),
     _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "Disarm this long after landing [s]; <= 0 never"),
     _f("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "Disarm this long after arming without take-off [s]; <= 0 never"),
+    _f("MIS_TAKEOFF_ALT", 2.5, 0.0, 80.0, "Takeoff altitude above home [m]"),
+    _f("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "Delay of a deferrable failsafe's action [s]; PX4 never defers the "
+       "offboard-loss fallback, the only failsafe here, so it has no effect"),
     # Multicopter attitude and rate control.
     _f("MC_ROLL_P", 4.0, 0.0, 12.0, "Roll attitude gain [1/s]"),
     _f("MC_PITCH_P", 4.0, 0.0, 12.0, "Pitch attitude gain [1/s]"),
     _f("MC_YAW_P", 2.8, 0.0, 5.0, "Yaw attitude gain [1/s]"),
-    _f("MC_ROLLRATE_P", 0.15, 0.0, 0.5, "Roll rate P [normalised torque per rad/s]"),
-    _f("MC_ROLLRATE_I", 0.2, 0.0, 10.0, "Roll rate I"),
+    _f("MC_ROLLRATE_P", 0.15, 0.01, 0.5, "Roll rate P [normalised torque per rad/s]"),
+    _f("MC_ROLLRATE_I", 0.2, 0.0, math.inf, "Roll rate I"),
     _f("MC_ROLLRATE_D", 0.003, 0.0, 0.01, "Roll rate D"),
-    _f("MC_ROLLRATE_FF", 0.0, 0.0, 10.0, "Roll rate feed-forward"),
+    _f("MC_ROLLRATE_FF", 0.0, 0.0, math.inf, "Roll rate feed-forward"),
     _f("MC_ROLLRATE_K", 1.0, 0.01, 5.0, "Roll rate controller gain"),
-    _f("MC_PITCHRATE_P", 0.15, 0.0, 0.6, "Pitch rate P"),
-    _f("MC_PITCHRATE_I", 0.2, 0.0, 10.0, "Pitch rate I"),
-    _f("MC_PITCHRATE_D", 0.003, 0.0, 0.01, "Pitch rate D"),
-    _f("MC_PITCHRATE_FF", 0.0, 0.0, 10.0, "Pitch rate feed-forward"),
+    _f("MC_PITCHRATE_P", 0.15, 0.01, 0.6, "Pitch rate P"),
+    _f("MC_PITCHRATE_I", 0.2, 0.0, math.inf, "Pitch rate I"),
+    _f("MC_PITCHRATE_D", 0.003, 0.0, math.inf, "Pitch rate D"),
+    _f("MC_PITCHRATE_FF", 0.0, 0.0, math.inf, "Pitch rate feed-forward"),
     _f("MC_PITCHRATE_K", 1.0, 0.01, 5.0, "Pitch rate controller gain"),
     _f("MC_YAWRATE_P", 0.2, 0.0, 0.6, "Yaw rate P"),
-    _f("MC_YAWRATE_I", 0.1, 0.0, 10.0, "Yaw rate I"),
-    _f("MC_YAWRATE_D", 0.0, 0.0, 0.01, "Yaw rate D"),
-    _f("MC_YAWRATE_FF", 0.0, 0.0, 10.0, "Yaw rate feed-forward"),
+    _f("MC_YAWRATE_I", 0.1, 0.0, math.inf, "Yaw rate I"),
+    _f("MC_YAWRATE_D", 0.0, 0.0, math.inf, "Yaw rate D"),
+    _f("MC_YAWRATE_FF", 0.0, 0.0, math.inf, "Yaw rate feed-forward"),
     _f("MC_YAWRATE_K", 1.0, 0.01, 5.0, "Yaw rate controller gain"),
-    _f("MC_RR_INT_LIM", 0.3, 0.0, 1.0, "Roll rate integrator limit"),
-    _f("MC_PR_INT_LIM", 0.3, 0.0, 1.0, "Pitch rate integrator limit"),
-    _f("MC_YR_INT_LIM", 0.3, 0.0, 1.0, "Yaw rate integrator limit"),
+    _f("MC_RR_INT_LIM", 0.3, 0.0, math.inf, "Roll rate integrator limit"),
+    _f("MC_PR_INT_LIM", 0.3, 0.0, math.inf, "Pitch rate integrator limit"),
+    _f("MC_YR_INT_LIM", 0.3, 0.0, math.inf, "Yaw rate integrator limit"),
     _f("MC_ROLLRATE_MAX", 220.0, 0.0, 1800.0, "Max roll rate [deg/s]"),
     _f("MC_PITCHRATE_MAX", 220.0, 0.0, 1800.0, "Max pitch rate [deg/s]"),
     _f("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0, "Max yaw rate [deg/s]"),
@@ -106,7 +112,7 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("MPC_XY_CRUISE", 5.0, 3.0, 20.0, "Horizontal speed in Return [m/s]"),
     _f("MPC_TILTMAX_AIR", 45.0, 20.0, 89.0, "Max tilt in position control [deg]"),
     _f("MPC_XY_P", 0.95, 0.0, 2.0, "Horizontal position gain [1/s]"),
-    _f("MPC_Z_P", 1.0, 0.0, 1.5, "Vertical position gain [1/s]"),
+    _f("MPC_Z_P", 1.0, 0.1, 1.5, "Vertical position gain [1/s]"),
     _f("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0, "Horizontal velocity P [1/s]"),
     _f("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0, "Horizontal velocity I [1/s^2]"),
     _f("MPC_XY_VEL_D_ACC", 0.2, 0.1, 2.0, "Horizontal velocity D"),
