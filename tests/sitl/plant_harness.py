@@ -112,7 +112,11 @@ class MavClient:
                 self.setpoint(m.time_boot_ms, *self._last_setpoint)
             return m.get_type() == "COMMAND_ACK" and m.command == cmd
 
-        return self.wait(ack_or_tick, timeout)
+        ack = self.wait(ack_or_tick, timeout)
+        if self.lockstep and self._last_setpoint is not None and self.last_attitude_ms > answered:
+            # A tick that travelled in the ACK's datagram, behind it: the plant waits on it.
+            self.setpoint(self.last_attitude_ms, *self._last_setpoint)
+        return ack
 
     def setpoint(self, time_boot_ms: int, thrust: float, rates=(0.0, 0.0, 0.0), mask: int = 128,
                  q=(1.0, 0.0, 0.0, 0.0), target: tuple[int, int] = (1, 1)) -> None:

@@ -79,7 +79,8 @@ def stop_setpoints_after_climb(plant, seconds: float = 1.5, thrust: float = 0.42
 @pytest.mark.parametrize("args, mode", [((), POSCTL),
                                         (("--set", "COM_OBL_RC_ACT=1", "--set", "NAV_RCL_ACT=3"), ALTCTL)])
 def test_offboard_loss_without_rc_descends_in_place_then_disarms_back_into_offboard(args, mode):
-    with PlantProcess("--clock", "speedup:4", *args) as plant:
+    # The ideal profile reports the true position, so "in place" and "on the ground" are judged on it.
+    with PlantProcess("--clock", "speedup:4", "--profile", "ideal", *args) as plant:
         api, gcs = plant.api, plant.gcs
         stop_setpoints_after_climb(plant, thrust=0.36)
         hb = plant_heartbeat(api, lambda h: h.custom_mode != OFFBOARD, timeout=10.0)
@@ -165,7 +166,7 @@ def test_get_message_interval_and_protocol_version_are_answered_before_their_ack
             replies = [m for m in api.seen if m.get_type() == "MESSAGE_INTERVAL" and m.message_id == mid]
             assert replies, "MESSAGE_INTERVAL comes before the ACK"
             intervals[mid] = replies[-1].interval_us
-        assert intervals == {30: 10000, 24: 0, 0: 1000000}
+        assert intervals == {30: 10000, 24: 125000, 0: 1000000}  # GPS_RAW_INT: SIH's 8 Hz GNSS
         assert api.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 4000).result == 0
         assert api.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 30).result == 0
         assert [m.interval_us for m in api.seen if m.get_type() == "MESSAGE_INTERVAL"][-1] == 4000
