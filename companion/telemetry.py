@@ -418,6 +418,11 @@ class ZenohTelemetry:
         self._event_pub = self._session.declare_publisher(
             event_key(sysid), encoding=JSON_ENCODING, congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.DATA_HIGH, express=True, reliability=zenoh.Reliability.RELIABLE)
+        # Every sample names its publisher (Zenoh sends no source_info unless asked): subscribers
+        # admit one publisher per key (mission.intake). Replies carry no source_info: the
+        # history's replies carry the zid as their attachment instead.
+        self._zid = str(self._session.info.zid())
+        self._step_sn, self._event_sn = itertools.count(), itertools.count()
         self._history: collections.deque[bytes] = collections.deque(maxlen=EVENT_HISTORY)
         # A channel, not a Python callback: Zenoh's callback threads would keep the
         # interpreter from exiting if the session were never closed.
@@ -485,7 +490,8 @@ class ZenohTelemetry:
     def _publish(self, is_event: bool, value: dict[str, Any]) -> None:
         try:
             payload, replaced = encode(value)
-            (self._event_pub if is_event else self._step_pub).put(payload)
+            pub, sn = (self._event_pub, self._event_sn) if is_event else (self._step_pub, self._step_sn)
+            pub.put(payload, source_info=zenoh.SourceInfo(pub.id, next(sn) & 0xFFFFFFFF))
         except (TypeError, ValueError, zenoh.ZError) as exc:
             self._bad += 1
             self._bad_steps += not is_event
@@ -504,7 +510,7 @@ class ZenohTelemetry:
         for query in self._queryable:
             try:
                 for payload in list(self._history):
-                    query.reply(key, payload, encoding=JSON_ENCODING)
+                    query.reply(key, payload, encoding=JSON_ENCODING, attachment=self._zid)
             except zenoh.ZError as exc:
                 log.warning("event history query not answered: %s", zenoh_error_text(exc))
 

@@ -49,8 +49,18 @@ Gaps are found by sequence number: step samples from 0 up to the highest seq see
 (or the ``last_step_seq`` of ``mission_end``), events from 0, truth samples from 0;
 ``late_start`` means the first numbers were never received. Missed events are
 fetched from the companion's event history (a Zenoh get on the event key) when the
-analysis starts. Malformed JSON, samples with missing or mistyped fields, keys
-outside the documented ones and other vehicles' samples are counted, never fatal.
+analysis starts.
+
+Every sample first passes :class:`mission.intake.Intake`: schema, finite ranges,
+one publisher per key (the first seen), seq rising per key; what it refuses is
+counted by reason in ``refused`` (and logged), never fatal; samples of other
+vehicles are counted in ``other_sysid``.
+
+Memory stays bounded however long the flight: the metrics are computed as the
+samples come (:mod:`mission.streaming`), nothing is kept per sample. A step sample
+waits for the plant's truth sample with its ``t_boot_ms`` (up to
+:data:`TRUTH_WAIT_MS` of plant time), so the live document lags that much; seq gaps
+are kept as ranges.
 
 Every ``publish_period_s`` (1 s; less often when computing them takes over a fifth
 of that, as for a long run at 1 kHz) the current run's metrics go out on
@@ -75,7 +85,9 @@ of that, as for a long run at 1 kHz) the current run's metrics go out on
      "gaps": {"step": {"received", "first_seq", "last_seq", "expected_last_seq", "missing",
                        "missing_ranges": [[first, last], ...], "late_start", "duplicates"},
               "event": {...}, "truth": {...}},
-     "bad_input": {"malformed_json", "bad_sample", "unknown_key", "other_sysid"}}
+     "refused": {"too_large", "unknown_key", "malformed_json", "not_object", "schema", "out_of_range",
+                 "foreign_publisher", "seq_not_increasing"},
+     "other_sysid": 0}
 
 ``final`` is true in the summary written at the end (``--out``), which holds every
 run; ``reason`` says what ended the analysis (``mission_end``, ``signal``,
@@ -88,6 +100,8 @@ This module also holds the subscriber runtime that ``mission record`` and
 
 from __future__ import annotations
 
+import bisect
+import collections
 import json
 import logging
 import math
@@ -104,7 +118,9 @@ import zenoh
 
 from companion import telemetry as tm
 from mission import metrics as mx
-from mission.trace import METRIC_CHANNELS, Trace
+from mission.intake import Intake
+from mission.streaming import Sample, TraceWindow
+from mission.trace import METRIC_CHANNELS
 
 log = logging.getLogger(__name__)
 
@@ -120,6 +136,15 @@ WINDOW_EDGE_S = 0.05
 """How far the first (last) sample may be from the window's start (end) where the run's data
 begins (ends) there, for the window to count as complete [s]: longer than any gap of PX4's or
 ArduPilot's ATTITUDE stream (16 ms), shorter than a lost stretch worth noticing."""
+TRUTH_WAIT_MS = 2000
+"""How long (plant time) a step sample waits for the truth sample with its t_boot_ms [ms]."""
+MAX_WAITING = 1 << 14
+"""Step samples (and recent truth samples) kept while they wait for each other."""
+MAX_UNPAIRED = 1 << 16
+"""Samples a run holds while its mission_start has not come (4.4 min at 250 Hz); older ones are dropped
+and the window is then incomplete."""
+MAX_EVENTS = 10_000
+"""Events kept (a flight has tens); beyond, they are refused as too_large."""
 
 METRICS_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -129,7 +154,8 @@ METRICS_SCHEMA: dict[str, Any] = {
                    "reason": {"type": ["string", "null"]}, "metrics_estimate": {"type": ["object", "null"]},
                    "metrics_truth": {"type": ["object", "null"]},
                    "runs": {"type": "array"},
-                   "samples": {"type": "object"}, "gaps": {"type": "object"}, "bad_input": {"type": "object"}},
+                   "samples": {"type": "object"}, "gaps": {"type": "object"}, "refused": {"type": "object"},
+                   "other_sysid": {"type": "integer"}},
 }
 """The live metrics document (outline) as a JSON Schema, for MCAP and Foxglove channels."""
 
@@ -227,8 +253,23 @@ def open_waiting(conf: zenoh.Config, lifetime: Lifetime) -> zenoh.Session | None
             return None
 
 
-OnSample = Callable[[str, bytes, int], None]
-"""``on_sample(key, payload, receive_time_ns)``, called on the stream's worker thread."""
+OnSample = Callable[[str, bytes, int, "str | None", bool], None]
+"""``on_sample(key, payload, receive_time_ns, source, history)``, called on the stream's worker thread:
+``source`` is the publisher's zid (None if the sample does not say), ``history`` true for a reply
+from the companion's event history."""
+
+
+def sample_source(sample: zenoh.Sample, history: bool = False) -> str | None:
+    """The zid of a sample's publisher: its ``source_info``, else (a history reply) its attachment."""
+    info = sample.source_info
+    if info is not None:
+        return str(info.source_id.zid)
+    if history and sample.attachment is not None:
+        try:
+            return sample.attachment.to_bytes().decode("ascii")[:64] or None
+        except UnicodeDecodeError:
+            return None
+    return None
 
 
 class TelemetryStream:
@@ -256,9 +297,10 @@ class TelemetryStream:
         self._thread.start()
         log.info("%s subscribed to %s (zenoh id %s)", role, key_expr, self.session.info.zid())
 
-    def _hand(self, sample: zenoh.Sample) -> None:
+    def _hand(self, sample: zenoh.Sample, history: bool = False) -> None:
         try:
-            self._on_sample(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+            self._on_sample(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(),
+                            sample_source(sample, history), history)
         except Exception:  # a handler bug must not stop the recording of everything else
             self.errors += 1
             if self.errors <= 10:
@@ -273,7 +315,7 @@ class TelemetryStream:
                                    consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
         for reply in replies:
             if reply.ok is not None:
-                self._hand(reply.ok)
+                self._hand(reply.ok, history=True)
                 n += 1
         return n
 
@@ -343,70 +385,78 @@ class BadSample(ValueError):
     """A sample lacks a field or has one of the wrong type."""
 
 
-def _int(v: Any, name: str) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise BadSample(f"{name} must be an integer")
-    return v
-
-
-def _num(v: Any, name: str) -> float:
-    """A JSON number as float; null (a non-finite value on the wire) as NaN."""
-    if v is None:
-        return math.nan
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise BadSample(f"{name} must be a number")
-    return float(v)
-
-
-def _real(v: Any, name: str) -> float:
-    """A JSON number that must be present (not null)."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise BadSample(f"{name} must be a number")
-    return float(v)
-
-
-def _field(obj: dict[str, Any], name: str) -> Any:
-    try:
-        return obj[name]
-    except (KeyError, TypeError):
-        raise BadSample(f"missing {name}") from None
+def _num(v: Any) -> float:
+    """A JSON number (already validated by the intake) as float; null (non-finite on the wire) as NaN."""
+    return math.nan if v is None else float(v)
 
 
 class SeqTracker:
-    """Which sequence numbers of a stream arrived, for gap reports."""
+    """Which sequence numbers of a stream arrived, for gap reports, as ranges of consecutive numbers.
+
+    Memory grows with the number of gaps, not of samples (a stream in order adds none).
+    """
 
     def __init__(self) -> None:
-        self.seen: set[int] = set()
+        self._ranges: list[list[int]] = []  # sorted, disjoint, not adjacent: [first, last]
+        self.count = 0
         self.duplicates = 0
 
     def add(self, seq: int) -> bool:
         """Record ``seq``; False if it was already seen."""
-        if seq in self.seen:
+        r = self._ranges
+        if r and seq == r[-1][1] + 1:  # the usual case: the next one
+            r[-1][1] = seq
+            self.count += 1
+            return True
+        i = bisect.bisect_right(r, [seq, math.inf])  # ranges starting at or before seq: r[:i]
+        if i and r[i - 1][1] >= seq:
             self.duplicates += 1
             return False
-        self.seen.add(seq)
+        self.count += 1
+        joins_left = bool(i) and r[i - 1][1] == seq - 1
+        joins_right = i < len(r) and r[i][0] == seq + 1
+        if joins_left and joins_right:
+            r[i - 1][1] = r[i][1]
+            del r[i]
+        elif joins_left:
+            r[i - 1][1] = seq
+        elif joins_right:
+            r[i][0] = seq
+        else:
+            r.insert(i, [seq, seq])
         return True
+
+    @property
+    def first(self) -> int | None:
+        return self._ranges[0][0] if self._ranges else None
+
+    @property
+    def last(self) -> int | None:
+        return self._ranges[-1][1] if self._ranges else None
+
+    def has_gap(self) -> bool:
+        """Whether a number between 0 and the highest seen is missing."""
+        return bool(self._ranges) and (len(self._ranges) > 1 or self._ranges[0][0] != 0)
 
     def report(self, expected_last: int | None = None) -> dict[str, Any]:
         """Missing numbers from 0 to the highest seen (or ``expected_last``, if higher)."""
-        if not self.seen:
+        if not self._ranges:
             last = expected_last
             missing = 0 if last is None else last + 1
             ranges = [] if last is None else [[0, last]]
             return {"received": 0, "first_seq": None, "last_seq": None, "expected_last_seq": last,
                     "missing": missing, "missing_ranges": ranges, "late_start": last is not None,
                     "duplicates": self.duplicates}
-        seqs = sorted(self.seen)
-        last = max(seqs[-1], expected_last if expected_last is not None else -1)
-        ranges: list[list[int]] = []
+        last = max(self.last, expected_last if expected_last is not None else -1)  # type: ignore[type-var]
+        holes: list[list[int]] = []
         prev = -1
-        for s in seqs + ([last + 1] if last > seqs[-1] else []):
-            if s > prev + 1:
-                ranges.append([prev + 1, s - 1])
-            prev = s
-        missing = sum(b - a + 1 for a, b in ranges)
-        return {"received": len(seqs), "first_seq": seqs[0], "last_seq": seqs[-1], "expected_last_seq": last,
-                "missing": missing, "missing_ranges": ranges[:MAX_RANGES], "late_start": seqs[0] > 0,
+        for a, b in self._ranges + ([[last + 1, last + 1]] if last > self.last else []):  # type: ignore[operator]
+            if a > prev + 1:
+                holes.append([prev + 1, a - 1])
+            prev = b
+        missing = sum(b - a + 1 for a, b in holes)
+        return {"received": self.count, "first_seq": self.first, "last_seq": self.last, "expected_last_seq": last,
+                "missing": missing, "missing_ranges": holes[:MAX_RANGES], "late_start": self.first > 0,
                 "duplicates": self.duplicates}
 
 
@@ -445,23 +495,20 @@ class TruthRow:
 
 
 def step_row(obj: dict[str, Any]) -> StepRow:
-    """The fields of a step sample the analysis uses; raises BadSample."""
-    state, ref = _field(obj, "state"), _field(obj, "ref")
-    u = _field(obj, "u")
-    if not isinstance(u, list) or len(u) != 4:
-        raise BadSample("u must be a list of 4 numbers")
+    """The fields of a step sample (admitted by :mod:`mission.intake`) the analysis uses."""
+    state, ref, u = obj["state"], obj["ref"], obj["u"]
     t = obj.get("t_mission_s")
-    x, r = {}, {}
-    for c in CHANNELS:
-        x[c] = _num(_field(state, _STATE_NAMES[c]), f"state.{_STATE_NAMES[c]}")
-        rc = _field(ref, c)
-        if not isinstance(rc, list) or not rc:
-            raise BadSample(f"ref.{c} must be [x, x_dot, x_ddot]")
-        r[c] = _num(rc[0], f"ref.{c}")
-    return StepRow(_int(_field(obj, "seq"), "seq"), _int(_field(obj, "t_boot_ms"), "t_boot_ms"),
-                 None if t is None else _num(t, "t_mission_s"), x, r,
-                 (_num(u[0], "u"), _num(u[1], "u"), _num(u[2], "u"), _num(u[3], "u")),
-                 _replaced_flag(obj))
+    x = {c: _num(state[_STATE_NAMES[c]]) for c in CHANNELS}
+    r = {c: _num(ref[c][0]) for c in CHANNELS}
+    return StepRow(obj["seq"], obj["t_boot_ms"], None if t is None else float(t), x, r,
+                   (_num(u[0]), _num(u[1]), _num(u[2]), _num(u[3])), _replaced_flag(obj))
+
+
+def truth_row(obj: dict[str, Any]) -> TruthRow:
+    """The fields of a truth sample (admitted by :mod:`mission.intake`) the analysis uses."""
+    euler = obj["euler_rad"]
+    return TruthRow(_num(obj["rotor_energy_j"]), _num(obj["position_m"][2]), _num(euler[0]), _num(euler[1]),
+                    _num(euler[2]))
 
 
 def _replaced_flag(obj: dict[str, Any]) -> bool | None:
@@ -488,228 +535,293 @@ def replaced_count(event: dict[str, Any] | None) -> int | None:
     return None
 
 
-def _vec3(obj: dict[str, Any], name: str) -> list[Any]:
-    v = _field(obj, name)
-    if not isinstance(v, list) or len(v) != 3:
-        raise BadSample(f"{name} must be a list of 3 numbers")
-    return v
+class RunStream:
+    """One run, analysed as its samples come: its ``mission_start`` (None until paired), its window's
+    streaming metrics of the estimate and of the truth, and counts. Memory does not grow with the
+    run's length (see :mod:`mission.streaming`), except for the samples of a run whose
+    ``mission_start`` has not come yet (up to :data:`MAX_UNPAIRED` are held for it)."""
 
+    def __init__(self, first: StepRow) -> None:
+        self.origin_ms = _origin_ms(first)
+        self.first_seq = first.seq
+        self.start: dict[str, Any] | None = None
+        self.held: collections.deque[tuple[StepRow, TruthRow | None]] = collections.deque()
+        self.dropped = 0
+        """Samples dropped from ``held`` while the run had no mission_start."""
+        self.t_mission_s: float | None = None
+        self.replaced_in_run: int | None = None
+        self.replaced_in_window: int | None = None
+        self.est: TraceWindow | None = None
+        self.tru: TraceWindow | None = None
+        self.truth_matched = 0
+        self.err_sq = {"z": 0.0, "roll": 0.0}
+        self.end_energy_after_ms: int | None = None
+        """t_boot_ms of the window's last sample while no sample past the window came."""
+        self.end_energy_j: float | None = None
+        """The first truth's energy after that (the window's end energy when the flight stopped there)."""
 
-@dataclass
-class RunData:
-    """One run: its ``mission_start`` event (None if never seen), its step samples in seq order and
-    its ``mission_end`` event (the next one after the start, by event seq; None if not seen)."""
+    def add(self, row: StepRow, truth: TruthRow | None) -> None:
+        self.t_mission_s = row.t_mission_s
+        if row.replaced is not None:
+            self.replaced_in_run = (self.replaced_in_run or 0) + row.replaced
+        if self.est is None:
+            self.held.append((row, truth))
+            if len(self.held) > MAX_UNPAIRED:
+                self.held.popleft()
+                self.dropped += 1
+            return
+        self._window(row, truth)
 
-    start: dict[str, Any] | None
-    steps: list[StepRow] = field(default_factory=list)
-    end: dict[str, Any] | None = None
+    def pair(self, start: dict[str, Any]) -> None:
+        """Give the run its mission_start: the window is known, the held samples go into it."""
+        self.start = start
+        t0 = float(start["warmup_s"])
+        t1 = t0 + float(start["duration_s"])
+        self.est, self.tru = TraceWindow(t0, t1), TraceWindow(t0, t1)
+        while self.held:
+            self._window(*self.held.popleft())
+
+    def _window(self, row: StepRow, truth: TruthRow | None) -> None:
+        assert self.est is not None and self.tru is not None
+        energy = truth.rotor_energy_j if truth is not None else None
+        where = self.est.add(Sample(row.t_mission_s, row.x, row.r, row.u, energy, row.seq,  # type: ignore[arg-type]
+                                    row.t_boot_ms))
+        if truth is not None:
+            self.tru.add(Sample(row.t_mission_s, truth.x, row.r, row.u, energy, row.seq,  # type: ignore[arg-type]
+                                row.t_boot_ms))
+        if where == "in":
+            if row.replaced is not None:
+                self.replaced_in_window = (self.replaced_in_window or 0) + row.replaced
+            self.end_energy_after_ms, self.end_energy_j = row.t_boot_ms, None
+            if truth is not None:
+                self.truth_matched += 1
+                self.err_sq["z"] += (row.x["z"] - truth.z_m) ** 2
+                self.err_sq["roll"] += (row.x["roll"] - truth.roll_rad) ** 2
+        elif where == "after":
+            self.end_energy_after_ms = None
+
+    def note_truth(self, t_boot_ms: int, row: TruthRow) -> None:
+        """A truth sample came: the first after the window's last sample gives the end energy."""
+        if self.end_energy_after_ms is not None and self.end_energy_j is None and t_boot_ms > self.end_energy_after_ms:
+            self.end_energy_j = row.rotor_energy_j
 
 
 class Analysis:
     """The state of ``mission analyze`` for one vehicle; feed it samples, ask for documents.
 
-    Thread-safe: ``feed`` may run on a receiving thread while another asks for
-    :meth:`document`.
+    Every sample first goes through a :class:`mission.intake.Intake` (schema, ranges, one
+    publisher per key, rising seq; refusals counted). Step samples then wait (at most
+    :data:`TRUTH_WAIT_MS` of plant time, :data:`MAX_WAITING` samples) for the plant's truth
+    sample with their ``t_boot_ms``, and go into their run's streaming metrics: memory
+    stays bounded however long the flight. Thread-safe: ``feed`` may run on a receiving
+    thread while another asks for :meth:`document`.
     """
 
     def __init__(self, sysid: int) -> None:
         self.sysid = sysid
+        self.intake = Intake("analyze")
         self._lock = threading.Lock()
-        self._steps: dict[int, StepRow] = {}
         self._events: dict[int, dict[str, Any]] = {}
-        self._truth: dict[int, TruthRow] = {}
         self.step_seqs, self.event_seqs, self.truth_seqs = SeqTracker(), SeqTracker(), SeqTracker()
-        self.bad = {"malformed_json": 0, "bad_sample": 0, "unknown_key": 0, "other_sysid": 0}
+        self.other_sysid = 0
         self.end = MissionEndWatch()
         self._in_mission = False
+        self._waiting: collections.deque[StepRow] = collections.deque()
+        self._truth: dict[int, TruthRow] = {}  # recent truth samples by t_boot_ms, oldest first
+        self._truth_max_ms: int | None = None
+        self._runs: list[RunStream] = []
+        self._unpaired: list[dict[str, Any]] = []  # mission_start events without a run yet
+        self._prev_t: float | None = None
 
     # -- input ---------------------------------------------------------------------
-    def feed(self, key: str, payload: bytes) -> None:
-        """Take one sample as received on ``key``."""
-        parsed = tm.parse_key(key)
-        if parsed is None:
-            self.bad["unknown_key"] += 1
-            return
-        sysid, topic = parsed
-        if sysid != self.sysid:
-            self.bad["other_sysid"] += 1
-            return
-        if topic == "analysis/metrics":
-            return
-        try:
-            obj = json.loads(payload)
-        except (ValueError, UnicodeDecodeError):
-            self.bad["malformed_json"] += 1
-            return
-        if not isinstance(obj, dict):
-            self.bad["malformed_json"] += 1
-            return
-        try:
-            with self._lock:
-                if topic == "companion/step":
-                    self._add_step(obj)
-                elif topic == "companion/event":
-                    self._add_event(obj)
-                else:
-                    self._add_truth(obj)
-        except BadSample as exc:
-            self.bad["bad_sample"] += 1
-            if self.bad["bad_sample"] <= 10:
-                log.warning("bad %s sample: %s", topic, exc)
+    def feed(self, key: str, payload: bytes, source: str | None = None, history: bool = False) -> None:
+        """Take one sample as received on ``key`` from publisher ``source`` (a zid; None: not said)."""
+        with self._lock:
+            got = self.intake.admit(key, payload, source, history)
+            if got is None:
+                return
+            if got.sysid != self.sysid:
+                self.other_sysid += 1
+                return
+            if got.topic == "companion/step":
+                self._add_step(step_row(got.value))
+            elif got.topic == "companion/event":
+                self._add_event(got.value)
+            elif got.topic == "plant/truth":
+                self._add_truth(got.value)
 
-    def _add_step(self, obj: dict[str, Any]) -> None:
-        row = step_row(obj)
-        if self.step_seqs.add(row.seq):
-            self._steps[row.seq] = row
-            self.end.note_step(row.seq)
-            self._in_mission = self._in_mission or row.t_mission_s is not None
+    def _add_step(self, row: StepRow) -> None:
+        self.step_seqs.add(row.seq)
+        self.end.note_step(row.seq)
+        self._in_mission = self._in_mission or row.t_mission_s is not None
+        self._waiting.append(row)
+        self._settle()
+
+    def _add_truth(self, obj: dict[str, Any]) -> None:
+        t_boot = obj["t_boot_ms"]
+        if not self.truth_seqs.add(obj["seq"]):
+            return
+        row = truth_row(obj)
+        self._truth.pop(t_boot, None)
+        self._truth[t_boot] = row
+        self._truth_max_ms = t_boot if self._truth_max_ms is None else max(self._truth_max_ms, t_boot)
+        self.end.note_truth(t_boot)
+        for run in self._runs[-2:]:
+            run.note_truth(t_boot, row)
+        self._settle()
+        # Keep the truth only as long as a waiting step may need it.
+        oldest = self._waiting[0].t_boot_ms if self._waiting else t_boot
+        while len(self._truth) > MAX_WAITING or (self._truth and next(iter(self._truth)) < oldest - TRUTH_WAIT_MS):
+            del self._truth[next(iter(self._truth))]
+
+    def _settle(self, everything: bool = False) -> None:
+        """Hand on the waiting steps whose truth came, or cannot come any more."""
+        w = self._waiting
+        while w:
+            row = w[0]
+            if not (everything or len(w) > MAX_WAITING
+                    or (self._truth_max_ms is not None and self._truth_max_ms >= row.t_boot_ms)
+                    or w[-1].t_boot_ms - row.t_boot_ms > TRUTH_WAIT_MS):
+                return
+            w.popleft()
+            self._to_run(row, self._truth.get(row.t_boot_ms))
+
+    def _to_run(self, row: StepRow, truth: TruthRow | None) -> None:
+        t = row.t_mission_s
+        if t is None or math.isnan(t):
+            self._prev_t = None
+            return
+        if self._prev_t is None or t <= self._prev_t:
+            run = RunStream(row)
+            self._runs.append(run)
+            if self._unpaired:
+                start = min(self._unpaired, key=lambda s: abs(run.origin_ms - s["t_boot_ms"]))
+                self._unpaired.remove(start)
+                run.pair(start)
+        self._prev_t = t
+        self._runs[-1].add(row, truth)
+        self._fill_end_energy(self._runs[-1])
+
+    def _fill_end_energy(self, run: RunStream) -> None:
+        """The first truth after the window's last sample, if it came already (else note_truth finds it)."""
+        if run.end_energy_after_ms is None or run.end_energy_j is not None:
+            return
+        found = None
+        for k in reversed(self._truth):
+            if k <= run.end_energy_after_ms:
+                break
+            found = k
+        if found is not None:
+            run.end_energy_j = self._truth[found].rotor_energy_j
 
     def needs_history(self) -> bool:
         """Whether events are missing: a gap in their seq, or mission samples without mission_start."""
         with self._lock:
-            seen = self.event_seqs.seen
-            gap = bool(seen) and len(seen) != max(seen) + 1
             orphan = self._in_mission and not any(e.get("kind") == "mission_start" for e in self._events.values())
-        return gap or orphan
+            return self.event_seqs.has_gap() or orphan
 
     def _add_event(self, obj: dict[str, Any]) -> None:
-        seq = _int(_field(obj, "seq"), "seq")
-        _int(_field(obj, "t_boot_ms"), "t_boot_ms")
-        if not isinstance(_field(obj, "kind"), str):
-            raise BadSample("kind must be a string")
+        if not self.event_seqs.add(obj["seq"]):
+            return
+        if len(self._events) >= MAX_EVENTS:
+            self.intake.refuse("too_large", f"more than {MAX_EVENTS} events", tm.event_key(self.sysid))
+            return
+        self._events[obj["seq"]] = obj
+        self.end.note_event(obj)
         if obj["kind"] == "mission_start":
-            for name in ("warmup_s", "duration_s"):
-                _real(_field(obj, name), name)
-        if self.event_seqs.add(seq):
-            self._events[seq] = obj
-            self.end.note_event(obj)
-
-    def _add_truth(self, obj: dict[str, Any]) -> None:
-        t_boot = _int(_field(obj, "t_boot_ms"), "t_boot_ms")
-        euler = _vec3(obj, "euler_rad")
-        row = TruthRow(_num(_field(obj, "rotor_energy_j"), "rotor_energy_j"),
-                       _num(_vec3(obj, "position_m")[2], "position_m"), _num(euler[0], "euler_rad"),
-                       _num(euler[1], "euler_rad"), _num(euler[2], "euler_rad"))
-        seq = obj.get("seq")
-        if seq is None or self.truth_seqs.add(_int(seq, "seq")):
-            self._truth[t_boot] = row
-            self.end.note_truth(t_boot)
+            free = [r for r in self._runs if r.start is None]
+            if free:
+                run = min(free, key=lambda r: abs(r.origin_ms - obj["t_boot_ms"]))
+                run.pair(obj)
+                self._fill_end_energy(run)
+            else:
+                self._unpaired.append(obj)
 
     # -- runs ----------------------------------------------------------------------
-    def runs(self) -> list[RunData]:
-        """The runs received so far (see the module docstring), in order."""
-        with self._lock:
-            steps = [self._steps[s] for s in sorted(self._steps)]
-            events = [e for _, e in sorted(self._events.items())]
-        starts = [e for e in events if e.get("kind") == "mission_start"]
-        segments: list[list[StepRow]] = []
-        prev_t: float | None = None
-        for row in steps:
-            t = row.t_mission_s
-            if t is None or math.isnan(t):
-                prev_t = None
-                continue
-            if prev_t is None or t <= prev_t:
-                segments.append([])
-            segments[-1].append(row)
-            prev_t = t
-        runs = [RunData(None, seg) for seg in segments]
-        for start in starts:
-            free = [r for r in runs if r.start is None]
-            if not free:
-                runs.append(RunData(start))
-                continue
-            best = min(free, key=lambda r: abs(_origin_ms(r.steps[0]) - start["t_boot_ms"]))
-            best.start = start
-        for run in runs:
-            if run.start is not None:
-                run.end = _end_of(events, run.start)
-        runs.sort(key=lambda r: r.steps[0].seq if r.steps else math.inf)
-        return runs
+    def run_result(self, run: RunStream | None, events: Sequence[dict[str, Any]],
+                   start: dict[str, Any] | None = None) -> dict[str, Any]:
+        """A run's entry of the document: window, metrics of the estimate and of the truth, replaced ticks.
 
-    def _truth_copy(self) -> dict[int, TruthRow]:
-        with self._lock:
-            return dict(self._truth)
-
-    def run_result(self, run: RunData, truth: dict[int, TruthRow] | None = None) -> dict[str, Any]:
-        """A run's entry of the document: window, metrics of the estimate and of the truth, replaced ticks."""
-        truth = self._truth_copy() if truth is None else truth
-        start = run.start or {}
-        out: dict[str, Any] = {k: start.get(k) for k in ("scenario", "controller", "warmup_s", "duration_s",
-                                                         "control_rate_hz")}
-        out["t_mission_s"] = run.steps[-1].t_mission_s if run.steps else None
+        ``run`` None: a mission_start (``start``) without samples.
+        """
+        start = run.start if run is not None else start
+        end = _end_of(events, start) if start is not None else None
+        src = start or {}
+        out: dict[str, Any] = {k: src.get(k) for k in ("scenario", "controller", "warmup_s", "duration_s",
+                                                       "control_rate_hz")}
+        out["t_mission_s"] = run.t_mission_s if run is not None else None
         out.update(window=None, metrics_estimate=None, metrics_error=None, metrics_truth=None, truth_error=None,
                    estimate_error_rms=None)
-        flagged = [r.replaced for r in run.steps if r.replaced is not None]
-        out["replaced_ticks"] = {"in_window": None, "in_run": sum(flagged) if flagged else None,
-                                 "reported": replaced_count(run.end)}
-        if run.start is None:
+        out["replaced_ticks"] = {"in_window": None, "in_run": run.replaced_in_run if run is not None else None,
+                                 "reported": replaced_count(end)}
+        if start is None:
             why = "no mission_start event received: the measured window is unknown"
             out["metrics_error"] = out["truth_error"] = why
             return out
         t0 = float(start["warmup_s"])
         t1 = t0 + float(start["duration_s"])
-        trace = trace_of(run.steps, truth)
-        i0, i1 = trace.window(t0, t1)
-        rows = run.steps[i0:i1]
-        end_seq = run.end.get("last_step_seq") if run.end is not None else None
-        out["window"] = window_report(run.steps, i0, i1, t0, t1, end_seq if isinstance(end_seq, int) else None)
-        matched = [row for row in rows if row.t_boot_ms in truth]
-        out["window"]["truth_matched"] = len(matched)
-        in_window = [r.replaced for r in rows if r.replaced is not None]
-        out["replaced_ticks"]["in_window"] = sum(in_window) if in_window else None
-        end_energy = None
-        if i1 == len(run.steps) and rows:
-            last_ms = rows[-1].t_boot_ms
-            after = [t for t in truth if t > last_ms]
-            end_energy = truth[min(after)].rotor_energy_j if after else None
+        if run is None or run.est is None or run.tru is None:
+            out["window"] = window_report(None, t0, t1, None)
+            out["metrics_error"] = f"window [{t0}, {t1}) s holds 0 samples"
+            out["truth_error"] = "no step sample in the window"
+            return out
+        end_seq = end.get("last_step_seq") if end is not None else None
+        out["window"] = window_report(run.est, t0, t1, end_seq if isinstance(end_seq, int) else None)
+        out["window"]["truth_matched"] = run.truth_matched
+        if run.dropped:
+            out["window"]["complete"] = False
+        out["replaced_ticks"]["in_window"] = run.replaced_in_window
+        end_energy = run.end_energy_j if run.est.after is None and run.est.count else None
         try:
-            out["metrics_estimate"] = _metrics_doc(trace.metrics(t0, t1, rotor_energy_end_j=end_energy))
+            out["metrics_estimate"] = _metrics_doc(run.est.metrics(end_energy))
         except mx.MetricsError as exc:
             out["metrics_error"] = str(exc)
-        if not matched:
+        if not run.truth_matched:
             out["truth_error"] = ("no truth sample has the t_boot_ms of a step sample in the window "
                                   "(the plant publishes its truth with --zenoh-truth; a real autopilot has none)")
         else:
             try:
-                out["metrics_truth"] = _metrics_doc(truth_trace_of(run.steps, truth).metrics(
-                    t0, t1, rotor_energy_end_j=end_energy))
+                out["metrics_truth"] = _metrics_doc(run.tru.metrics(end_energy))
             except mx.MetricsError as exc:
                 out["truth_error"] = str(exc)
-            n = len(matched)
-            pairs = [(row, truth[row.t_boot_ms]) for row in matched]
-            out["estimate_error_rms"] = {
-                "z_m": _finite(math.sqrt(sum((r.x["z"] - t.z_m) ** 2 for r, t in pairs) / n)),
-                "roll_rad": _finite(math.sqrt(sum((r.x["roll"] - t.roll_rad) ** 2 for r, t in pairs) / n)),
-                "samples": n}
+            n = run.truth_matched
+            out["estimate_error_rms"] = {"z_m": _finite(math.sqrt(run.err_sq["z"] / n)),
+                                         "roll_rad": _finite(math.sqrt(run.err_sq["roll"] / n)), "samples": n}
         return out
 
     # -- documents -----------------------------------------------------------------
     def document(self, final: bool, reason: str | None = None) -> dict[str, Any]:
         """The ``--out`` document (``final``: every run) or the live one (the latest run)."""
-        runs = self.runs()
-        truth = self._truth_copy()
-        chosen = runs if final else runs[-1:]
         with self._lock:
+            if final:
+                self._settle(everything=True)
+            events = [e for _, e in sorted(self._events.items())]
+            entries: list[tuple[float, RunStream | None, dict[str, Any] | None]] = [
+                (r.first_seq, r, None) for r in self._runs] + [(math.inf, None, s) for s in self._unpaired]
+            entries.sort(key=lambda e: e[0])
+            chosen = entries if final else entries[-1:]
+            results = [self.run_result(r, events, s) for _, r, s in chosen]
             last = self.end.last_step_seq
-            counts = {"step": len(self._steps), "event": len(self._events), "truth": len(self._truth)}
+            counts = {"step": self.step_seqs.count, "event": len(self._events), "truth": self.truth_seqs.count}
             gaps = {"step": self.step_seqs.report(last), "event": self.event_seqs.report(),
                     "truth": self.truth_seqs.report()}
-            bad = dict(self.bad)
-        results = [self.run_result(r, truth) for r in chosen]
+            gaps["event"]["duplicates"] += self.intake.duplicates["companion/event"]
+            refused = self.intake.counts()
         return {"sysid": self.sysid, "final": final, "reason": reason,
                 "metrics_estimate": results[-1]["metrics_estimate"] if results else None,
                 "metrics_truth": results[-1]["metrics_truth"] if results else None, "runs": results,
-                "samples": counts, "gaps": gaps, "bad_input": bad}
+                "samples": counts, "gaps": gaps, "refused": refused, "other_sysid": self.other_sysid}
 
 
 def _origin_ms(row: StepRow) -> float:
     """The plant time [ms] at which the run of ``row`` had mission time 0."""
-    return row.t_boot_ms - 1000.0 * row.t_mission_s
+    return row.t_boot_ms - 1000.0 * row.t_mission_s  # type: ignore[operator]
 
 
 def _end_of(events: Sequence[dict[str, Any]], start: dict[str, Any]) -> dict[str, Any] | None:
     """The ``mission_end`` that follows ``start`` in ``events`` (in seq order) before another mission_start."""
+    if start not in events:
+        return None
     for e in events[events.index(start) + 1:]:
         if e.get("kind") == "mission_start":
             return None
@@ -718,53 +830,29 @@ def _end_of(events: Sequence[dict[str, Any]], start: dict[str, Any]) -> dict[str
     return None
 
 
-def window_report(steps: Sequence[StepRow], i0: int, i1: int, start_s: float, end_s: float,
-                  end_seq: int | None) -> dict[str, Any]:
-    """The ``window`` entry for the samples ``steps[i0:i1]`` of [start_s, end_s) (see the module docstring).
+def window_report(w: TraceWindow | None, start_s: float, end_s: float, end_seq: int | None) -> dict[str, Any]:
+    """The ``window`` entry of a run's window (see the module docstring).
 
     ``end_seq``: the ``last_step_seq`` of the run's ``mission_end`` (None if unknown).
     """
-    rows = steps[i0:i1]
-    out: dict[str, Any] = {"start_s": start_s, "end_s": end_s, "samples": len(rows), "expected": None,
+    out: dict[str, Any] = {"start_s": start_s, "end_s": end_s, "samples": 0, "expected": None,
                            "missing": 0, "first_s": None, "last_s": None, "max_gap_s": None, "truth_matched": 0,
                            "complete": False}
-    if not rows:
+    if w is None or w.first is None or w.last is None:
         return out
-    first, last = rows[0], rows[-1]
+    first, last = w.first, w.last
     expected = last.seq - first.seq + 1
-    times = [r.t_mission_s for r in rows]
-    gaps = [b - a for a, b in zip(times, times[1:])]
-    if i0 > 0:
-        head = steps[i0 - 1].seq == first.seq - 1
+    if w.before is not None:
+        head = w.before.seq == first.seq - 1
     else:
-        head = first.t_mission_s - start_s <= WINDOW_EDGE_S
-    if i1 < len(steps):
-        tail = steps[i1].seq == last.seq + 1
+        head = first.t - start_s <= WINDOW_EDGE_S
+    if w.after is not None:
+        tail = w.after.seq == last.seq + 1
     else:
-        tail = end_s - last.t_mission_s <= WINDOW_EDGE_S and (end_seq is None or end_seq == last.seq)
-    out.update(expected=expected, missing=expected - len(rows), first_s=first.t_mission_s, last_s=last.t_mission_s,
-               max_gap_s=max(gaps) if gaps else None, complete=expected == len(rows) and head and tail)
+        tail = end_s - last.t <= WINDOW_EDGE_S and (end_seq is None or end_seq == last.seq)
+    out.update(samples=w.count, expected=expected, missing=expected - w.count, first_s=first.t, last_s=last.t,
+               max_gap_s=w.max_gap_s, complete=expected == w.count and head and tail)
     return out
-
-
-def trace_of(steps: Iterable[StepRow], truth: dict[int, TruthRow]) -> Trace:
-    """The Trace of a run's step samples (rotor energy from the truth at the same t_boot_ms)."""
-    trace = Trace()
-    for row in steps:
-        e = truth.get(row.t_boot_ms)
-        trace.append(row.t_mission_s, row.x, row.r, row.u, e.rotor_energy_j if e is not None else None)
-    return trace
-
-
-def truth_trace_of(steps: Iterable[StepRow], truth: dict[int, TruthRow]) -> Trace:
-    """The Trace of the truth at a run's step samples: x from the truth sample with the same t_boot_ms,
-    r and u from the step sample; steps without a matching truth sample are left out."""
-    trace = Trace()
-    for row in steps:
-        e = truth.get(row.t_boot_ms)
-        if e is not None:
-            trace.append(row.t_mission_s, e.x, row.r, row.u, e.rotor_energy_j)
-    return trace
 
 
 def _metrics_doc(m: dict[str, mx.Metrics]) -> dict[str, dict[str, float | None]]:
@@ -819,8 +907,9 @@ def format_summary(doc: dict[str, Any]) -> str:
         if g["duplicates"]:
             text += f", {g['duplicates']} duplicates"
         lines.append(text)
-    bad = {k: v for k, v in doc["bad_input"].items() if v}
-    lines.append("bad input: " + (", ".join(f"{v} {k}" for k, v in bad.items()) if bad else "none"))
+    bad = {k: v for k, v in doc["refused"].items() if v}
+    lines.append("refused: " + (", ".join(f"{v} {k}" for k, v in bad.items()) if bad else "none")
+                 + (f"; {doc['other_sysid']} samples of other vehicles" if doc["other_sysid"] else ""))
     return "\n".join(lines)
 
 
@@ -836,7 +925,8 @@ def run(sysid: int, options: ZenohOptions, out: Path | None = None, until_missio
         if session is None:
             reason = lifetime.ended()
         else:
-            stream = TelemetryStream("analyze", session, lambda key, payload, _t: analysis.feed(key, payload),
+            stream = TelemetryStream("analyze", session,
+                                     lambda key, payload, _t, src, hist: analysis.feed(key, payload, src, hist),
                                      history=tm.event_key(sysid))
             pub = session.declare_publisher(tm.metrics_key(sysid), encoding=tm.JSON_ENCODING,
                                             congestion_control=zenoh.CongestionControl.DROP)

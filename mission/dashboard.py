@@ -10,7 +10,9 @@ Relays every sample under ``uav/**`` to a Foxglove WebSocket server (foxglove-sd
 ``/`` + key                      every Zenoh sample as received, e.g. ``/uav/1/companion/step``
 ===============================  ==================================================
 
-The first three come from each step sample (state, reference and ``u``); log times
+Only samples that :class:`mission.intake.Intake` admits (schema, finite ranges, one
+publisher per key, seq rising) are relayed and plotted; the refused ones are counted
+by reason. The first three come from each step sample (state, reference and ``u``); log times
 are receive times. In the Foxglove app: open a connection, "Foxglove WebSocket",
 ``ws://127.0.0.1:8765``; add a Plot panel with the series ``/uav/1/altitude.z_m`` and
 ``/uav/1/altitude.z_ref_m`` (likewise ``/uav/1/roll.roll_rad``, ``.roll_ref_rad`` and
@@ -27,7 +29,6 @@ from __future__ import annotations
 
 import collections
 import io
-import json
 import logging
 import os
 import signal
@@ -45,6 +46,7 @@ from matplotlib.figure import Figure
 
 from companion import telemetry as tm
 from mission.analyze import Lifetime, TelemetryStream, ZenohOptions, open_waiting
+from mission.intake import Intake
 from mission.record import schema_for
 
 log = logging.getLogger(__name__)
@@ -144,8 +146,8 @@ class Dashboard:
         self._channels: dict[str, foxglove.Channel] = {}
         self.history: dict[int, History] = {}
         self.relayed = 0
-        self.bad = 0
-        """Samples not relayed: not JSON, or a step sample lacking the plotted fields."""
+        self.intake = Intake("dashboard")
+        """What was refused (not relayed, not plotted), by reason."""
 
     def _channel(self, topic: str, schema: dict[str, Any]) -> foxglove.Channel:
         ch = self._channels.get(topic)
@@ -153,31 +155,21 @@ class Dashboard:
             ch = self._channels[topic] = foxglove.Channel(topic, schema=schema, context=self._ctx)
         return ch
 
-    def on_sample(self, key: str, payload: bytes, t_rx_ns: int) -> None:
+    def on_sample(self, key: str, payload: bytes, t_rx_ns: int, source: str | None = None,
+                  history: bool = False) -> None:
+        """Relay one sample from publisher ``source`` if the intake admits it."""
+        got = self.intake.admit(key, payload, source, history)
+        if got is None:
+            return
         name, schema = schema_for(key)
-        raw = self._channel("/" + key, {**schema, "title": name})
-        try:
-            obj = json.loads(payload)
-        except (ValueError, UnicodeDecodeError):
-            self.bad += 1
-            return
-        if not isinstance(obj, dict):
-            self.bad += 1
-            return
-        raw.log(payload, log_time=t_rx_ns)
+        self._channel("/" + key, {**schema, "title": name}).log(payload, log_time=t_rx_ns)
         self.relayed += 1
-        parsed = tm.parse_key(key)
-        if parsed is None or parsed[1] != "companion/step":
+        if got.topic != "companion/step":
             return
-        sysid = parsed[0]
-        try:
-            msgs = plot_messages(obj)
-            self.history.setdefault(sysid, History(self.window_s)).add(msgs)
-        except (KeyError, TypeError, IndexError, ValueError):
-            self.bad += 1
-            return
+        msgs = plot_messages(got.value)
+        self.history.setdefault(got.sysid, History(self.window_s)).add(msgs)
         for chan, msg in msgs.items():
-            ch = self._channel(f"/uav/{sysid}/{chan}", PLOT_CHANNELS[chan])
+            ch = self._channel(f"/uav/{got.sysid}/{chan}", PLOT_CHANNELS[chan])
             if ch.has_sinks():
                 ch.log(msg, log_time=t_rx_ns)
 
@@ -189,13 +181,18 @@ class Dashboard:
         return render_png(h.columns(), f"uav/{sysid}: last {self.window_s:g} s")
 
     def answer(self, query: zenoh.Query) -> None:
-        """Reply to a get on ``uav/<sysid>/dashboard/snapshot`` with the PNG."""
+        """Reply to a get on ``uav/<sysid>/dashboard/snapshot`` with the PNG (or an error saying why not)."""
         key = str(query.key_expr)
         parsed = key.split("/")
         if len(parsed) != 4 or not parsed[1].isdigit():
             query.reply_err(f"not a snapshot key: {key}".encode())
             return
-        png = self.snapshot(int(parsed[1]))
+        try:
+            png = self.snapshot(int(parsed[1]))
+        except Exception as exc:  # a plot that cannot be drawn must not stop the next snapshots
+            log.exception("snapshot of %s failed", key)
+            query.reply_err(f"snapshot failed: {type(exc).__name__}: {exc}"[:500].encode())
+            return
         if png is None:
             query.reply_err(f"no step samples from uav/{parsed[1]} yet".encode())
             return
@@ -208,6 +205,8 @@ class Dashboard:
                 self.answer(query)
             except zenoh.ZError as exc:
                 log.warning("snapshot query not answered: %s", tm.zenoh_error_text(exc))
+            except Exception:  # this thread must outlive any one query
+                log.exception("snapshot query not answered")
 
     def stop(self) -> None:
         self.server.stop()
@@ -262,8 +261,9 @@ def run(options: ZenohOptions, host: str = "127.0.0.1", port: int = 8765, snapsh
             server.join(10.0)
             stream.close()
             dash.stop()
-    print(f"dashboard stopped ({reason}): {dash.relayed} samples relayed, {dash.bad} not relayed", file=stdout,
-          flush=True)
+    refused = {k: v for k, v in dash.intake.counts().items() if v}
+    print(f"dashboard stopped ({reason}): {dash.relayed} samples relayed, refused "
+          + (", ".join(f"{v} {k}" for k, v in refused.items()) if refused else "none"), file=stdout, flush=True)
     return 0
 
 

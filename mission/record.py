@@ -13,7 +13,9 @@ since the plant booted; the receive time if the sample has none); ``sequence`` i
 Nothing is dropped on the way: Zenoh queues the samples for the writing thread and
 holds the link rather than drop when that queue is full. Events the recorder missed
 before it started are fetched from the companion's event history and recorded
-once. Payloads that are not a JSON object are counted and skipped. With
+once. Every sample first passes :class:`mission.intake.Intake` (schema, finite ranges,
+one publisher per key, seq rising per key): what it refuses is not recorded, and is
+counted by reason (in the summary, the log and the file's ``refused`` metadata). With
 ``--until-mission-end`` the recording stops after the first ``mission_end`` seen
 (and the step and truth samples it announces).
 """
@@ -33,6 +35,7 @@ from mcap.writer import CompressionType, Writer
 from companion import telemetry as tm
 from mission import analyze
 from mission.analyze import Lifetime, MissionEndWatch, SeqTracker, TelemetryStream, ZenohOptions, open_waiting
+from mission.intake import Intake
 from sitl_plant import telemetry as truth
 
 log = logging.getLogger(__name__)
@@ -67,9 +70,8 @@ class McapRecorder:
         self._lock = threading.Lock()
         self.counts: Counter[str] = Counter()
         """Messages written per key."""
-        self.bad = 0
-        """Payloads skipped: not a JSON object."""
-        self._event_seqs: dict[str, SeqTracker] = {}
+        self.intake = Intake("record")
+        """What was refused (not recorded), by reason."""
         self.step_seqs: dict[str, SeqTracker] = {}
         """Step seq numbers per step key, for gap reports."""
         self.end = MissionEndWatch()
@@ -86,44 +88,39 @@ class McapRecorder:
                 topic="/" + key, message_encoding="json", schema_id=sid, metadata={"zenoh_key": key})
         return cid
 
-    def write(self, key: str, payload: bytes, log_time_ns: int) -> None:
-        """Record one sample received at ``log_time_ns``."""
-        try:
-            obj = json.loads(payload)
-        except (ValueError, UnicodeDecodeError):
-            obj = None
-        if not isinstance(obj, dict):
-            self.bad += 1
+    def write(self, key: str, payload: bytes, log_time_ns: int, source: str | None = None,
+              history: bool = False) -> None:
+        """Record one sample received at ``log_time_ns`` from publisher ``source`` if the intake admits it."""
+        got = self.intake.admit(key, payload, source, history)
+        if got is None:
             return
+        obj, topic = got.value, got.topic
         seq = obj.get("seq")
-        seq = seq if isinstance(seq, int) and not isinstance(seq, bool) else None
-        parsed = tm.parse_key(key)
-        topic = parsed[1] if parsed else None
         if topic == "companion/event":
             self.end.note_event(obj)
-            if seq is not None and not self._event_seqs.setdefault(key, SeqTracker()).add(seq):
-                return  # received live and again from the history
         elif topic == "companion/step" and seq is not None:
             self.step_seqs.setdefault(key, SeqTracker()).add(seq)
             self.end.note_step(seq)
         t_boot = obj.get("t_boot_ms")
-        if topic == "plant/truth" and isinstance(t_boot, int):
+        if topic == "plant/truth":
             self.end.note_truth(t_boot)
-        publish = t_boot * 1_000_000 if isinstance(t_boot, int) and not isinstance(t_boot, bool) and t_boot >= 0 \
-            else log_time_ns
+        publish = t_boot * 1_000_000 if t_boot is not None else log_time_ns
         with self._lock:
             self._writer.add_message(self._channel(key), log_time=log_time_ns, data=payload, publish_time=publish,
                                      sequence=(seq or 0) & 0xFFFFFFFF)
         self.counts[key] += 1
 
     def finish(self) -> None:
-        """Write the summary section; the stream then holds a complete MCAP file."""
+        """Write the refusal counts (metadata ``refused``) and the summary section; the stream then holds
+        a complete MCAP file."""
         with self._lock:
+            self._writer.add_metadata("refused", {k: str(v) for k, v in self.intake.counts().items()})
             self._writer.finish()
 
     def summary(self) -> str:
-        lines = [f"recorded {sum(self.counts.values())} messages on {len(self.counts)} channels"
-                 + (f"; {self.bad} payloads skipped (not a JSON object)" if self.bad else "")]
+        refused = {k: v for k, v in self.intake.counts().items() if v}
+        lines = [f"recorded {sum(self.counts.values())} messages on {len(self.counts)} channels; refused "
+                 + (", ".join(f"{v} {k}" for k, v in refused.items()) if refused else "none")]
         for key in sorted(self.counts):
             text = f"  /{key}: {self.counts[key]}"
             if key in self.step_seqs:

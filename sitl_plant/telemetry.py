@@ -192,7 +192,7 @@ class PlantTelemetry:
             time.sleep(2e-4)  # let the plant's loop reach its next wait first, as the companion's publisher does
             while sample is not None:
                 try:
-                    self._pub.put(_encode(sample))
+                    self._pub.put(_encode(sample), source_info=zenoh.SourceInfo(self._pub.id, sample["seq"] & 0xFFFFFFFF))
                     self.published += 1
                 except (TypeError, ValueError, zenoh.ZError) as exc:
                     self.bad += 1

@@ -128,10 +128,11 @@ def test_gaps_duplicates_and_late_start_are_reported_by_seq():
     steps = [m for m in msgs if m[0].endswith("step")]
     lost = {s["seq"] for _, s in steps[:20]} | {150, 151, 152}
     feed(a, [m for m in msgs if not (m[0].endswith("step") and m[1]["seq"] in lost)])
-    feed(a, [steps[300]])
-    g = a.document(final=True)["gaps"]["step"]
+    feed(a, [steps[300]])  # a step again: on one publisher's in-order stream, a replay
+    doc = a.document(final=True)
+    g = doc["gaps"]["step"]
     assert g["late_start"] and g["first_seq"] == 20 and g["missing"] == 23
-    assert g["missing_ranges"] == [[0, 19], [150, 152]] and g["duplicates"] == 1
+    assert g["missing_ranges"] == [[0, 19], [150, 152]] and doc["refused"]["seq_not_increasing"] == 1
     run = a.document(final=True)["runs"][0]
     assert run["window"]["missing"] == 3 and not run["window"]["complete"]
 
@@ -158,7 +159,9 @@ def test_bad_input_is_counted_never_fatal():
     a.feed("uav/1/analysis/metrics", b"{}")
     feed(a, msgs)
     doc = a.document(final=True)
-    assert doc["bad_input"] == {"malformed_json": 2, "bad_sample": 3, "unknown_key": 2, "other_sysid": 1}
+    assert doc["refused"] == {"too_large": 0, "unknown_key": 2, "malformed_json": 1, "not_object": 1, "schema": 5,
+                              "out_of_range": 0, "foreign_publisher": 0, "seq_not_increasing": 0}
+    assert doc["other_sysid"] == 0  # uav/2's sample was refused first: not a valid step
     assert doc["samples"]["step"] == PRE + 50
 
 
@@ -183,7 +186,8 @@ def test_runs_pair_with_their_mission_start_and_missing_windows_are_explained():
         elif key.endswith("truth"):
             obj["seq"] += 401
     a = Analysis(1)
-    feed(a, second + first)  # order of arrival does not matter
+    events = [m for m in first + second if m[0].endswith("event")]
+    feed(a, [m for m in first + second if not m[0].endswith("event")] + events)  # events late: paired all the same
     runs = a.document(final=True)["runs"]
     assert [r["scenario"] for r in runs] == ["s", "second"]
     assert runs[1]["metrics_estimate"]["z"] == trace2.metrics(1.0, 3.0)["z"].as_dict()

@@ -23,20 +23,18 @@ def test_the_recorder_writes_one_typed_channel_per_key_readable_by_mcap():
         rec.write(key, json.dumps(obj).encode(), 1_700_000_000_000_000_000 + i)
     rec.write("uav/1/companion/event", json.dumps(msgs[PRE_EVENT][1]).encode(), 1)  # again, from the history
     rec.write("uav/1/companion/step", b"{oops", 2)
-    rec.write("uav/9/custom/thing", b'{"x": 1}', 3)
+    rec.write("uav/9/custom/thing", b'{"x": 1}', 3)  # not a telemetry key: refused
     rec.finish()
     buf.seek(0)
     reader = make_reader(buf)
     summary = reader.get_summary()
     topics = {c.topic: c for c in summary.channels.values()}
-    assert set(topics) == {"/uav/1/companion/step", "/uav/1/companion/event", "/uav/1/plant/truth",
-                           "/uav/9/custom/thing"}
+    assert set(topics) == {"/uav/1/companion/step", "/uav/1/companion/event", "/uav/1/plant/truth"}
     schemas = {s.id: s for s in summary.schemas.values()}
     step_ch = topics["/uav/1/companion/step"]
     assert step_ch.message_encoding == "json" and step_ch.metadata == {"zenoh_key": "uav/1/companion/step"}
     assert schemas[step_ch.schema_id].encoding == "jsonschema"
     assert json.loads(schemas[step_ch.schema_id].data)["properties"]["state"]["properties"]["z_m"]
-    assert schemas[topics["/uav/9/custom/thing"].schema_id].name == "uav.unknown"
     counts = summary.statistics.channel_message_counts
     assert counts[step_ch.id] == 55 and counts[topics["/uav/1/companion/event"].id] == 2
     seqs = []
@@ -46,7 +44,11 @@ def test_the_recorder_writes_one_typed_channel_per_key_readable_by_mcap():
         assert message.log_time >= 1_700_000_000_000_000_000
         seqs.append(obj["seq"])
     assert seqs == list(range(55))
-    assert rec.bad == 1 and rec.end.done()
+    refused = {k: v for k, v in rec.intake.counts().items() if v}
+    assert refused == {"malformed_json": 1, "unknown_key": 1} and rec.end.done()
+    assert rec.intake.duplicates["companion/event"] == 1
+    (meta,) = [m for m in reader.iter_metadata() if m.name == "refused"]
+    assert meta.metadata["unknown_key"] == "1" and meta.metadata["malformed_json"] == "1"
     assert "55 (seq 0..54, 0 missing)" in rec.summary()
 
 
