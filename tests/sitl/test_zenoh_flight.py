@@ -342,7 +342,7 @@ def check_complete(doc, pub, mcap_path):
     assert doc["gaps"]["event"]["missing"] == 0 and doc["samples"]["event"] == 2
     assert doc["gaps"]["truth"]["missing"] == 0 and doc["samples"]["truth"] == pub["truth_published"]
     assert doc["reason"] == "mission_end"
-    assert all(v == 0 for v in doc["bad_input"].values())
+    assert all(v == 0 for v in doc["refused"].values()) and doc["other_sysid"] == 0
     (run,) = doc["runs"]
     assert run["window"]["complete"] and run["window"]["samples"] == run["window"]["expected"]
     assert_metrics_equal(run, pub["metrics"])
