@@ -351,6 +351,29 @@ def check_complete(doc, pub, mcap_path):
     assert seqs == list(range(n))
     assert counts["/uav/1/plant/truth"] == pub["truth_published"] and counts["/uav/1/companion/event"] == 2
     assert channels["/uav/1/companion/step"] == ("json", "jsonschema", "companion.step")
+    check_recording_reanalysed(mcap_path, run)
+
+
+def check_recording_reanalysed(mcap_path, run):
+    """The recorded run, fed again to the (streaming) analysis, has the batch metrics of its Trace."""
+    from mcap.reader import make_reader
+
+    from mission.analyze import Analysis
+    from mission.sitl import read_trace
+
+    again = Analysis(1)
+    with mcap_path.open("rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            again.feed(channel.metadata["zenoh_key"], message.data)
+    (streamed,) = again.document(final=True)["runs"]
+    t0 = run["warmup_s"]
+    batch = read_trace(mcap_path).metrics(t0, t0 + run["duration_s"])
+    for ch, m in batch.items():
+        for k, v in m.as_dict().items():
+            if k == "rotor_energy_j":  # the batch Trace of the recording has no truth
+                continue
+            got = streamed["metrics_estimate"][ch][k]
+            assert (got is None and v is None) or got == pytest.approx(v, rel=1e-9, abs=1e-9), (ch, k, got, v)
 
 
 # ---------------------------------------------------------------------------------
