@@ -129,15 +129,13 @@ def make_sink(args: argparse.Namespace) -> TelemetrySink:
     if zenoh_cls is None:
         log.warning("Zenoh telemetry is not available in this installation: telemetry off")
         return NullTelemetry()
-    asked = bool(args.zenoh_connect or args.zenoh_listen or args.zenoh_config)
+    # Telemetry that cannot start is an error, never silently off (e.g. the default port taken):
+    # --no-telemetry flies without it.
     try:
         return zenoh_cls(sysid=args.sysid, connect=args.zenoh_connect, listen=args.zenoh_listen,
                          config_file=str(args.zenoh_config) if args.zenoh_config else None)
     except Exception as exc:
-        if asked:
-            raise InputError(f"cannot start Zenoh telemetry: {exc}") from None
-        log.warning("cannot start Zenoh telemetry (%s): telemetry off", exc)
-        return NullTelemetry()
+        raise InputError(f"cannot start Zenoh telemetry: {exc}") from None
 
 
 def _summary(report: FlightReport) -> str:

@@ -83,8 +83,10 @@ what it connects to: that is how processes meet through a router (``zenohd``, or
 any session in router mode) that they all connect to, since Zenoh 1.x routers do
 not relay between peers. With several connect endpoints (e.g. a publisher
 connecting to each subscriber's listener) the session is a peer linked to all of
-them. A Zenoh JSON5 file (``--zenoh-config``) is the base for other deployments and
-sets the mode itself; given endpoints override the file's.
+them. A Zenoh JSON5 file (``--zenoh-config``) is the base for other deployments (TLS
+with mutual authentication and access control: README, "Securing Zenoh"), merged with
+those defaults: what the file leaves unset (mode, multicast scouting, endpoints) takes
+them, and given endpoints override the file's.
 
 Subscriber processes (``mission analyze``, ``record``, ``dashboard``) declare the
 liveliness token ``uav/monitor/<role>/<zid>`` once subscribed;
@@ -291,6 +293,15 @@ def zenoh_error_text(exc: BaseException) -> str:
     return text.split(" at /", 1)[0].strip() or type(exc).__name__
 
 
+_ZENOH_DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")
+"""Zenoh's own listen endpoints, which a file leaves in place when it says nothing about them."""
+
+
+def _file_sets_endpoints(conf: zenoh.Config) -> bool:
+    return (conf.get_json("listen/endpoints") != _ZENOH_DEFAULT_LISTEN
+            or json.loads(conf.get_json("connect/endpoints")) != [])
+
+
 def session_config(
     connect: Sequence[str] = (),
     listen: Sequence[str] = (),
@@ -301,26 +312,27 @@ def session_config(
 ) -> zenoh.Config:
     """The Zenoh configuration of one process (see "Sessions" in the module docstring).
 
-    Endpoints: ``connect`` and ``listen`` when either is given (exactly those), else
-    the role's defaults (``default_connect`` / ``default_listen``) when there is no
-    file, else the file's. Without ``config_file`` multicast scouting is off and the
-    session is a peer, except when it only connects, to one endpoint (one ``connect``,
-    no ``listen``): then it is a client, which reaches everything through the session
-    it connects to (a router, or a peer); Zenoh routers do not relay between peers.
+    ``config_file`` (Zenoh JSON5, e.g. TLS and access control) is the base, merged with
+    the loopback defaults: what it leaves unset takes them. Mode: the file's, else a
+    client when the session only connects, to one endpoint (one ``connect``, no
+    ``listen``; it then reaches everything through the session it connects to, a
+    router or a peer: Zenoh routers do not relay between peers), else a peer.
+    Multicast scouting: the file's, else off. Endpoints: ``connect`` and ``listen``
+    when either is given (exactly those), else the file's when it sets any, else the
+    role's defaults (``default_connect`` / ``default_listen``).
     Raises :class:`TelemetryError` for an unreadable file or a malformed endpoint.
     """
     try:
-        if config_file:
-            conf = zenoh.Config.from_file(str(config_file))
-        else:
-            conf = zenoh.Config()
+        conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+        if conf.get_json("mode") == "null":
             conf.insert_json5("mode", '"client"' if len(connect) == 1 and not listen else '"peer"')
+        if conf.get_json("scouting/multicast/enabled") == "null":
             conf.insert_json5("scouting/multicast/enabled", "false")
     except zenoh.ZError as exc:
         raise TelemetryError(f"zenoh config {config_file}: {zenoh_error_text(exc)}") from exc
     if connect or listen:
         endpoints = {"connect": list(connect), "listen": list(listen)}
-    elif not config_file:
+    elif not (config_file and _file_sets_endpoints(conf)):
         endpoints = {"connect": list(default_connect), "listen": list(default_listen)}
     else:
         return conf
@@ -337,7 +349,10 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
     try:
         return zenoh.open(conf)
     except zenoh.ZError as exc:
-        raise TelemetryError(f"cannot open zenoh session: {zenoh_error_text(exc)}") from exc
+        text = zenoh_error_text(exc)
+        if "in use" in text:
+            text += " (another process listens there: stop it, or choose another endpoint with --zenoh-listen)"
+        raise TelemetryError(f"cannot open zenoh session: {text}") from exc
 
 
 class TelemetrySink(Protocol):

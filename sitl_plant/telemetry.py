@@ -30,7 +30,8 @@ The companion's ``companion.telemetry`` owns the key space and documents every k
 this package may not import it, so :func:`session_config` here repeats the
 companion's in minimal form. By default the session is a peer with multicast
 scouting off that listens on ``tcp/127.0.0.1:7448`` and connects to the companion's
-``tcp/127.0.0.1:7447``; given endpoints or a JSON5 config file replace that.
+``tcp/127.0.0.1:7447``; a JSON5 config file is merged with that (what it leaves unset
+takes the defaults) and given endpoints replace the file's.
 """
 
 from __future__ import annotations
@@ -122,20 +123,26 @@ def _encode(value: dict[str, Any]) -> bytes:
         return json.dumps(clean, allow_nan=False).encode()
 
 
+_ZENOH_DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")
+
+
 def session_config(connect: Sequence[str] = (), listen: Sequence[str] = (),
                    config_file: str | None = None) -> zenoh.Config:
     """As ``companion.telemetry.session_config`` with the plant's loopback defaults.
 
+    The file is the base; what it leaves unset (mode, multicast scouting, endpoints)
+    takes the defaults; given endpoints override the file's.
     Raises ValueError for an unreadable file or a malformed endpoint.
     """
     try:
-        if config_file:
-            conf = zenoh.Config.from_file(str(config_file))
-        else:
-            conf = zenoh.Config()
+        conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+        if conf.get_json("mode") == "null":
             conf.insert_json5("mode", '"client"' if len(connect) == 1 and not listen else '"peer"')
+        if conf.get_json("scouting/multicast/enabled") == "null":
             conf.insert_json5("scouting/multicast/enabled", "false")
-        if connect or listen or not config_file:
+        file_endpoints = bool(config_file) and (conf.get_json("listen/endpoints") != _ZENOH_DEFAULT_LISTEN
+                                                or json.loads(conf.get_json("connect/endpoints")) != [])
+        if connect or listen or not file_endpoints:
             use_defaults = not (connect or listen)
             conf.insert_json5("connect/endpoints", json.dumps(list(CONNECT_DEFAULT if use_defaults else connect)))
             conf.insert_json5("listen/endpoints", json.dumps(list(LISTEN_DEFAULT if use_defaults else listen)))
@@ -158,7 +165,10 @@ class PlantTelemetry:
         try:
             self._session = zenoh.open(conf)
         except zenoh.ZError as exc:
-            raise RuntimeError(f"cannot open zenoh session: {str(exc).split(' at /', 1)[0]}") from exc
+            text = str(exc).split(' at /', 1)[0]
+            if "in use" in text:
+                text += " (another process listens there: stop it, or choose another endpoint with --zenoh-listen)"
+            raise RuntimeError(f"cannot open zenoh session: {text}") from exc
         self._pub = self._session.declare_publisher(
             truth_key(sysid), encoding=zenoh.Encoding.APPLICATION_JSON,
             congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)

@@ -118,3 +118,15 @@ def test_schemas_describe_every_documented_field():
     assert set(plant_tm.TRUTH_SCHEMA["properties"]) == set(plant_tm.truth_sample(
         0, (0,) * 3, (0,) * 3, (0,) * 3, (0,) * 3, (0,) * 4, 0, (0,) * 6, False, "")) | {"seq"}
     assert {"seq", "t_boot_ms", "kind", "detail", "last_step_seq"} <= set(tm.EVENT_SCHEMA["properties"])
+
+
+def test_a_config_file_that_sets_only_security_keeps_the_loopback_defaults(tmp_path):
+    f = tmp_path / "tls.json5"
+    f.write_text('{transport: {link: {tls: {root_ca_certificate: "ca.pem", enable_mtls: true}}}}')
+    for got in (_conf(tm.session_config(config_file=str(f), default_listen=[tm.COMPANION_ENDPOINT])),
+                _conf(plant_tm.session_config(config_file=str(f)))):
+        assert got["mode"] == "peer" and got["scouting/multicast/enabled"] is False
+        assert got["listen/endpoints"] in (["tcp/127.0.0.1:7447"], ["tcp/127.0.0.1:7448"])
+    conf = tm.session_config(["tls/127.0.0.1:7447"], config_file=str(f))
+    assert json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
+    assert json.loads(conf.get_json("mode")) == "client"
