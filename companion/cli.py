@@ -135,7 +135,7 @@ def make_sink(args: argparse.Namespace) -> TelemetrySink:
         return zenoh_cls(sysid=args.sysid, connect=args.zenoh_connect, listen=args.zenoh_listen,
                          config_file=str(args.zenoh_config) if args.zenoh_config else None)
     except Exception as exc:
-        raise InputError(f"cannot start Zenoh telemetry: {exc}") from None
+        raise InputError(f"cannot start Zenoh telemetry: {exc}; --no-telemetry flies without it") from None
 
 
 def _summary(report: FlightReport) -> str:
