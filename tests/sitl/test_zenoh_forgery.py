@@ -1,0 +1,66 @@
+"""Another session on the machine publishing on ``uav/**``: the subscriber processes refuse it."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+import zenoh
+
+from companion import telemetry as tm
+from tests.sitl.test_zenoh_flight import MISSION, free_port, procs, read_mcap_steps, tcp, zenoh_args
+from tests.sitl.test_zenoh_tls import _flight_samples
+
+__all__ = ["procs"]
+
+pytestmark = pytest.mark.sitl
+
+
+def test_a_forged_run_and_a_forged_mission_end_neither_stop_nor_enter_analysis_and_recording(procs, tmp_path):
+    tel_port, ana_port, rec_port = free_port(), free_port(), free_port()
+    tel = tm.ZenohTelemetry(1, listen=[tcp(tel_port)])
+    out, mcap = tmp_path / "analysis.json", tmp_path / "flight.mcap"
+    ana = procs(MISSION + ["analyze", "--until-mission-end", "--out", str(out), "--timeout", "90"]
+                + zenoh_args([tcp(tel_port)], [tcp(ana_port)]), "analyze")
+    rec = procs(MISSION + ["record", "--until-mission-end", "--out", str(mcap), "--timeout", "90"]
+                + zenoh_args([tcp(tel_port)], [tcp(rec_port)]), "record")
+    ana.wait_line(r"^analyzing uav/1", 30)
+    rec.wait_line(r"^recording", 30)
+    deadline = time.monotonic() + 30
+    while not all(any(f"/{r}/" in k for k in tel.monitors(0.5)) for r in ("analyze", "record")):
+        assert time.monotonic() < deadline, "subscribers did not appear"
+    # The forger reaches both subscribers directly, as any local process can.
+    forger = tm.open_session(tm.session_config([tcp(ana_port), tcp(rec_port)]))
+    n, forged_n = 400, 0
+    tel.event("mission_start", 1000, scenario="real", controller="itsmc3", warmup_s=0.4, duration_s=0.8,
+              control_rate_hz=250.0)
+    for k, sample in enumerate(_flight_samples(n)):
+        tel.step(sample)
+        if k == 150:  # mid-flight: a whole forged run, then its end
+            time.sleep(0.2)
+            pub = forger.declare_publisher(tm.step_key(1))
+            forger.put(tm.event_key(1), json.dumps({"seq": 0, "t_boot_ms": 90_000, "kind": "mission_start",
+                                                    "detail": "", "scenario": "forged", "controller": "x",
+                                                    "warmup_s": 0.0, "duration_s": 0.2, "control_rate_hz": 250.0}))
+            for j, fake in enumerate(_flight_samples(60)):
+                fake.update(t_boot_ms=90_000 + 4 * j)
+                pub.put(json.dumps(fake), source_info=zenoh.SourceInfo(pub.id, j))  # names itself: still another
+                forged_n += 1
+            forger.put(tm.event_key(1), json.dumps({"seq": 1, "t_boot_ms": 90_240, "kind": "mission_end",
+                                                    "detail": "", "last_step_seq": 59}))
+            time.sleep(1.0)  # what used to end both subscribers has arrived
+            assert ana.p.poll() is None and rec.p.poll() is None
+        time.sleep(0.002)
+    tel.event("mission_end", 1000 + 4 * n, last_step_seq=n - 1)
+    assert ana.finish(60) == 0 and rec.finish(60) == 0
+    doc = json.loads(out.read_text())
+    (run,) = doc["runs"]
+    assert run["scenario"] == "real" and run["window"]["complete"]
+    assert doc["samples"] == {"step": n, "event": 2, "truth": 0}
+    assert doc["refused"]["foreign_publisher"] == forged_n + 2
+    seqs, counts, _ = read_mcap_steps(mcap)
+    assert seqs == list(range(n)) and counts["/uav/1/companion/event"] == 2
+    assert any(f"{forged_n + 2} foreign_publisher" in line for line in rec.lines)
+    forger.close()
+    tel.close()
