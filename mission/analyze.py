@@ -109,8 +109,8 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -381,10 +381,6 @@ class MissionEndWatch:
 # ---------------------------------------------------------------------------------
 # Analysis (pure: no sessions)
 # ---------------------------------------------------------------------------------
-class BadSample(ValueError):
-    """A sample lacks a field or has one of the wrong type."""
-
-
 def _num(v: Any) -> float:
     """A JSON number (already validated by the intake) as float; null (non-finite on the wire) as NaN."""
     return math.nan if v is None else float(v)

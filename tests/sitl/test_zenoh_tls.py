@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 
 import pytest
-import zenoh
 
 from companion import telemetry as tm
 from tests.sitl.test_zenoh_flight import MISSION, ROOT, free_port, procs, step_sample
