@@ -92,6 +92,11 @@ Subscriber processes (``mission analyze``, ``record``, ``dashboard``) declare th
 liveliness token ``uav/monitor/<role>/<zid>`` once subscribed;
 :meth:`ZenohTelemetry.monitors` lists them.
 
+Every sample :class:`ZenohTelemetry` puts carries Zenoh ``source_info`` (the
+publisher's id: session zid and entity id, and a per-publisher count); the event
+history's replies, which cannot, carry the zid as their attachment. Subscribers
+admit one publisher per key by it (``mission.intake``).
+
 Congestion policy
 -----------------
 :class:`ZenohTelemetry` never lets the network touch the control loop: ``step()``

@@ -24,7 +24,9 @@ that ATTITUDE's time_boot_ms (or builds the dict from plain values with
 :func:`truth_sample`). ``truth()`` never blocks: it queues the dict, which belongs
 to the publisher from then on, for a background thread that encodes and puts it
 (queue full: the new sample is dropped and counted; puts use
-``CongestionControl.BLOCK``, as the companion's publisher does).
+``CongestionControl.BLOCK``, as the companion's publisher does). Every put carries
+Zenoh ``source_info`` (the publisher's id and the sample's ``seq``), by which the
+subscribers admit one publisher per key.
 
 The companion's ``companion.telemetry`` owns the key space and documents every key;
 this package may not import it, so :func:`session_config` here repeats the
