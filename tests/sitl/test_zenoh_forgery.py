@@ -1,15 +1,18 @@
-"""Another session on the machine publishing on ``uav/**``: the subscriber processes refuse it."""
+"""Another session on the machine publishing on ``uav/**``, or values no flight has: the subscriber
+processes refuse them and go on."""
 
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
 import time
 
 import pytest
 import zenoh
 
 from companion import telemetry as tm
-from tests.sitl.test_zenoh_flight import MISSION, free_port, procs, read_mcap_steps, tcp, zenoh_args
+from tests.sitl.test_zenoh_flight import MISSION, ROOT, free_port, procs, read_mcap_steps, tcp, zenoh_args
 from tests.sitl.test_zenoh_tls import _flight_samples
 
 __all__ = ["procs"]
@@ -64,3 +67,29 @@ def test_a_forged_run_and_a_forged_mission_end_neither_stop_nor_enter_analysis_a
     assert any(f"{forged_n + 2} foreign_publisher" in line for line in rec.lines)
     forger.close()
     tel.close()
+
+
+def test_huge_values_leave_the_dashboards_snapshots_working(procs, tmp_path):
+    tel_port, dash_zenoh, ws_port = free_port(), free_port(), free_port()
+    tel = tm.ZenohTelemetry(1, listen=[tcp(tel_port)])
+    dash = procs(MISSION + ["dashboard", "--port", str(ws_port)] + zenoh_args([tcp(tel_port)], [tcp(dash_zenoh)]),
+                 "dashboard")
+    dash.wait_line(r"^Foxglove WebSocket server on ws://127\.0\.0\.1:\d+$", 20)
+    deadline = time.monotonic() + 30
+    while not any("/dashboard/" in k for k in tel.monitors(0.5)):
+        assert time.monotonic() < deadline, "the dashboard did not appear"
+    for k, sample in enumerate(_flight_samples(200)):
+        if k in (50, 51):
+            sample["state"]["z_m"] = 1e308 if k == 50 else -1e308
+        tel.step(sample)
+        time.sleep(0.001)
+    for i in range(2):  # the snapshot thread is still there for the second one
+        out = tmp_path / f"snap{i}.png"
+        snap = subprocess.run(MISSION + ["snapshot", "--out", str(out), "--timeout", "15"]
+                              + zenoh_args([tcp(dash_zenoh)]), cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert snap.returncode == 0, snap.stderr
+        assert out.read_bytes().startswith(b"\x89PNG")
+    dash.p.send_signal(signal.SIGTERM)
+    dash.finish(20)
+    tel.close()
+    assert any("refused 2 out_of_range" in line for line in dash.lines)
