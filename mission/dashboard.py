@@ -280,7 +280,8 @@ def fetch_snapshot(options: ZenohOptions, sysid: int, out: Path, timeout_s: floa
     errors: list[str] = []
     try:
         while time.monotonic() < deadline:
-            for reply in session.get(key, timeout=max(0.1, min(1.0, deadline - time.monotonic()))):
+            # One get may wait for the rest of the time: drawing the plots takes a second or more.
+            for reply in session.get(key, timeout=max(0.1, deadline - time.monotonic())):
                 if reply.ok is not None:
                     out.parent.mkdir(parents=True, exist_ok=True)
                     out.write_bytes(reply.ok.payload.to_bytes())
