@@ -83,12 +83,19 @@ what it connects to: that is how processes meet through a router (``zenohd``, or
 any session in router mode) that they all connect to, since Zenoh 1.x routers do
 not relay between peers. With several connect endpoints (e.g. a publisher
 connecting to each subscriber's listener) the session is a peer linked to all of
-them. A Zenoh JSON5 file (``--zenoh-config``) is the base for other deployments and
-sets the mode itself; given endpoints override the file's.
+them. A Zenoh JSON5 file (``--zenoh-config``) is the base for other deployments (TLS
+with mutual authentication and access control: README, "Securing Zenoh"), merged with
+those defaults: what the file leaves unset (mode, multicast scouting, endpoints) takes
+them, and given endpoints override the file's.
 
 Subscriber processes (``mission analyze``, ``record``, ``dashboard``) declare the
 liveliness token ``uav/monitor/<role>/<zid>`` once subscribed;
 :meth:`ZenohTelemetry.monitors` lists them.
+
+Every sample :class:`ZenohTelemetry` puts carries Zenoh ``source_info`` (the
+publisher's id: session zid and entity id, and a per-publisher count); the event
+history's replies, which cannot, carry the zid as their attachment. Subscribers
+admit one publisher per key by it (``mission.intake``).
 
 Congestion policy
 -----------------
@@ -291,6 +298,15 @@ def zenoh_error_text(exc: BaseException) -> str:
     return text.split(" at /", 1)[0].strip() or type(exc).__name__
 
 
+_ZENOH_DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")
+"""Zenoh's own listen endpoints, which a file leaves in place when it says nothing about them."""
+
+
+def _file_sets_endpoints(conf: zenoh.Config) -> bool:
+    return (conf.get_json("listen/endpoints") != _ZENOH_DEFAULT_LISTEN
+            or json.loads(conf.get_json("connect/endpoints")) != [])
+
+
 def session_config(
     connect: Sequence[str] = (),
     listen: Sequence[str] = (),
@@ -301,26 +317,27 @@ def session_config(
 ) -> zenoh.Config:
     """The Zenoh configuration of one process (see "Sessions" in the module docstring).
 
-    Endpoints: ``connect`` and ``listen`` when either is given (exactly those), else
-    the role's defaults (``default_connect`` / ``default_listen``) when there is no
-    file, else the file's. Without ``config_file`` multicast scouting is off and the
-    session is a peer, except when it only connects, to one endpoint (one ``connect``,
-    no ``listen``): then it is a client, which reaches everything through the session
-    it connects to (a router, or a peer); Zenoh routers do not relay between peers.
+    ``config_file`` (Zenoh JSON5, e.g. TLS and access control) is the base, merged with
+    the loopback defaults: what it leaves unset takes them. Mode: the file's, else a
+    client when the session only connects, to one endpoint (one ``connect``, no
+    ``listen``; it then reaches everything through the session it connects to, a
+    router or a peer: Zenoh routers do not relay between peers), else a peer.
+    Multicast scouting: the file's, else off. Endpoints: ``connect`` and ``listen``
+    when either is given (exactly those), else the file's when it sets any, else the
+    role's defaults (``default_connect`` / ``default_listen``).
     Raises :class:`TelemetryError` for an unreadable file or a malformed endpoint.
     """
     try:
-        if config_file:
-            conf = zenoh.Config.from_file(str(config_file))
-        else:
-            conf = zenoh.Config()
+        conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+        if conf.get_json("mode") == "null":
             conf.insert_json5("mode", '"client"' if len(connect) == 1 and not listen else '"peer"')
+        if conf.get_json("scouting/multicast/enabled") == "null":
             conf.insert_json5("scouting/multicast/enabled", "false")
     except zenoh.ZError as exc:
         raise TelemetryError(f"zenoh config {config_file}: {zenoh_error_text(exc)}") from exc
     if connect or listen:
         endpoints = {"connect": list(connect), "listen": list(listen)}
-    elif not config_file:
+    elif not (config_file and _file_sets_endpoints(conf)):
         endpoints = {"connect": list(default_connect), "listen": list(default_listen)}
     else:
         return conf
@@ -337,7 +354,10 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
     try:
         return zenoh.open(conf)
     except zenoh.ZError as exc:
-        raise TelemetryError(f"cannot open zenoh session: {zenoh_error_text(exc)}") from exc
+        text = zenoh_error_text(exc)
+        if "in use" in text:
+            text += " (another process listens there: stop it, or choose another endpoint with --zenoh-listen)"
+        raise TelemetryError(f"cannot open zenoh session: {text}") from exc
 
 
 class TelemetrySink(Protocol):
@@ -418,6 +438,11 @@ class ZenohTelemetry:
         self._event_pub = self._session.declare_publisher(
             event_key(sysid), encoding=JSON_ENCODING, congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.DATA_HIGH, express=True, reliability=zenoh.Reliability.RELIABLE)
+        # Every sample names its publisher (Zenoh sends no source_info unless asked): subscribers
+        # admit one publisher per key (mission.intake). Replies carry no source_info: the
+        # history's replies carry the zid as their attachment instead.
+        self._zid = str(self._session.info.zid())
+        self._step_sn, self._event_sn = itertools.count(), itertools.count()
         self._history: collections.deque[bytes] = collections.deque(maxlen=EVENT_HISTORY)
         # A channel, not a Python callback: Zenoh's callback threads would keep the
         # interpreter from exiting if the session were never closed.
@@ -485,7 +510,8 @@ class ZenohTelemetry:
     def _publish(self, is_event: bool, value: dict[str, Any]) -> None:
         try:
             payload, replaced = encode(value)
-            (self._event_pub if is_event else self._step_pub).put(payload)
+            pub, sn = (self._event_pub, self._event_sn) if is_event else (self._step_pub, self._step_sn)
+            pub.put(payload, source_info=zenoh.SourceInfo(pub.id, next(sn) & 0xFFFFFFFF))
         except (TypeError, ValueError, zenoh.ZError) as exc:
             self._bad += 1
             self._bad_steps += not is_event
@@ -504,7 +530,7 @@ class ZenohTelemetry:
         for query in self._queryable:
             try:
                 for payload in list(self._history):
-                    query.reply(key, payload, encoding=JSON_ENCODING)
+                    query.reply(key, payload, encoding=JSON_ENCODING, attachment=self._zid)
             except zenoh.ZError as exc:
                 log.warning("event history query not answered: %s", zenoh_error_text(exc))
 

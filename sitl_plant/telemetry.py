@@ -24,13 +24,16 @@ that ATTITUDE's time_boot_ms (or builds the dict from plain values with
 :func:`truth_sample`). ``truth()`` never blocks: it queues the dict, which belongs
 to the publisher from then on, for a background thread that encodes and puts it
 (queue full: the new sample is dropped and counted; puts use
-``CongestionControl.BLOCK``, as the companion's publisher does).
+``CongestionControl.BLOCK``, as the companion's publisher does). Every put carries
+Zenoh ``source_info`` (the publisher's id and the sample's ``seq``), by which the
+subscribers admit one publisher per key.
 
 The companion's ``companion.telemetry`` owns the key space and documents every key;
 this package may not import it, so :func:`session_config` here repeats the
 companion's in minimal form. By default the session is a peer with multicast
 scouting off that listens on ``tcp/127.0.0.1:7448`` and connects to the companion's
-``tcp/127.0.0.1:7447``; given endpoints or a JSON5 config file replace that.
+``tcp/127.0.0.1:7447``; a JSON5 config file is merged with that (what it leaves unset
+takes the defaults) and given endpoints replace the file's.
 """
 
 from __future__ import annotations
@@ -122,20 +125,26 @@ def _encode(value: dict[str, Any]) -> bytes:
         return json.dumps(clean, allow_nan=False).encode()
 
 
+_ZENOH_DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")
+
+
 def session_config(connect: Sequence[str] = (), listen: Sequence[str] = (),
                    config_file: str | None = None) -> zenoh.Config:
     """As ``companion.telemetry.session_config`` with the plant's loopback defaults.
 
+    The file is the base; what it leaves unset (mode, multicast scouting, endpoints)
+    takes the defaults; given endpoints override the file's.
     Raises ValueError for an unreadable file or a malformed endpoint.
     """
     try:
-        if config_file:
-            conf = zenoh.Config.from_file(str(config_file))
-        else:
-            conf = zenoh.Config()
+        conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
+        if conf.get_json("mode") == "null":
             conf.insert_json5("mode", '"client"' if len(connect) == 1 and not listen else '"peer"')
+        if conf.get_json("scouting/multicast/enabled") == "null":
             conf.insert_json5("scouting/multicast/enabled", "false")
-        if connect or listen or not config_file:
+        file_endpoints = bool(config_file) and (conf.get_json("listen/endpoints") != _ZENOH_DEFAULT_LISTEN
+                                                or json.loads(conf.get_json("connect/endpoints")) != [])
+        if connect or listen or not file_endpoints:
             use_defaults = not (connect or listen)
             conf.insert_json5("connect/endpoints", json.dumps(list(CONNECT_DEFAULT if use_defaults else connect)))
             conf.insert_json5("listen/endpoints", json.dumps(list(LISTEN_DEFAULT if use_defaults else listen)))
@@ -158,7 +167,10 @@ class PlantTelemetry:
         try:
             self._session = zenoh.open(conf)
         except zenoh.ZError as exc:
-            raise RuntimeError(f"cannot open zenoh session: {str(exc).split(' at /', 1)[0]}") from exc
+            text = str(exc).split(' at /', 1)[0]
+            if "in use" in text:
+                text += " (another process listens there: stop it, or choose another endpoint with --zenoh-listen)"
+            raise RuntimeError(f"cannot open zenoh session: {text}") from exc
         self._pub = self._session.declare_publisher(
             truth_key(sysid), encoding=zenoh.Encoding.APPLICATION_JSON,
             congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE)
@@ -192,7 +204,7 @@ class PlantTelemetry:
             time.sleep(2e-4)  # let the plant's loop reach its next wait first, as the companion's publisher does
             while sample is not None:
                 try:
-                    self._pub.put(_encode(sample))
+                    self._pub.put(_encode(sample), source_info=zenoh.SourceInfo(self._pub.id, sample["seq"] & 0xFFFFFFFF))
                     self.published += 1
                 except (TypeError, ValueError, zenoh.ZError) as exc:
                     self.bad += 1
