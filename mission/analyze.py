@@ -524,15 +524,6 @@ def replaced_count(event: dict[str, Any] | None) -> int | None:
     if isinstance(v, dict) and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in v.values()):
         return sum(v.values())
     return None
-    v = event.get("replaced_ticks")
-    if isinstance(v, bool):
-        return None
-    if isinstance(v, int) and v >= 0:
-        return v
-    if isinstance(v, dict) and v and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0
-                                         for n in v.values()):
-        return sum(v.values())
-    return None
 
 
 class RunStream:
