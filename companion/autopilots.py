@@ -83,6 +83,11 @@ class Autopilot:
     """How many times DO_SET_MODE is tried until HEARTBEAT shows the mode."""
     arm_until_accepted: bool
     """Arming is refused while the autopilot settles: retry until ACCEPTED."""
+    reports_rate_setpoint: bool = False
+    """ATTITUDE_TARGET reports the body rates and thrust of the rate setpoint as received
+    (PX4-like: sitl-plant and the test autopilot; PX4 itself sends ATTITUDE_TARGET only when
+    its attitude setpoint updates, so in rate offboard the check rarely has reports).
+    ArduPilot reports its shaped attitude-controller target instead: not compared."""
 
     def mode_name(self, custom_mode: int) -> str:
         """A readable name of a HEARTBEAT custom_mode."""
@@ -224,6 +229,7 @@ PX4 = Autopilot(
     optional_params=_px4_rate_defaults(),
     mode_attempts=2,
     arm_until_accepted=False,
+    reports_rate_setpoint=True,
 )
 
 ARDUPILOT = Autopilot(

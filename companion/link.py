@@ -1,7 +1,7 @@
 """Transports to the autopilot, chosen by a pymavlink-style endpoint string.
 
 =============================  ================================================
-``udpin:HOST:PORT``            bind HOST:PORT, answer whoever sent last (PX4 SITL
+``udpin:HOST:PORT``            bind HOST:PORT, answer the autopilot (PX4 SITL
                                sends its API link to 127.0.0.1:14540)
 ``udpout:HOST:PORT``           send to HOST:PORT, receive replies on the same socket
 ``tcp:HOST:PORT``              TCP client
@@ -14,8 +14,16 @@ only, other interfaces only when named.
 
 Every transport has the same tiny interface (:class:`Link`): ``send(bytes)``,
 ``recv(timeout_s)`` returning the bytes that arrived (a datagram, or whatever a
-stream had) or None on timeout, and ``close()``. Runtime layer: the only module
-of the companion that opens sockets or devices.
+stream had) or None on timeout, ``pin()`` and ``close()``. Runtime layer: the only
+module of the companion that opens sockets or devices.
+
+One peer per UDP link: ``udpout`` talks to its address only; ``udpin`` answers
+whoever sent last only until the session found its autopilot, then
+:meth:`UdpLink.pin` fixes the address (ip, port) the autopilot's HEARTBEAT came
+from. From then on (``udpout``: from the start) datagrams from any other address
+are dropped unread and counted in ``foreign_datagrams``: no other local process
+can re-target the replies or speak for the autopilot. TCP and serial links have
+one peer by nature.
 """
 
 from __future__ import annotations
@@ -56,6 +64,8 @@ class Link(Protocol):
     endpoint: Endpoint
     datagram: bool
     """True when each ``recv`` returns whole datagrams (UDP), False for streams."""
+    foreign_datagrams: int
+    """Datagrams dropped because they came from another address than the peer's."""
 
     def send(self, data: bytes) -> bool:
         """Send ``data``; False if it could not be sent now (no peer yet, buffer full)."""
@@ -63,6 +73,10 @@ class Link(Protocol):
 
     def recv(self, timeout_s: float) -> bytes | None:
         """Bytes that arrived within ``timeout_s`` [s] (>= 0), or None. Raises LinkError if the link is gone."""
+        ...
+
+    def pin(self) -> None:
+        """Accept only the sender of the last received bytes from now on (UDP; no-op on streams)."""
         ...
 
     def close(self) -> None: ...
@@ -117,13 +131,19 @@ def _readable(fileobj: object, timeout_s: float) -> bool:
 
 
 class UdpLink:
-    """UDP in either direction: ``udpin`` binds and answers the last sender,
-    ``udpout`` sends to a fixed address and receives on its own socket."""
+    """UDP in either direction: ``udpin`` binds and answers the last sender until
+    :meth:`pin`, ``udpout`` sends to a fixed address and receives on its own socket
+    from that address only."""
 
     datagram = True
 
     def __init__(self, endpoint: Endpoint) -> None:
         self.endpoint = endpoint
+        self.foreign_datagrams = 0
+        self.foreign_senders: dict[str, int] = {}
+        """``ip:port`` -> datagrams dropped from that address."""
+        self._last_addr: tuple | None = None
+        self._pinned = endpoint.kind == "udpout"
         family = socket.AF_INET6 if ":" in endpoint.host else socket.AF_INET
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
@@ -134,6 +154,9 @@ class UdpLink:
                 addr = socket.getaddrinfo(endpoint.host, endpoint.port, family, socket.SOCK_DGRAM)[0][4]
                 self._sock.bind((endpoint.host if _is_loopback(endpoint.host) else "", 0))
                 self._peer = addr
+        except socket.gaierror as exc:
+            self._sock.close()
+            raise InputError(f"{endpoint.text}: cannot resolve host {endpoint.host!r}: {exc.strerror or exc}") from None
         except OSError as exc:
             self._sock.close()
             raise LinkError(f"{endpoint.text}: cannot open UDP socket: {exc.strerror or exc}") from None
@@ -154,6 +177,18 @@ class UdpLink:
             return False
         return True
 
+    @property
+    def peer(self) -> tuple | None:
+        """The address replies go to (None until a udpin link heard anyone)."""
+        return self._peer
+
+    def pin(self) -> None:
+        if self.endpoint.kind == "udpin" and not self._pinned and self._last_addr is not None:
+            self._peer = self._last_addr
+            self._pinned = True
+            log.info("%s: autopilot at %s:%d; datagrams from other addresses are dropped", self.endpoint.text,
+                     *self._peer[:2])
+
     def recv(self, timeout_s: float) -> bytes | None:
         try:
             data, addr = self._sock.recvfrom(_MAX_DATAGRAM)
@@ -168,9 +203,23 @@ class UdpLink:
             return None
         except OSError as exc:
             raise LinkError(f"{self.endpoint.text}: receive failed: {exc.strerror or exc}") from None
-        if self.endpoint.kind == "udpin":
-            self._peer = addr
+        if self._pinned:
+            if self._peer is None or addr[:2] != self._peer[:2]:
+                self._foreign(addr)
+                return None
+        else:
+            self._peer = self._last_addr = addr
         return data
+
+    def _foreign(self, addr: tuple) -> None:
+        self.foreign_datagrams += 1
+        key = f"{addr[0]}:{addr[1]}"
+        n = self.foreign_senders.get(key, 0)
+        if n == 0:
+            log.warning("%s: datagram from %s dropped: the autopilot is at %s:%d", self.endpoint.text, key,
+                        *self._peer[:2])
+        if len(self.foreign_senders) < 64 or key in self.foreign_senders:
+            self.foreign_senders[key] = n + 1
 
     def close(self) -> None:
         self._sock.close()
@@ -180,11 +229,17 @@ class TcpLink:
     """TCP client."""
 
     datagram = False
+    foreign_datagrams = 0
+
+    def pin(self) -> None:
+        """One peer by nature."""
 
     def __init__(self, endpoint: Endpoint, connect_timeout_s: float = 5.0) -> None:
         self.endpoint = endpoint
         try:
             self._sock = socket.create_connection((endpoint.host, endpoint.port), timeout=connect_timeout_s)
+        except socket.gaierror as exc:
+            raise InputError(f"{endpoint.text}: cannot resolve host {endpoint.host!r}: {exc.strerror or exc}") from None
         except OSError as exc:
             raise LinkError(f"{endpoint.text}: cannot connect: {exc.strerror or exc}") from None
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -217,6 +272,10 @@ class SerialLink:
     """Serial port through pyserial (POSIX: waits with select on its descriptor)."""
 
     datagram = False
+    foreign_datagrams = 0
+
+    def pin(self) -> None:
+        """One peer by nature."""
 
     def __init__(self, endpoint: Endpoint) -> None:
         try:
@@ -253,7 +312,8 @@ class SerialLink:
 
 
 def open_link(endpoint: str | Endpoint) -> Link:
-    """Open the transport an endpoint string names. InputError if malformed, LinkError if it cannot open."""
+    """Open the transport an endpoint string names. InputError if malformed or its host
+    cannot be resolved, LinkError if it cannot open."""
     ep = parse_endpoint(endpoint) if isinstance(endpoint, str) else endpoint
     if ep.kind in ("udpin", "udpout"):
         return UdpLink(ep)

@@ -95,7 +95,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from companion import safety, vehicle_check
+from companion import envelope, safety, vehicle_check
 from companion.actuation import ActuationError, Setpoint
 from companion.autopilots import ARDUPILOT, GUID_OPTIONS_THRUST_AS_THRUST
 from companion.control.common import GainError
@@ -115,9 +115,12 @@ from companion.session import (
     CMD_ARM_DISARM,
     LANDED_ON_GROUND,
     LANDED_UNDEFINED,
+    MSG_ATTITUDE_TARGET,
     AutopilotLost,
+    AutopilotRebooted,
     CommandFailed,
     ModeTakenOver,
+    SecondController,
     Session,
     SessionTimeouts,
     VehicleDisarmed,
@@ -174,6 +177,10 @@ class LiftoffTimeout(SessionError):
     """Armed, but the vehicle did not leave the ground in time."""
 
 
+class EnvelopeExceeded(SessionError):
+    """The vehicle left the mission's flight envelope (companion.envelope)."""
+
+
 @dataclass(frozen=True)
 class CompanionConfig:
     """How to reach the autopilot and fly the mission."""
@@ -204,6 +211,12 @@ class CompanionConfig:
     """Poll the link without sleeping (Session.busy_poll): lower latency, one busy core."""
     landed_state_rate_hz: float = 50.0
     """EXTENDED_SYS_STATE rate requested (landed flag of the rate-loop model)."""
+    attitude_target_rate_hz: float = 50.0
+    """ATTITUDE_TARGET rate requested from PX4-like autopilots (the second-controller check)."""
+    signing_key: bytes | None = None
+    """MAVLink 2 signing key (32 bytes, companion.signing); None: unsigned."""
+    signing_link_id: int = 0
+    """Link id of the companion's signed frames (0..255)."""
     timeouts: SessionTimeouts = SessionTimeouts()
 
 
@@ -234,6 +247,13 @@ class FlightReport:
     """What online identification found (``companion.identification``), by quantity."""
     params_not_restored: str = ""
     """'' when every parameter the companion changed was set back, else which were not."""
+    tilt_limited: int = 0
+    """Mission ticks on which the tilt limit levelled the vehicle instead of the controller."""
+    missing_ticks: int = 0
+    """Control periods missing from gaps in the ATTITUDE stamps in the mission (lost or never
+    sent: the autopilot's own stream gaps count too)."""
+    link: dict[str, Any] = field(default_factory=dict)
+    """``Session.link_stats()``: the autopilot's sequence-number loss, foreign and refused frames."""
 
     @property
     def replaced_ticks(self) -> int:
@@ -245,9 +265,14 @@ class FlightReport:
         return self.replaced_ticks / self.ticks if self.ticks else 0.0
 
     @property
+    def tilt_limited_share(self) -> float:
+        return self.tilt_limited / self.ticks if self.ticks else 0.0
+
+    @property
     def clean(self) -> bool:
-        """Whether at most ``max_replaced_share`` of the mission ticks were replaced."""
-        return self.replaced_share <= self.max_replaced_share
+        """Whether at most ``max_replaced_share`` of the mission ticks were replaced, and at
+        most that share levelled by the tilt limit."""
+        return self.replaced_share <= self.max_replaced_share and self.tilt_limited_share <= self.max_replaced_share
 
     def latency_percentiles_us(self) -> dict[str, float]:
         """p50, p90, p99 and max of the reaction latency [us] (NaN without steps)."""
@@ -299,6 +324,9 @@ class ControlLoop:
         self.liftoff_s = math.nan
         self.setpoints_sent = 0
         self.latencies_us: list[float] = []
+        self.envelope = mission.envelope
+        self.missing_ticks = 0
+        self._prev_att_ms: int | None = None
         self._stops_seen = 0
         self._arming = False
         self._t0_ms = 0
@@ -339,6 +367,7 @@ class ControlLoop:
         if phase == LIFTOFF:
             if not self._lifted_off(tick):
                 self._send(self._liftoff_command(), t_ms)
+                self._check_envelope(tick)
                 if finite_measurement(tick.measurement):
                     self._last_fresh = self.clock()
                 if (t_ms - self._arm_ms) * 1e-3 > self.liftoff_timeout_s:
@@ -349,8 +378,13 @@ class ControlLoop:
             phase = MISSION
         if phase == MISSION:
             t_s = (t_ms - self._t0_ms) * 1e-3
+            prev_att = self._prev_att_ms
+            self._prev_att_ms = t_ms
+            if prev_att is not None and t_ms - prev_att > 1.5e3 * self.period_s:
+                self.missing_ticks += max(0, round((t_ms - prev_att) * 1e-3 * self.rate_hz) - 1)
             if t_s < self._total_s - 0.5 * self.period_s:
                 self._mission_step(tick, t_s, rx_ns)
+                self._check_envelope(tick)
                 return
             self.phase = LANDING
             self.mission_done = True
@@ -360,6 +394,16 @@ class ControlLoop:
             self._send(self._safe_command(), t_ms)
         if finite_measurement(tick.measurement):
             self._last_fresh = self.clock()
+
+    def _check_envelope(self, tick: Tick) -> None:
+        """EnvelopeExceeded (the flight lands) when a finite state is outside the envelope."""
+        m = tick.measurement
+        if m is None or not finite_measurement(m):
+            return
+        why = envelope.violation(self.envelope, m)
+        if why:
+            self._event("envelope", tick.time_boot_ms, why)
+            raise EnvelopeExceeded(f"left the flight envelope: {why}")
 
     def _lifted_off(self, tick: Tick) -> bool:
         """Whether the vehicle left the ground: EXTENDED_SYS_STATE no longer ON_GROUND, or
@@ -437,8 +481,9 @@ class ControlLoop:
     def _send(self, sp: Setpoint, t_ms: int) -> None:
         s = self.session
         assert s.target is not None
-        s.send_setpoint(s.codec.set_attitude_target_rates(t_ms, s.target[0], s.target[1], sp.rates_frd_rad_s,
-                                                          sp.thrust_norm))
+        r = sp.rates_frd_rad_s
+        s.send_setpoint(s.codec.set_attitude_target_rates(t_ms, s.target[0], s.target[1], r, sp.thrust_norm),
+                        (r[0], r[1], r[2], sp.thrust_norm))
         self.setpoints_sent += 1
 
     def _safe_command(self) -> Setpoint:
@@ -470,8 +515,13 @@ class ControlLoop:
         detail = ", ".join(f"{v} {k}" for k, v in sorted(self.replaced.items())) or "none"
         log.info("mission %s flown (%d steps, t = %.3f s, %d of %d ticks replaced: %s): landing", self.mission.name,
                  self.steps, t_s, n, self.mission_ticks, detail)
+        link = self.session.link_stats()
+        log.info("link: %d of %d frames from the autopilot lost (%.1f %%), %d missing ticks, %d foreign datagrams",
+                 link["lost"], link["received"] + link["lost"], 100.0 * link["loss_share"], self.missing_ticks,
+                 link["foreign_datagrams"])
         self._event("mission_end", t_ms, f"{self.steps} steps, {n} of {self.mission_ticks} ticks replaced",
-                    steps=self.steps, ticks=self.mission_ticks, replaced=dict(self.replaced), replaced_share=share)
+                    steps=self.steps, ticks=self.mission_ticks, replaced=dict(self.replaced), replaced_share=share,
+                    missing_ticks=self.missing_ticks, tilt_limited=self.counters.tilt_limited, link=link)
 
     # -- other messages ----------------------------------------------------------------
 
@@ -577,7 +627,7 @@ class _Flight:
                 self._take_off()
                 self.s.wait_for(lambda: self.loop.mission_done, math.inf)
                 self._land()
-            except (ModeTakenOver, AutopilotLost, VehicleDisarmed, StopNow, LinkError) as exc:
+            except (ModeTakenOver, AutopilotLost, AutopilotRebooted, VehicleDisarmed, StopNow, LinkError) as exc:
                 self.loop.phase = STOPPED
                 raise FlightAborted(f"{exc}; stopped commanding", landed=False) from None
             except (Interrupted, SessionError) as exc:
@@ -602,7 +652,8 @@ class _Flight:
                             replaced=dict(loop.replaced), max_replaced_share=self.config.max_replaced_share,
                             liftoff_s=loop.liftoff_s, model_warnings=list(self.model_warnings),
                             identified=computer.identified() if computer is not None else {},
-                            params_not_restored=failed)
+                            params_not_restored=failed, tilt_limited=loop.counters.tilt_limited,
+                            missing_ticks=loop.missing_ticks, link=self.s.link_stats())
 
     def _check_vehicle(self, params: dict[str, float]) -> None:
         """No [model]: warn loudly where the autopilot's parameters contradict the default model."""
@@ -698,6 +749,13 @@ class _Flight:
             s.set_message_interval(MSG_EXTENDED_SYS_STATE, self.config.landed_state_rate_hz, "EXTENDED_SYS_STATE")
         except CommandFailed as exc:
             log.warning("%s: the landed flag comes from arming alone", exc)
+        if ap.reports_rate_setpoint:
+            try:
+                s.set_message_interval(MSG_ATTITUDE_TARGET, self.config.attitude_target_rate_hz, "ATTITUDE_TARGET")
+            except CommandFailed as exc:
+                log.warning("%s: a second controller is detected without the autopilot's setpoint report", exc)
+            else:
+                s.check_setpoints = True
         s.request_readiness_streams()
         s.wait_ready(lambda: loop.has_state)
 
@@ -706,6 +764,8 @@ class _Flight:
         ap = s.autopilot
         assert ap is not None
         s.tick_period_s = loop.period_s
+        if s.armed:
+            raise SecondController("the vehicle is armed already: another controller or a pilot flies it")
         s.set_mode(ap.control_mode)
         s.guard_mode = ap.control_mode
         loop.expect_arm()
@@ -745,6 +805,11 @@ def fly(mission: Mission, config: CompanionConfig = CompanionConfig(), sink: Tel
     open, ``FlightAborted`` (with the reason and whether the vehicle was landed)
     otherwise.
     """
+    rate_hz = config.rate_hz or mission.timing.control_rate_hz
+    try:
+        envelope.check_mission(mission.envelope, mission.references, rate_hz, mission.timing.total_s)
+    except envelope.EnvelopeError as exc:
+        raise InputError(f"{mission.source}: {exc}") from None
     link = open_link(config.endpoint)
     try:
         trace = open(config.trace_path, "w", encoding="utf-8") if config.trace_path else None
@@ -757,7 +822,8 @@ def fly(mission: Mission, config: CompanionConfig = CompanionConfig(), sink: Tel
         # would wait out the 5 ms default and then publish at any moment, across a tick.
         sys.setswitchinterval(BUSY_POLL_SWITCH_INTERVAL_S)
     try:
-        session = Session(link, config.sysid, config.compid, config.autopilot, config.timeouts)
+        session = Session(link, config.sysid, config.compid, config.autopilot, config.timeouts,
+                          signing_key=config.signing_key, signing_link_id=config.signing_link_id)
         return _Flight(session, mission, config, sink or NullTelemetry(), trace, stop or StopRequest()).run()
     finally:
         sys.setswitchinterval(switch)

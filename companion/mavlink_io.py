@@ -9,7 +9,7 @@ message id is counted in :attr:`MavlinkCodec.bad_frames` and dropped; decoding
 never raises. On datagram links a partial frame left at the end of a datagram
 is dropped (and counted) too, so that it cannot swallow the next datagram.
 
-On datagram links a datagram of whole unsigned MAVLink 2 frames takes a fast
+On datagram links a datagram of whole MAVLink 2 frames takes a fast
 path: frames are split by their length byte and decoded one by one
 (pymavlink's ``decode``, CRC checked); a codec made with ``handled`` (the
 session's: :data:`HANDLED`) skips the other message ids unread, which spares
@@ -21,7 +21,11 @@ over as an unknown message, and the codec decodes it itself (CRC checked with it
 CRC extra, 71) as :class:`EkfStatusReport`; other unknown ids are dropped.
 
 Every packed message takes the next sequence number, as pymavlink's ``send``
-does (autopilots count link loss from gaps in it).
+does (autopilots count link loss from gaps in it); the sequence numbers received
+are counted per sender (:class:`SeqStats`: link loss seen from the companion).
+
+Signing (companion.signing): with a key, outgoing frames are signed and incoming
+ones checked before anything reads them.
 
 Note on SET_ATTITUDE_TARGET: pymavlink 2.4.50's ``common`` has no ``thrust_body``
 extension; ``thrust`` (normalised 0..1) is the field that exists and the one
@@ -34,12 +38,15 @@ import logging
 import math
 import os
 import struct
+from dataclasses import dataclass
 
 os.environ["MAVLINK20"] = "1"
 
 from typing import Any  # noqa: E402
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402  (needs MAVLINK20 first)
+
+from companion import signing  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -116,20 +123,90 @@ def command_name(command: int) -> str:
     return entry.name.removeprefix("MAV_CMD_")
 
 
-class MavlinkCodec:
-    """Encoder and decoder of one link, sending as ``sysid``/``compid``."""
+@dataclass
+class SeqStats:
+    """MAVLink sequence numbers of one sender (sysid, compid): frames received and lost."""
 
-    def __init__(self, sysid: int, compid: int, handled: frozenset[int] | None = None) -> None:
+    received: int = 0
+    lost: int = 0
+    """Frames missing from gaps in the sequence numbers (a jump of 1..127)."""
+    late: int = 0
+    """Frames whose number is behind the last one (reordered or duplicated)."""
+    last: int = -1
+
+    def seen(self, seq: int) -> None:
+        self.received += 1
+        if self.last >= 0:
+            d = (seq - self.last) & 0xFF
+            if d == 0 or d >= 128:
+                self.late += 1
+                return
+            self.lost += d - 1
+        self.last = seq
+
+    @property
+    def loss_share(self) -> float:
+        """Lost / (received + lost), 0 without frames."""
+        n = self.received + self.lost
+        return self.lost / n if n else 0.0
+
+
+class MavlinkCodec:
+    """Encoder and decoder of one link, sending as ``sysid``/``compid``.
+
+    With ``signing_key`` (32 bytes, companion.signing) every packed frame is signed
+    with ``link_id`` and a timestamp from the wall clock, and every received frame is
+    checked (:attr:`verifier`): refused ones are dropped and counted there; the
+    allowlisted unsigned ones (HEARTBEAT, RADIO_STATUS) are passed on with
+    ``get_signed()`` False. Sequence numbers are counted per sender in
+    :attr:`seq_stats` (frames refused by signing are not).
+    """
+
+    def __init__(self, sysid: int, compid: int, handled: frozenset[int] | None = None,
+                 signing_key: bytes | None = None, link_id: int = 0) -> None:
         """``handled``: the message ids the fast path decodes (None: every id)."""
         if not (1 <= sysid <= 255 and 1 <= compid <= 255):
             raise ValueError(f"MAVLink ids must be in 1..255, got sysid {sysid}, compid {compid}")
+        if not 0 <= link_id <= 255:
+            raise ValueError(f"signing link id must be in 0..255, got {link_id}")
         self.sysid = sysid
         self.compid = compid
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self._mav.robust_parsing = True
+        self._rx = mavlink.MAVLink(None)
+        self._rx.robust_parsing = True
         self.handled = handled
         self.bad_frames = 0
         """Frames dropped since the codec was made."""
+        self.seq_stats: dict[tuple[int, int], SeqStats] = {}
+        self.verifier: signing.Verifier | None = None
+        if signing_key is not None:
+            if len(signing_key) != signing.KEY_BYTES:
+                raise ValueError(f"a signing key has {signing.KEY_BYTES} bytes, got {len(signing_key)}")
+            self.verifier = signing.Verifier(signing_key, newest=signing.now_timestamp())
+            sig = self._mav.signing
+            sig.secret_key = signing_key
+            sig.sign_outgoing = True
+            sig.link_id = link_id
+            sig.timestamp = signing.now_timestamp()
+
+    @property
+    def signing(self) -> bool:
+        return self.verifier is not None
+
+    def _accept(self, frame: bytes | bytearray) -> bool | None:
+        """Signing check of one frame (True without a key) and its sequence number counted
+        when accepted; None: allowlisted unsigned frame."""
+        v = self.verifier
+        ok = True if v is None else v.check(frame)
+        if ok is not False:
+            src = (frame[5], frame[6])
+            st = self.seq_stats.get(src)
+            if st is None:
+                if len(self.seq_stats) >= 64:
+                    return ok
+                st = self.seq_stats[src] = SeqStats()
+            st.seen(frame[4])
+        return ok
 
     # -- decoding -----------------------------------------------------------------
 
@@ -140,7 +217,7 @@ class MavlinkCodec:
             fast = self._split_v2(data)
             if fast is not None:
                 return fast
-        mav = self._mav
+        mav = self._rx
         out: list[Message] = []
         try:
             msgs = mav.parse_buffer(data) or ()
@@ -152,13 +229,27 @@ class MavlinkCodec:
         for m in msgs:
             if isinstance(m, mavlink.MAVLink_bad_data):
                 self.bad_frames += 1
-            elif isinstance(m, mavlink.MAVLink_unknown):
+                continue
+            buf = m.get_msgbuf()
+            if len(buf) < 12 or buf[0] != mavlink.PROTOCOL_MARKER_V2:
+                if self.verifier is not None:
+                    self.verifier.counts.unsigned += 1  # MAVLink 1 cannot be signed
+                    continue
+                if not isinstance(m, mavlink.MAVLink_unknown):
+                    out.append(m)
+                continue
+            ok = self._accept(buf)
+            if ok is False:
+                continue
+            if isinstance(m, mavlink.MAVLink_unknown):
                 ekf = _ekf_status_report(m.data)
                 if ekf is not None:
+                    ekf._signed = ok is True and self.verifier is not None
                     out.append(ekf)
-                elif len(m.data) > 9 and m.data[0] == mavlink.PROTOCOL_MARKER_V2 and m.data[7] == MSG_EKF_STATUS_REPORT:
+                elif m.data[7] == MSG_EKF_STATUS_REPORT:
                     self.bad_frames += 1  # an EKF_STATUS_REPORT with a bad CRC
             else:
+                m._signed = ok is True and self.verifier is not None
                 out.append(m)
         if datagram and mav.buf_len():
             self.bad_frames += 1
@@ -170,26 +261,34 @@ class MavlinkCodec:
         frames = []
         i, n = 0, len(data)
         while i < n:
-            if n - i < 12 or data[i] != mavlink.PROTOCOL_MARKER_V2 or data[i + 2] & 0x01:
+            if n - i < 12 or data[i] != mavlink.PROTOCOL_MARKER_V2 or data[i + 2] & 0xFE:
                 return None
-            end = i + 12 + data[i + 1]
+            end = i + 12 + data[i + 1] + (signing.SIGNATURE_BLOCK_BYTES if data[i + 2] & 0x01 else 0)
             if end > n:
                 return None
-            if self.handled is None or (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) in self.handled:
-                frames.append(data[i:end])
+            frames.append(data[i:end])
             i = end
-        out = []
+        decoded: list[Message | None] = []
         for f in frames:
+            if self.handled is not None and (f[7] | f[8] << 8 | f[9] << 16) not in self.handled:
+                decoded.append(None)
+                continue
             if f[7] == MSG_EKF_STATUS_REPORT and not f[8] and not f[9]:
-                ekf = _ekf_status_report(f)
-                if ekf is None:
+                m = _ekf_status_report(f)
+                if m is None:
                     return None
-                out.append(ekf)
+                decoded.append(m)
                 continue
             try:
-                out.append(self._mav.decode(bytearray(f)))
+                decoded.append(self._rx.decode(bytearray(f)))
             except Exception:  # noqa: BLE001 - e.g. a bad CRC: the full parser counts it
                 return None
+        out = []
+        for f, m in zip(frames, decoded):
+            ok = self._accept(f)
+            if m is not None and ok is not False:
+                m._signed = ok is True and self.verifier is not None
+                out.append(m)
         return out
 
     def _pack(self, msg: Message) -> bytes:
@@ -199,9 +298,9 @@ class MavlinkCodec:
         return buf
 
     def _reset(self) -> None:
-        self._mav.buf = bytearray()
-        self._mav.buf_index = 0
-        self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        self._rx.buf = bytearray()
+        self._rx.buf_index = 0
+        self._rx.expected_length = mavlink.HEADER_LEN_V1 + 2
 
     # -- encoding -----------------------------------------------------------------
 

@@ -33,6 +33,11 @@ the mission runner's and is accepted and ignored: ``description``,
     [reference]                        # per channel, see companion.references; z required
     z = [{kind = "step", at_s = 0.0, value = 5.0}]
 
+    [envelope]                         # flight envelope, companion.envelope (defaults there):
+    max_altitude_m = 50.0              # the mission is refused before flying when its
+                                       # references, control rate or duration leave it,
+                                       # and landed when the vehicle leaves it in flight
+
 Without ``[model]`` the companion flies VehicleModel's defaults (the paper's
 0.65 kg quad) and says so loudly where the autopilot's parameters contradict
 them (``companion.vehicle_check``); ``Mission.model_given`` tells the two apart.
@@ -51,8 +56,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from companion import envelope as envelope_mod
 from companion.control.common import GainError
 from companion.control.flight import CHANNELS, CONTROLLER_NAMES, FlightGains, VehicleModel
+from companion.envelope import EnvelopeError
 from companion.errors import InputError
 from companion.identification import IdentificationConfig, IdentificationError
 from companion.references import ChannelReference, ReferenceError, segments_from_list
@@ -61,7 +68,7 @@ DEFAULT_TORQUE_SCALE_N_M = (1.152, 1.152, 0.120)
 """Normalised-torque scale of the emulated vehicle (roll, pitch, yaw) [N m]."""
 
 _TOP_KEYS = {"name", "description", "primary_channel", "seed", "timing", "vehicle", "uncertainty", "model",
-             "wind", "controller", "reference", "actuation", "identification"}
+             "wind", "controller", "reference", "actuation", "identification", "envelope"}
 _TIMING_KEYS = {"warmup_s", "duration_s", "control_rate_hz", "physics_rate_hz", "stale_s"}
 
 
@@ -100,6 +107,7 @@ class Mission:
     model_given: bool = False
     """Whether the file has a ``[model]`` (else ``model`` is VehicleModel's defaults)."""
     identification: IdentificationConfig = IdentificationConfig()
+    envelope: envelope_mod.Envelope = envelope_mod.Envelope()
 
     def gains(self, controller: str | None = None) -> FlightGains:
         """Gains of ``controller`` (default: the file's) with the file's overrides."""
@@ -218,6 +226,13 @@ def _references(doc: Mapping[str, Any], where: str) -> dict[str, ChannelReferenc
     return out
 
 
+def _envelope(doc: Mapping[str, Any], where: str) -> envelope_mod.Envelope:
+    try:
+        return envelope_mod.from_mapping(_table(doc, "envelope", where))
+    except (EnvelopeError, TypeError) as exc:
+        raise MissionFileError(f"{where}: {exc}") from None
+
+
 def from_mapping(doc: Mapping[str, Any], source: str = "<mission>") -> Mission:
     """Validate a parsed mission document; ``source`` names it in errors."""
     unknown = set(doc) - _TOP_KEYS
@@ -227,17 +242,25 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<mission>") -> Mission:
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_-]+", name):
         raise MissionFileError(f"{source}: name must be a string of letters, digits, '-' or '_', got {name!r}")
     controller, overrides = _controller(doc, source)
+    timing = _timing(doc, source)
+    references = _references(doc, source)
+    env = _envelope(doc, source)
+    try:
+        envelope_mod.check_mission(env, references, timing.control_rate_hz, timing.total_s)
+    except EnvelopeError as exc:
+        raise MissionFileError(f"{source}: {exc}") from None
     return Mission(
         name=name,
         source=source,
-        timing=_timing(doc, source),
+        timing=timing,
         controller=controller,
         gain_overrides=overrides,
         model=_model(doc, source),
         torque_scale_n_m=_actuation(doc, source),
-        references=_references(doc, source),
+        references=references,
         model_given="model" in doc,
         identification=_identification(doc, source),
+        envelope=env,
     )
 
 
@@ -248,6 +271,9 @@ def read_toml(path: str | Path, what: str = "mission file") -> dict[str, Any]:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise MissionFileError(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise MissionFileError(f"{path}: {what} is not UTF-8 text (byte {exc.object[exc.start]:#04x} at "
+                               f"offset {exc.start})") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -80,6 +80,10 @@ class ChannelReference:
         a = seg.amplitude
         return Reference(off + a * math.sin(arg), a * w * math.cos(arg), -a * w * w * math.sin(arg))
 
+    def start_value(self, i: int) -> float:
+        """The value segment ``i`` starts from (the previous segment's at its start)."""
+        return self._start_values[i]
+
     def at(self, t_s: float) -> Reference:
         """The reference at mission time ``t_s``."""
         i = len(self.segments) - 1

@@ -25,10 +25,34 @@ Readiness (:meth:`Session.wait_ready`, ``companion.readiness``): SYS_STATUS,
 EKF_STATUS_REPORT, HEARTBEAT system_status and arming-check STATUSTEXTs are
 collected in :attr:`Session.readiness` from the first HEARTBEAT on.
 
-Guards raise at once from :meth:`Session.pump` when the autopilot's HEARTBEAT
-stops (:class:`AutopilotLost`), shows another mode than :attr:`Session.guard_mode`
+Guards raise at once from :meth:`Session.pump` when nothing at all comes from the
+autopilot any more, or its HEARTBEAT alone stops for longer (:class:`AutopilotLost`),
+HEARTBEAT shows another mode than :attr:`Session.guard_mode`
 (:class:`ModeTakenOver`) or shows the vehicle disarmed while
-:attr:`Session.guard_armed` (:class:`VehicleDisarmed`).
+:attr:`Session.guard_armed` (:class:`VehicleDisarmed`), the autopilot restarted
+(:class:`AutopilotRebooted`) or another controller commands the vehicle
+(:class:`SecondController`).
+
+One autopilot, trusted: the session locks on to the first autopilot HEARTBEAT
+(with a signing key: the first signed one), pins the link to the address it came
+from (``Link.pin``) and from then on reads nothing but frames from that address
+and those ids. Frames of other components that the autopilot forwards are
+counted (:attr:`Session.other_frames`) and otherwise ignored, except the signs of
+a second controller:
+
+* a HEARTBEAT of another onboard controller (MAV_TYPE_ONBOARD_CONTROLLER), or one
+  with the companion's own sysid and compid, that it did not send;
+* a setpoint (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_*) or COMMAND_LONG for the
+  autopilot from another component;
+* a COMMAND_ACK addressed to the companion's ids for a command it did not send in
+  the last :data:`FOREIGN_ACK_WINDOW_S`;
+* (PX4-like autopilots) ATTITUDE_TARGET, the setpoint the autopilot reports,
+  matching none of the setpoints the companion sent in the last
+  :data:`SETPOINT_MATCH_WINDOW_S` on :data:`SETPOINT_MISMATCHES` reports in a row
+  while it flies in its control mode.
+
+With a signing key, unsigned HEARTBEATs (which the codec lets through, as the spec
+allows) are counted in :attr:`Session.unsigned_ignored` and never acted upon.
 
 All timeouts are wall-clock seconds (simulated time may stop).
 """
@@ -38,6 +62,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -48,6 +73,7 @@ from companion.errors import SessionError
 from companion.link import Link
 from companion.mavlink_io import (
     HANDLED,
+    command_name,
     MSG_ATTITUDE,
     MSG_COMMAND_ACK,
     MSG_EKF_STATUS_REPORT,
@@ -81,6 +107,23 @@ CMD_SET_MESSAGE_INTERVAL = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
 _STATE_CRITICAL = mavlink.MAV_STATE_CRITICAL
 COMMAND_HOLD_MIN_S = 0.05
 """A command held for the next tick goes out alone after this long [s] at most."""
+MSG_ATTITUDE_TARGET = mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET
+CONTROL_MESSAGES = frozenset({mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+                              mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+                              mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
+                              mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT})
+"""Messages with which another component would command the autopilot."""
+SESSION_HANDLED = HANDLED | CONTROL_MESSAGES | {MSG_ATTITUDE_TARGET}
+FOREIGN_ACK_WINDOW_S = 10.0
+"""A COMMAND_ACK for the companion's ids of a command it did not send this recently is another controller's [s]."""
+SETPOINT_MATCH_WINDOW_S = 0.5
+"""ATTITUDE_TARGET is compared with the setpoints sent this recently [wall s]."""
+SETPOINT_MISMATCHES = 3
+"""ATTITUDE_TARGET reports in a row matching no recent setpoint that mean another controller."""
+SETPOINT_TOLERANCE = 1e-3
+"""Largest difference [rad/s, normalised thrust] of a report that matches a setpoint (float32 rounding)."""
+REBOOT_JUMP_MS = 1000
+"""time_boot_ms going back by more than this [ms], twice in a row, is a restart of the autopilot."""
 _AUTOPILOT_CHOICES = ("auto", "px4", "ardupilot")
 
 
@@ -112,6 +155,14 @@ class VehicleDisarmed(SessionError):
     """The autopilot disarmed while the companion was flying."""
 
 
+class AutopilotRebooted(SessionError):
+    """The autopilot restarted under the companion (its time_boot_ms went back)."""
+
+
+class SecondController(SessionError):
+    """Another controller commands the same vehicle."""
+
+
 @dataclass(frozen=True)
 class SessionTimeouts:
     """Wall-clock timeouts [s] and attempt counts of the session."""
@@ -119,7 +170,10 @@ class SessionTimeouts:
     heartbeat_wait_s: float = 10.0
     """Wait this long for the autopilot's first HEARTBEAT."""
     heartbeat_loss_s: float = 3.0
-    """The autopilot is lost after this long without its HEARTBEAT."""
+    """The autopilot is lost after this long without any message from it."""
+    heartbeat_silence_s: float = 10.0
+    """... or after this long without its HEARTBEAT while other messages still arrive
+    (the mode and arming state are unknown without it)."""
     ready_timeout_s: float = 90.0
     """Wait this long for a state and the autopilot's readiness (ArduCopter SITL has a
     position 40-47 s after boot)."""
@@ -167,11 +221,23 @@ class Session:
 
     def __init__(self, link: Link, sysid: int = 1, compid: int = MAV_COMP_ID_ONBOARD_COMPUTER,
                  autopilot: str = "auto", timeouts: SessionTimeouts = SessionTimeouts(),
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, signing_key: bytes | None = None,
+                 signing_link_id: int = 0) -> None:
         if autopilot not in _AUTOPILOT_CHOICES:
             raise ValueError(f"autopilot must be one of {', '.join(_AUTOPILOT_CHOICES)}, got {autopilot!r}")
         self.link = link
-        self.codec = MavlinkCodec(sysid, compid, HANDLED)
+        self.codec = MavlinkCodec(sysid, compid, SESSION_HANDLED, signing_key, signing_link_id)
+        self.other_frames = 0
+        """Frames from other components than the autopilot (forwarded by it), ignored."""
+        self.unsigned_ignored = 0
+        """With a signing key: unsigned HEARTBEAT / RADIO_STATUS frames passed by the codec, ignored."""
+        self.check_setpoints = False
+        """Compare the autopilot's ATTITUDE_TARGET with the setpoints sent (second controller)."""
+        self._sent_setpoints: deque[tuple[float, tuple[float, float, float, float]]] = deque(maxlen=512)
+        self._mismatches = 0
+        self._commands_sent: dict[int, float] = {}
+        self._boot_ms = -1
+        self._boot_back = 0
         self.timeouts = timeouts
         self.handler: MessageHandler | None = None
         self.autopilot: Autopilot | None = None
@@ -199,6 +265,7 @@ class Session:
         self._outbox_since = 0.0
         self._last_tick = -math.inf
         self._last_heartbeat = -math.inf
+        self._last_heard = -math.inf
         self._next_own_heartbeat = clock()
         self._wake = math.inf
 
@@ -227,23 +294,47 @@ class Session:
                 self._next_own_heartbeat = now + 1.0
             else:
                 self._next_own_heartbeat = now + 0.05  # udpin: no peer yet
-        if self.target is not None and now - self._last_heartbeat > self.timeouts.heartbeat_loss_s:
-            raise AutopilotLost(f"autopilot HEARTBEAT lost: none for {now - self._last_heartbeat:.1f} s")
+        if self.target is not None:
+            t = self.timeouts
+            if now - self._last_heard > t.heartbeat_loss_s:
+                raise AutopilotLost(f"autopilot lost: nothing from it for {now - self._last_heard:.1f} s"
+                                    f"{self._foreign_note()}")
+            if now - self._last_heartbeat > t.heartbeat_silence_s:
+                raise AutopilotLost(f"autopilot HEARTBEAT lost: none for {now - self._last_heartbeat:.1f} s "
+                                    "although other messages still arrive")
         if self._outbox and now - self._outbox_since > self._hold_s():
             self._flush_outbox()
         self._wake = self.handler.housekeeping(now) if self.handler is not None else math.inf
 
+    def _foreign_note(self) -> str:
+        senders = getattr(self.link, "foreign_senders", None)
+        if not senders:
+            return ""
+        return (f"; meanwhile {self.link.foreign_datagrams} datagram(s) came from other addresses "
+                f"({', '.join(list(senders)[:3])}): the autopilot restarted elsewhere or someone else is sending")
+
     def _dispatch(self, msg: Message, rx_ns: int) -> None:
         mid = msg.get_msgId()  # not msg.id: some messages (HIGHRES_IMU) have a field of that name
+        if self.codec.signing and not msg.get_signed():
+            self.unsigned_ignored += 1
+            return
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if src != self.target:
-            if mid == MSG_HEARTBEAT and self.target is None:
-                self._consider_autopilot(msg)
+            if self.target is None:
+                if mid == MSG_HEARTBEAT:
+                    self._consider_autopilot(msg)
+                return
+            self.other_frames += 1
+            self._other_component(msg, mid, src)
             return
+        self._last_heard = self._clock()
         handler = self.handler
         if mid == MSG_ATTITUDE:
+            self._check_boot_time(msg.time_boot_ms)
             if handler is not None:
                 handler.on_attitude(msg, rx_ns)
+        elif mid == MSG_ATTITUDE_TARGET:
+            self._check_attitude_target(msg)
         elif mid == MSG_LOCAL_POSITION_NED:
             if handler is not None:
                 handler.on_position(msg)
@@ -254,6 +345,14 @@ class Session:
             if handler is not None:
                 handler.on_extended_sys_state(msg)
         elif mid == MSG_COMMAND_ACK:
+            own = (self.codec.sysid, self.codec.compid)
+            if (msg.target_system, msg.target_component) == own:
+                sent = self._commands_sent.get(msg.command)
+                if sent is None or self._clock() - sent > FOREIGN_ACK_WINDOW_S:
+                    raise SecondController(
+                        f"another controller commands the vehicle: the autopilot acknowledged "
+                        f"{command_name(msg.command)} ({result_name(msg.result)}) to sysid {own[0]} compid {own[1]}, "
+                        "which this companion never sent")
             if msg.target_system in (0, self.codec.sysid) and msg.target_component in (0, self.codec.compid):
                 self._acks[msg.command] = msg
                 if handler is not None:
@@ -281,6 +380,65 @@ class Session:
             if level == logging.WARNING and handler is not None:
                 handler.on_autopilot_event("failsafe" if "failsafe" in text.lower() else "statustext", text)
 
+    def _other_component(self, msg: Message, mid: int, src: tuple[int, int]) -> None:
+        """A frame of another component over the autopilot's link: a second controller's raises."""
+        assert self.target is not None
+        own = (self.codec.sysid, self.codec.compid)
+        if mid == MSG_HEARTBEAT:
+            if src == own or msg.type == MAV_TYPE_ONBOARD_CONTROLLER:
+                what = ("with this companion's own ids" if src == own else "of another onboard controller")
+                raise SecondController(f"another controller on the vehicle's link: a HEARTBEAT {what} "
+                                       f"(sysid {src[0]} compid {src[1]}) came through the autopilot")
+        elif mid in CONTROL_MESSAGES and getattr(msg, "target_system", 0) in (0, self.target[0]):
+            raise SecondController(f"another controller commands the vehicle: {msg.get_type()} from sysid {src[0]} "
+                                   f"compid {src[1]} to the autopilot came through its link")
+
+    def _check_boot_time(self, t_ms: int) -> None:
+        """A restart of the autopilot: time_boot_ms back by more than REBOOT_JUMP_MS twice in a row."""
+        if self._boot_ms >= 0 and t_ms + REBOOT_JUMP_MS < self._boot_ms:
+            self._boot_back += 1
+            if self._boot_back >= 2:
+                was, self._boot_ms = self._boot_ms, t_ms
+                raise AutopilotRebooted(f"the autopilot restarted: its time_boot_ms went back from {was} ms "
+                                        f"to {t_ms} ms")
+            return
+        self._boot_back = 0
+        self._boot_ms = max(self._boot_ms, t_ms)
+
+    def _check_attitude_target(self, msg: Message) -> None:
+        if not self.check_setpoints or self.guard_mode is None or not self._sent_setpoints:
+            self._mismatches = 0
+            return
+        now = self._clock()
+        got = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust)
+        recent = [sp for t, sp in self._sent_setpoints if now - t <= SETPOINT_MATCH_WINDOW_S]
+        if not recent:
+            self._mismatches = 0
+            return
+        if any(all(abs(a - b) <= SETPOINT_TOLERANCE for a, b in zip(got, sp)) for sp in recent):
+            self._mismatches = 0
+            return
+        self._mismatches += 1
+        if self._mismatches >= SETPOINT_MISMATCHES:
+            raise SecondController(
+                f"another controller commands the vehicle: the autopilot reports the setpoint rates "
+                f"({got[0]:.3f}, {got[1]:.3f}, {got[2]:.3f}) rad/s, thrust {got[3]:.3f}, which this companion did "
+                f"not send ({self._mismatches} reports in a row)")
+
+    def link_stats(self) -> dict[str, Any]:
+        """What the link delivered and refused: the autopilot's sequence-number loss, foreign
+        datagrams, frames of other components, and (with a key) the signing refusals."""
+        st = self.codec.seq_stats.get(self.target) if self.target is not None else None
+        out: dict[str, Any] = {
+            "received": st.received if st else 0, "lost": st.lost if st else 0,
+            "loss_share": st.loss_share if st else 0.0, "late": st.late if st else 0,
+            "foreign_datagrams": self.link.foreign_datagrams, "other_components": self.other_frames,
+            "bad_frames": self.codec.bad_frames,
+        }
+        if self.codec.verifier is not None:
+            out["signing"] = {**self.codec.verifier.counts.as_dict(), "ignored_unsigned": self.unsigned_ignored}
+        return out
+
     def _consider_autopilot(self, msg: Message) -> None:
         if msg.get_srcComponent() != AUTOPILOT_COMPID or msg.autopilot == autopilots.MAV_AUTOPILOT_INVALID:
             return
@@ -297,6 +455,8 @@ class Session:
         self.autopilot = chosen
         self.readiness = Readiness(chosen.name)
         self.target = (msg.get_srcSystem(), AUTOPILOT_COMPID)
+        self.link.pin()
+        self._last_heard = self._clock()
         log.info("autopilot %s found: sysid %d compid %d", chosen.name, *self.target)
         self._on_heartbeat(msg)
 
@@ -334,15 +494,20 @@ class Session:
 
     # -- sending ---------------------------------------------------------------------
 
-    def send_setpoint(self, data: bytes) -> None:
-        """Send a setpoint now, after any command held for this tick."""
+    def send_setpoint(self, data: bytes, values: tuple[float, float, float, float] | None = None) -> None:
+        """Send a setpoint now, after any command held for this tick; ``values`` (roll, pitch,
+        yaw rate [rad/s], thrust 0..1) are remembered for the ATTITUDE_TARGET check."""
         if self._outbox:
             self._flush_outbox()
         self._last_tick = self._clock()
         self.link.send(data)
+        if values is not None:
+            self._sent_setpoints.append((self._last_tick, values))
 
-    def _send_command(self, data: bytes) -> None:
+    def _send_command(self, data: bytes, command: int | None = None) -> None:
         now = self._clock()
+        if command is not None:
+            self._commands_sent[command] = now
         if self.tick_period_s is not None and now - self._last_tick < self._hold_s():
             if not self._outbox:
                 self._outbox_since = now
@@ -444,7 +609,7 @@ class Session:
         t = self.timeouts
         self._acks.pop(command, None)
         for attempt in range(t.command_attempts):
-            self._send_command(self.codec.command_long(*self.target, command, params, confirmation=attempt))
+            self._send_command(self.codec.command_long(*self.target, command, params, confirmation=attempt), command)
             deadline = self._clock() + t.ack_timeout_s
             while True:
                 ack = self._acks.pop(command, None)

@@ -17,7 +17,7 @@ from companion.mission_file import Mission, load
 from companion.session import SessionTimeouts
 from tests.sitl.fake_autopilot import FakeAutopilot
 
-FAST = SessionTimeouts(heartbeat_wait_s=3.0, heartbeat_loss_s=0.8, ack_timeout_s=0.3, command_attempts=3,
+FAST = SessionTimeouts(heartbeat_wait_s=3.0, heartbeat_loss_s=0.8, heartbeat_silence_s=2.0, ack_timeout_s=0.3, command_attempts=3,
                        param_timeout_s=0.2, param_attempts=3, mode_confirm_s=1.0, arm_retry_s=5.0,
                        arm_retry_interval_s=0.1, land_timeout_s=5.0, disarm_wait_s=0.5)
 """Session timeouts short enough for tests, long enough for a loaded machine."""

@@ -83,7 +83,9 @@ ARDUPILOT_PARAMS.update(ARDUPILOT_ATTITUDE_PARAMS)
 _INT_PARAMS = {"GUID_OPTIONS", "DISARM_DELAY"}
 MSG_EKF_STATUS_REPORT = 193
 _STREAMABLE = {mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-               mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_SYS_STATUS}
+               mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+               mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET}
+SIGNING_EPOCH_UNIX_S = 1420070400
 SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x200000
 """SYS_STATUS sensors present, enabled and healthy: gyro, accel, mag, baro, GPS, AHRS."""
 PREARM_CHECK = 0x10000000
@@ -164,7 +166,8 @@ class FakeAutopilot:
     def __init__(self, flavour: str = "px4", transport: str = "udpout", lockstep: bool = False,
                  heartbeat_hz: float = 5.0, land_time_ms: int = 150, arm_refused_ms: int = 0,
                  auto_disarm: bool = True, spin: bool = False, ekf_position_ms: int = 0, prearm_ok_ms: int = 0,
-                 arming_delay_ms: int = 0, time_scale: float = 1.0) -> None:
+                 arming_delay_ms: int = 0, time_scale: float = 1.0, gcs_streams: bool = False,
+                 signing_key: bytes | None = None) -> None:
         assert flavour in ("px4", "ardupilot") and transport in ("udpout", "udpin", "tcp", "pty")
         self.flavour = flavour
         self.transport = transport
@@ -210,9 +213,25 @@ class FakeAutopilot:
         self._mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self._rx = mavlink.MAVLink(None)
         self._rx.robust_parsing = True
+        self.gcs_streams = gcs_streams
+        """Send every message to the GCS port's client too (a second controller can fly)."""
+        self.last_frames: dict[int, bytes] = {}
+        """msg id -> the last frame of that id sent on the main link (for replays)."""
+        self.rejected_frames = 0
+        """With a signing key: frames from the companion refused (unsigned or bad signature)."""
+        self._last_setpoint = ((0.0, 0.0, 0.0), 0.0, 0)
+        if signing_key is not None:
+            # As PX4 v1.18 and ArduPilot: sign everything, accept unsigned HEARTBEAT/RADIO_STATUS only.
+            self._mav.signing.secret_key = signing_key
+            self._mav.signing.sign_outgoing = True
+            self._mav.signing.link_id = 0
+            self._mav.signing.timestamp = int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
+            self._rx.signing.secret_key = signing_key
+            self._rx.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in (0, 109)
         self._gcs_rx = mavlink.MAVLink(None)
         self._gcs_rx.robust_parsing = True
         self._lock = threading.Lock()
+        self._actions: list = []
         self._pending_mode: int | None = None
         self._inject_old_attitude = False
         self._running = True
@@ -277,6 +296,17 @@ class FakeAutopilot:
 
     def _send(self, msg) -> None:
         data = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) & 0xFF  # as an autopilot's link does (pack alone does not)
+        self.last_frames[msg.get_msgId()] = data
+        self.send_bytes(data)
+        if self._gcs_peer is not None and (self.gcs_streams or msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HEARTBEAT):
+            try:
+                self._gcs.sendto(data, self._gcs_peer)
+            except OSError:
+                pass
+
+    def send_bytes(self, data: bytes) -> None:
+        """Send raw bytes on the main link (from the fake's own address)."""
         try:
             if self._sock is not None:
                 if self._peer is not None:
@@ -287,11 +317,34 @@ class FakeAutopilot:
                 os.write(self._master, data)
         except (BlockingIOError, ConnectionError, OSError):
             pass
-        if self._gcs_peer is not None and msg.get_msgId() == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            try:
-                self._gcs.sendto(data, self._gcs_peer)
-            except OSError:
-                pass
+
+    def send_message(self, msg) -> None:
+        """Send a message on the main link as the fake (sysid 1, compid 1), from the fake's thread."""
+        self.call_soon(lambda: self._send(msg))
+
+    def call_soon(self, action) -> None:
+        """Run ``action()`` in the fake's thread at its next turn."""
+        with self._lock:
+            self._actions.append(action)
+
+    def encoder(self, sysid: int = 1, compid: int = 1) -> mavlink.MAVLink:
+        """A pymavlink encoder with other ids (frames another component would send)."""
+        return mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+
+    def reboot(self) -> None:
+        """Restart as after a power cycle: simulated time from 0, disarmed, in the default mode."""
+        self.call_soon(self._reboot)
+
+    def _reboot(self) -> None:
+        self._t_ms = 0
+        self._rt_base = (time.monotonic(), 0)
+        self._wait_echo = None
+        self._lockstep_live = False
+        self.armed = False
+        self.custom_mode = PX4_LOITER if self.flavour == "px4" else AP_STABILIZE
+        self.landed_state = ON_GROUND
+        self._last_valid_setpoint_ms = -10**9
+        self._mav.seq = 0
 
     # -- the test's handles ------------------------------------------------------------
 
@@ -337,6 +390,9 @@ class FakeAutopilot:
                 if self._pending_mode is not None:
                     self._set_mode(self._pending_mode)
                     self._pending_mode = None
+                actions, self._actions = self._actions, []
+            for action in actions:
+                action()
             timeout = 0.0 if self.spin else 0.001
             if self._wait_echo is not None:
                 if now > self._wait_deadline:
@@ -394,6 +450,9 @@ class FakeAutopilot:
             except (BlockingIOError, ConnectionError, OSError):
                 continue
             for m in self._rx.parse_buffer(data) or ():
+                if isinstance(m, mavlink.MAVLink_bad_data):
+                    self.rejected_frames += "signature" in str(m.reason)
+                    continue
                 self._handle(m, gcs=False)
 
     # -- simulated vehicle ---------------------------------------------------------------
@@ -444,6 +503,10 @@ class FakeAutopilot:
             stamp = max(0, t - self.bad.position_lag_ms)
             self._send(self._mav.local_position_ned_encode(stamp, *p, *v))
             self.positions_sent.append(stamp)
+        ats = iv.get(mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET)
+        if ats and t % ats == 0 and self.setpoints:
+            rates, thrust, mask = self._last_setpoint
+            self._send(self._mav.attitude_target_encode(t, mask, (1.0, 0.0, 0.0, 0.0), *rates, thrust))
         att = iv.get(mavlink.MAVLINK_MSG_ID_ATTITUDE)
         if att and t % att == 0:
             if self._inject_old_attitude and self.attitudes_sent:
@@ -534,6 +597,7 @@ class FakeAutopilot:
         if valid:
             self._last_valid_setpoint_ms = self._t_ms
             self._thrust_sp = m.thrust
+            self._last_setpoint = (rates, m.thrust, m.type_mask)
         if self.lockstep:
             if self._wait_echo is not None and m.time_boot_ms >= self._wait_echo:
                 self._wait_echo = None

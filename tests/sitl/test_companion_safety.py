@@ -54,13 +54,24 @@ def test_nan_state_never_reaches_the_wire_and_hover_is_sent_instead(fake_autopil
 
 def test_autopilot_heartbeat_lost_stops_commanding_and_fails(fake_autopilot, mission_file, companion):
     fake = fake_autopilot("px4")
-    flight = companion(mission_file(5.0), fake)
+    flight = companion(mission_file(8.0), fake)
     wait_until(flying(fake), what="the mission to start")
     fake.bad.heartbeat = False
     err = flight.aborted()
     assert err.reason.startswith("autopilot HEARTBEAT lost: none for")
+    assert "although other messages still arrive" in err.reason
     assert err.reason.endswith("stopped commanding") and not err.landed
     assert not any(c.command == mavlink.MAV_CMD_DO_SET_MODE and c.params[1] == 4.0 for c in fake.commands)
+
+
+def test_autopilot_silent_is_lost_after_the_short_timeout(fake_autopilot, mission_file, companion):
+    fake = fake_autopilot("px4")
+    flight = companion(mission_file(8.0), fake, stale_timeout_s=3.0)
+    wait_until(flying(fake), what="the mission to start")
+    fake.bad.heartbeat = False
+    fake.bad.streams = False
+    err = flight.aborted()
+    assert err.reason.startswith("autopilot lost: nothing from it for") and not err.landed
 
 
 def test_mode_changed_by_a_second_client_stops_commanding_at_once(fake_autopilot, mission_file, companion):
@@ -109,10 +120,11 @@ def test_state_stream_stopping_gets_hover_then_abort_and_land(fake_autopilot, mi
 
 def test_tilt_beyond_the_limit_levels_the_vehicle(fake_autopilot, mission_file, companion):
     fake = fake_autopilot("px4")
-    fake.euler = [1.2, 0.0, 0.0]  # FRD roll right, beyond tilt_max_rad = 1.0
+    fake.euler = [1.03, 0.0, 0.0]  # FRD roll right, beyond tilt_max_rad = 1.0, inside the envelope's 1.05
     flight = companion(mission_file(0.2), fake)
     report = flight.result()
-    levelling = -min(4.0 * 1.2, math.radians(fake.params["MC_ROLLRATE_MAX"]))
+    assert report.tilt_limited == report.ticks > 0 and not report.clean
+    levelling = -min(4.0 * 1.03, math.radians(fake.params["MC_ROLLRATE_MAX"]))
     assert len(flight.sink.steps) == report.steps > 0
     for sample in flight.sink.steps:
         assert sample["setpoint"]["rates_frd_rad_s"][0] == pytest.approx(levelling)
