@@ -3,21 +3,30 @@
     companion --connect ENDPOINT --mission FILE [--controller NAME]
               [--autopilot auto|px4|ardupilot] [--rate HZ] [--sysid N] [--compid N]
               [--stale-s S] [--max-replaced SHARE] [--ready-timeout S] [--liftoff-timeout S]
+              [--signing-key FILE] [--signing-link-id N]
               [--trace FILE] [--zenoh-connect ENDPOINT]... [--zenoh-listen ENDPOINT]...
               [--zenoh-config FILE] [--no-telemetry] [--busy-poll] [-v]
 
 ENDPOINT: udpin:HOST:PORT (default udpin:127.0.0.1:14540), udpout:HOST:PORT,
 tcp:HOST:PORT, serial:DEVICE[:BAUD].
 
+--signing-key FILE: MAVLink 2 signing with the 32-byte key in FILE (32 raw bytes, or
+64 hexadecimal characters): every frame sent is signed; unsigned frames (except
+HEARTBEAT and RADIO_STATUS, never acted upon), frames signed with another key and
+replayed frames are refused and counted.
+
 Exit status:
-  0   the mission was flown, the vehicle landed and disarmed, and at most
-      --max-replaced of its ticks were replaced by the safe command (one summary
-      line on stdout);
+  0   the mission was flown, the vehicle landed and disarmed, at most --max-replaced
+      of its ticks were replaced by the safe command and at most that share levelled
+      by the tilt limit (one summary line on stdout, "completed");
   1   the mission failed or was aborted (autopilot not ready in time, a command
-      refused, no lift-off, state lost, ...);
-  2   bad arguments, mission file or endpoint;
+      refused, no lift-off, state lost, the flight envelope left, another controller
+      on the vehicle, the autopilot restarted, ...);
+  2   bad arguments, mission file (also a mission outside its [envelope]), key file
+      or endpoint (also a host that does not resolve);
   3   the mission was flown and landed but is not a clean success: more than
-      --max-replaced of its ticks were replaced (summary on stdout, reason on stderr);
+      --max-replaced of its ticks were replaced or levelled by the tilt limit (summary
+      on stdout, "flown but not clean", reason on stderr);
   128+N stopped by signal N (SIGINT 130, SIGTERM 143) after landing.
 Whenever the status is not 0, stderr holds one line, ``companion: REASON``; log
 messages go to stderr too, only when asked: -v for warnings and progress (what
@@ -35,6 +44,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
+from companion import signing
 from companion.control.flight import CONTROLLER_NAMES
 from companion.errors import CompanionError, FlightAborted, InputError
 from companion.loop import DEFAULT_MAX_REPLACED_SHARE, CompanionConfig, FlightReport, StopRequest, fly
@@ -83,6 +93,12 @@ def _mav_id(text: str) -> int:
     return int(text)
 
 
+def _link_id(text: str) -> int:
+    if not text.isdigit() or not 0 <= int(text) <= 255:
+        raise argparse.ArgumentTypeError(f"link id must be in 0..255, got {text!r}")
+    return int(text)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="companion", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -105,6 +121,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="wait this long for a position and the autopilot's readiness (default %(default)s)")
     p.add_argument("--liftoff-timeout", type=_seconds, default=CompanionConfig.liftoff_timeout_s, metavar="S",
                    help="after arming, wait this long for lift-off (default %(default)s)")
+    p.add_argument("--signing-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing key file: 32 raw bytes or 64 hex characters (default: unsigned)")
+    p.add_argument("--signing-link-id", type=_link_id, default=0, metavar="N",
+                   help="link id of the signed frames, 0..255 (default %(default)s)")
     p.add_argument("--trace", type=Path, metavar="FILE", help="write every step sample as one JSON line")
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to connect to (repeatable)")
@@ -144,10 +164,18 @@ def _summary(report: FlightReport) -> str:
     lat = report.latency_percentiles_us()
     c = report.counters
     replaced = ", ".join(f"{n} {why}" for why, n in sorted(report.replaced.items())) or "none"
-    return (f"mission {report.mission} completed with {report.controller} on {report.autopilot}: "
+    link = report.link
+    signing = link.get("signing")
+    refused = (f", signing refused {signing['unsigned']} unsigned / {signing['bad_signature']} bad signature / "
+               f"{signing['replayed']} replayed" if signing else "")
+    return (f"mission {report.mission} {'completed' if report.clean else 'flown but not clean'} with "
+            f"{report.controller} on {report.autopilot}: "
             f"{report.steps} steps, latency p50 {lat['p50']:.0f} us p99 {lat['p99']:.0f} us, "
             f"replaced {report.replaced_ticks} of {report.ticks} ticks ({100.0 * report.replaced_share:.2f} %: "
-            f"{replaced}), dropped {c.out_of_order_attitude + c.out_of_order_position} out of order / "
+            f"{replaced}), tilt-limited {report.tilt_limited}, missing {report.missing_ticks} ticks, "
+            f"link lost {link.get('lost', 0)} of {link.get('received', 0) + link.get('lost', 0)} frames "
+            f"({100.0 * link.get('loss_share', 0.0):.1f} %), dropped {link.get('foreign_datagrams', 0)} from other "
+            f"addresses{refused}, dropped {c.out_of_order_attitude + c.out_of_order_position} out of order / "
             f"{report.bad_frames} bad frames, lift-off {report.liftoff_s:.2f} s after arming"
             + "".join(f"\nWARNING vehicle model: {w}" for w in report.model_warnings)
             + _identified(report)
@@ -181,11 +209,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     sink: TelemetrySink = NullTelemetry()
     try:
         mission = load(args.mission)
+        key = signing.load_key(args.signing_key) if args.signing_key else None
         sink = make_sink(args)
         config = CompanionConfig(endpoint=args.connect, autopilot=args.autopilot, sysid=args.sysid,
                                  compid=args.compid, controller=args.controller, rate_hz=args.rate,
                                  trace_path=args.trace, busy_poll=args.busy_poll, stale_s=args.stale_s,
                                  max_replaced_share=args.max_replaced, liftoff_timeout_s=args.liftoff_timeout,
+                                 signing_key=key, signing_link_id=args.signing_link_id,
                                  timeouts=replace(SessionTimeouts(), ready_timeout_s=args.ready_timeout))
         report = fly(mission, config, sink, stop)
     except InputError as exc:
@@ -203,9 +233,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             signal.signal(signum, handler)
     print(_summary(report))
     if not report.clean:
-        _reason(f"not a clean flight: {report.replaced_ticks} of {report.ticks} mission ticks "
-                f"({100.0 * report.replaced_share:.2f} %) were replaced by the safe command, more than "
-                f"--max-replaced {report.max_replaced_share:g}")
+        if report.replaced_share > report.max_replaced_share:
+            _reason(f"not a clean flight: {report.replaced_ticks} of {report.ticks} mission ticks "
+                    f"({100.0 * report.replaced_share:.2f} %) were replaced by the safe command, more than "
+                    f"--max-replaced {report.max_replaced_share:g}")
+        else:
+            _reason(f"not a clean flight: the tilt limit levelled {report.tilt_limited} of {report.ticks} mission "
+                    f"ticks ({100.0 * report.tilt_limited_share:.2f} %), more than --max-replaced "
+                    f"{report.max_replaced_share:g}")
         return EXIT_DEGRADED
     return EXIT_OK
 

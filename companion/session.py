@@ -541,6 +541,11 @@ class Session:
         t = self.timeouts.heartbeat_wait_s
         log.info("waiting for an autopilot HEARTBEAT on %s", self.link.endpoint.text)
         if not self.wait_for(lambda: self.autopilot is not None, t):
+            if self.codec.signing:
+                raise HeartbeatTimeout(f"no signed autopilot HEARTBEAT on {self.link.endpoint.text} within {t:g} s "
+                                       f"({self.unsigned_ignored} unsigned frame(s) ignored, "
+                                       f"{self.codec.verifier.counts.refused} refused: does the autopilot sign "
+                                       "with this key?)")
             raise HeartbeatTimeout(f"no autopilot HEARTBEAT on {self.link.endpoint.text} within {t:g} s")
         assert self.autopilot is not None
         return self.autopilot

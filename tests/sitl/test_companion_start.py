@@ -125,7 +125,7 @@ def test_cli_exits_3_when_more_ticks_than_allowed_were_replaced(fake_autopilot, 
         run.join(15.0)
     assert result == [3]
     out, err = capsys.readouterr()
-    assert out.startswith("mission degraded completed with itsmc3 on px4: ")
+    assert out.startswith("mission degraded flown but not clean with itsmc3 on px4: ")
     lines = err.splitlines()
     assert len(lines) == 1 and lines[0].startswith("companion: not a clean flight: ")
     assert "more than --max-replaced 0.02" in lines[0]
