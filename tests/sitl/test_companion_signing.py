@@ -66,7 +66,7 @@ def test_the_companion_refuses_an_autopilot_that_does_not_sign(fake_autopilot, m
     fake = fake_autopilot("px4")
     flight = companion(mission_file(0.5), fake, signing_key=KEY)
     err = flight.aborted()
-    assert re.match(r"no signed autopilot HEARTBEAT .* \d+ unsigned frame\(s\) ignored, \d+ refused", err.reason)
+    assert re.match(r"no signed autopilot HEARTBEAT .* \(\d+ unsigned frame\(s\) ignored, \d+ refused", err.reason)
     assert fake.setpoints == [] and fake.commands == []
 
 
