@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -155,9 +156,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RunFailed as exc:
         print(f"mission: {exc}", file=sys.stderr)
         return 1
-    except Stopped:
+    except Stopped as exc:
         print("mission: stopped; every process of every run was stopped", file=sys.stderr)
-        return 130
+        return 128 + (exc.signum or signal.SIGINT)
 
 
 def _telemetry_command(args: argparse.Namespace) -> int:

@@ -3,6 +3,13 @@
 Each child runs in its own session (process group) with stdout and stderr in a
 log file, so a run can be stopped as a whole and a failure reported with the
 process's name, exit code and the last lines of its log.
+
+Stopping order: children started with ``stop_first`` (the companion, which lands
+the vehicle on SIGTERM and needs the plant meanwhile) are stopped first, each
+given its own ``stop_grace_s`` to finish; then the others, last started first.
+Each child gets one SIGTERM however many callers stop the group (a second one
+would make the companion stop commanding at once); :meth:`ProcessGroup.hurry`
+sends the second one on purpose.
 """
 
 from __future__ import annotations
@@ -22,7 +29,11 @@ log = logging.getLogger(__name__)
 
 
 class Stopped(RuntimeError):
-    """The run was asked to stop (a signal, or another run failed)."""
+    """The run was asked to stop (a signal, or another run failed); ``signum`` is the signal (0: none)."""
+
+    def __init__(self, message: str, signum: int = 0) -> None:
+        super().__init__(message)
+        self.signum = signum
 
 
 class ProcessFailed(RuntimeError):
@@ -32,8 +43,13 @@ class ProcessFailed(RuntimeError):
         self.name = name
         self.returncode = returncode
         self.log_tail = log_tail
-        what = reason or (f"exited with code {returncode}" if returncode is not None else "did not finish")
-        super().__init__(f"{name} {what}; last lines of its log:\n{log_tail}")
+        self.what = reason or (f"exited with code {returncode}" if returncode is not None else "did not finish")
+        """What happened, without the name and the log (``exited with code 1``)."""
+        super().__init__(f"{name} {self.what}; last lines of its log:\n{log_tail}")
+
+    def with_note(self, note: str) -> ProcessFailed:
+        """The same failure with ``note`` added to what happened (the log once, at the end)."""
+        return ProcessFailed(self.name, self.returncode, self.log_tail, f"{self.what}; {note}")
 
 
 @dataclass
@@ -42,6 +58,11 @@ class Child:
     popen: subprocess.Popen
     log_path: Path
     expect_exit: bool
+    stop_first: bool = False
+    stop_grace_s: float | None = None
+    """SIGTERM to SIGKILL [s] for this child (None: the group's)."""
+    terminated: bool = False
+    """Whether it was sent SIGTERM already."""
 
     def tail(self, lines: int = 15) -> str:
         try:
@@ -64,6 +85,7 @@ class ProcessGroup:
     def __init__(self, run_dir: Path) -> None:
         self.run_dir = run_dir
         self.children: dict[str, Child] = {}
+        self._lock = threading.Lock()
 
     def __enter__(self) -> ProcessGroup:
         return self
@@ -72,13 +94,15 @@ class ProcessGroup:
         self.stop_all()
 
     def start(self, name: str, argv: Sequence[str], expect_exit: bool = False,
-              env: Mapping[str, str] | None = None) -> Child:
-        """Start ``argv`` as ``name``; ``expect_exit``: it ends by itself (and must end with 0)."""
+              env: Mapping[str, str] | None = None, stop_first: bool = False,
+              stop_grace_s: float | None = None) -> Child:
+        """Start ``argv`` as ``name``; ``expect_exit``: it ends by itself (and must end with 0);
+        ``stop_first`` and ``stop_grace_s``: see the module doc."""
         path = self.run_dir / f"{name}.log"
         with open(path, "w", encoding="utf-8") as out:
             popen = subprocess.Popen(list(argv), stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      start_new_session=True, env=None if env is None else {**os.environ, **env})
-        child = Child(name, popen, path, expect_exit)
+        child = Child(name, popen, path, expect_exit, stop_first, stop_grace_s)
         self.children[name] = child
         log.debug("started %s (pid %d): %s", name, popen.pid, " ".join(argv))
         return child
@@ -127,14 +151,19 @@ class ProcessGroup:
         raise ProcessFailed(name, None, c.tail(), f"did not finish within {timeout_s:g} s")
 
     def stop(self, name: str, grace_s: float = 5.0) -> int | None:
-        """SIGTERM ``name``'s process group, SIGKILL it after ``grace_s``; returns its exit code."""
+        """SIGTERM ``name``'s process group (once), SIGKILL it after its ``stop_grace_s`` or
+        ``grace_s``; returns its exit code."""
         c = self.children[name]
         p = c.popen
+        grace_s = c.stop_grace_s if c.stop_grace_s is not None else grace_s
         if p.poll() is None:
-            try:
-                os.killpg(p.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
+            with self._lock:
+                send, c.terminated = not c.terminated, True
+            if send:
+                try:
+                    os.killpg(p.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
             try:
                 p.wait(timeout=grace_s)
             except subprocess.TimeoutExpired:
@@ -147,5 +176,18 @@ class ProcessGroup:
         return p.returncode
 
     def stop_all(self, grace_s: float = 5.0) -> None:
-        for name in reversed(list(self.children)):
+        """Stop every child: the ``stop_first`` ones, then the others, last started first."""
+        names = list(reversed(list(self.children)))
+        for name in [n for n in names if self.children[n].stop_first] + [n for n in names
+                                                                           if not self.children[n].stop_first]:
             self.stop(name, grace_s)
+
+    def hurry(self) -> None:
+        """A second SIGTERM to the ``stop_first`` children already told to stop (the companion then
+        stops commanding at once instead of landing)."""
+        for c in list(self.children.values()):
+            if c.stop_first and c.terminated and c.popen.poll() is None:
+                try:
+                    os.killpg(c.popen.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass

@@ -4,7 +4,10 @@ Ideal-path runs are pure computation and go to a process pool; full-stack runs
 are mostly waiting on their child processes and go to a thread pool, each with
 its own :class:`~mission.processes.ProcessGroup`. Whatever happens (a failed
 process, SIGINT/SIGTERM, an exception), every child of every run is stopped
-before :func:`run_all` returns or raises.
+before :func:`run_all` returns or raises: the companions first, each given time
+to land its vehicle, then the plants and the subscribers
+(:class:`~mission.processes.ProcessGroup`). A second SIGINT/SIGTERM makes the
+companions stop at once. :class:`~mission.processes.Stopped` carries the signal.
 """
 
 from __future__ import annotations
@@ -110,9 +113,19 @@ def run_all(jobs: Sequence[Job], out_dir: Path, workers: int, out: IO[str]) -> l
         progress.finished(job, time.monotonic() - t0)
         return res
 
+    signals: list[int] = []
+
     def on_signal(signum: int, frame: object) -> None:
-        log.warning("signal %d: stopping every run", signum)
-        stop.set()
+        signals.append(signum)
+        if len(signals) == 1:
+            log.warning("signal %d: stopping every run (companions land first; again to stop them at once)", signum)
+            stop.set()
+            return
+        log.warning("signal %d again: companions stop commanding at once", signum)
+        with groups_lock:
+            live = list(groups)
+        for g in live:
+            g.hurry()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     results: list[RunResult] = []
@@ -139,7 +152,7 @@ def run_all(jobs: Sequence[Job], out_dir: Path, workers: int, out: IO[str]) -> l
                     exc = failed.exception() if failed is not None else None
                     if exc is not None and not isinstance(exc, Stopped):
                         raise exc
-                    raise Stopped("stopped by a signal")
+                    raise Stopped("stopped by a signal", signals[0] if signals else 0)
                 results += [f.result() for f in futures]
     finally:
         stop.set()

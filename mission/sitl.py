@@ -53,6 +53,9 @@ MIN_REALTIME_FACTOR = 2.0
 """A run slower than this (simulated seconds per wall second) is taken as hung."""
 STEP_TOPIC = "/uav/1/companion/step"
 FAILSAFE_LANDING_TIMEOUT_S = 60.0
+COMPANION_STOP_GRACE_S = 90.0
+"""On a stop, how long the companion may take to land and exit before it is killed [s of wall time];
+the plant runs until then."""
 """After the companion fails, how long the plant may take to land by its failsafe [s of wall time]."""
 
 
@@ -219,7 +222,8 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
             # The companion first, so that it hears the plant's first HEARTBEAT.
             group.start("companion", [py, "-m", "companion", "--connect", f"udpin:127.0.0.1:{api}",
                                       "--mission", str(mission_path), "--controller", controller, "-v",
-                                      *trace, *pub], expect_exit=True)
+                                      *trace, *pub], expect_exit=True, stop_first=True,
+                        stop_grace_s=COMPANION_STOP_GRACE_S)
             group.wait_for_log("companion", "waiting for an autopilot HEARTBEAT", STARTUP_TIMEOUT_S)
             group.start("plant", plant)
             try:
@@ -227,8 +231,7 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
             except ProcessFailed as exc:
                 if exc.name != "companion":
                     raise
-                raise ProcessFailed(exc.name, exc.returncode, exc.log_tail,
-                                    f"{exc}\n{_await_failsafe_landing(group, stop)}") from None
+                raise exc.with_note(_await_failsafe_landing(group, stop)) from None
             group.wait("analyze", 30.0, stop)
             group.wait("record", 30.0, stop)
         finally:

@@ -1,0 +1,106 @@
+"""The processes of a full-stack run: stopped in the order that lets the companion land, one
+SIGTERM each, failures reported once, and the signal's exit status."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+
+import pytest
+
+from mission import cli, runner
+from mission.processes import ProcessFailed, ProcessGroup, Stopped
+from tests.sitl.fake_autopilot import wait_until
+
+pytestmark = pytest.mark.sitl
+
+CHILD = r'''
+import signal, sys, time
+name, events, land_s = sys.argv[1], sys.argv[2], float(sys.argv[3])
+terms = 0
+def note(what):
+    with open(events, "a") as f:
+        f.write(f"{name} {what}\n")
+def on_term(n, f):
+    global terms
+    terms += 1
+    note(f"sigterm {terms}")
+signal.signal(signal.SIGTERM, on_term)
+note("up")
+while not terms:
+    time.sleep(0.01)
+time.sleep(land_s)   # the companion lands meanwhile
+note(f"exit after {terms}")
+sys.exit(128 + signal.SIGTERM)
+'''
+
+
+def events(path) -> list[str]:
+    return path.read_text().splitlines() if path.exists() else []
+
+
+def test_the_companion_is_stopped_first_and_lands_before_the_plant_stops(tmp_path):
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    log = tmp_path / "events"
+    with ProcessGroup(tmp_path) as group:
+        group.start("analyze", [sys.executable, str(script), "analyze", str(log), "0"], expect_exit=True)
+        group.start("companion", [sys.executable, str(script), "companion", str(log), "0.5"], expect_exit=True,
+                    stop_first=True, stop_grace_s=10.0)
+        group.start("plant", [sys.executable, str(script), "plant", str(log), "0"])
+        wait_until(lambda: len(events(log)) == 3, what="every child to start")
+        stopper = threading.Thread(target=group.stop_all)  # a second caller, as run_all's main thread
+        stopper.start()
+        group.stop_all()
+        stopper.join(15.0)
+    ev = [e for e in events(log) if not e.endswith(" up")]
+    assert ev[:2] == ["companion sigterm 1", "companion exit after 1"], ev
+    assert ev.index("plant sigterm 1") > ev.index("companion exit after 1")
+    assert ev.index("analyze sigterm 1") > ev.index("plant sigterm 1")
+    assert group.children["companion"].popen.returncode == 143
+
+
+def test_hurry_sends_the_companion_its_second_sigterm(tmp_path):
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    log = tmp_path / "events"
+    with ProcessGroup(tmp_path) as group:
+        group.start("companion", [sys.executable, str(script), "companion", str(log), "1.0"], expect_exit=True,
+                    stop_first=True, stop_grace_s=10.0)
+        wait_until(lambda: len(events(log)) == 1, what="the child to start")
+        stopper = threading.Thread(target=group.stop_all)
+        stopper.start()
+        wait_until(lambda: "companion sigterm 1" in events(log), what="the first SIGTERM")
+        group.hurry()
+        stopper.join(15.0)
+    assert "companion sigterm 2" in events(log)
+
+
+def test_a_failure_names_the_process_once_and_prints_its_log_once():
+    exc = ProcessFailed("companion", 1, "line 1\nline 2").with_note("the vehicle landed and disarmed")
+    text = str(exc)
+    assert text.startswith("companion exited with code 1; the vehicle landed and disarmed; last lines of its log:")
+    assert text.count("companion") == 1 and text.count("line 1") == 1
+
+
+def test_sigterm_stops_every_run_and_mission_exits_143(monkeypatch, capsys):
+    started = threading.Event()
+
+    def fly_sitl(scenario, controller, run_dir, on_group, stop, profile=None):
+        started.set()
+        while not stop.wait(0.01):
+            pass
+        raise Stopped("stopped while waiting for companion")
+
+    monkeypatch.setattr(runner, "fly_sitl", fly_sitl)
+
+    def kill_soon() -> None:
+        started.wait(10.0)
+        time.sleep(0.05)
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGTERM)
+
+    threading.Thread(target=kill_soon, daemon=True).start()
+    assert cli.main(["run", "paper-z-step", "--path", "sitl", "--jobs", "1"]) == 143
+    assert "every process of every run was stopped" in capsys.readouterr().err
