@@ -37,13 +37,13 @@ One autopilot, trusted: the session locks on to the first autopilot HEARTBEAT
 (with a signing key: the first signed one), pins the link to the address it came
 from (``Link.pin``) and from then on reads nothing but frames from that address
 and those ids. Frames of other components that the autopilot forwards are
-counted (:attr:`Session.other_frames`) and otherwise ignored, except the signs of
+counted (``other_components`` in :meth:`Session.link_stats`) and otherwise ignored, except the signs of
 a second controller:
 
 * a HEARTBEAT of another onboard controller (MAV_TYPE_ONBOARD_CONTROLLER), or one
   with the companion's own sysid and compid, that it did not send;
-* a setpoint (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_*) or COMMAND_LONG for the
-  autopilot from another component;
+* a setpoint (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_*) for the autopilot from
+  another component;
 * a COMMAND_ACK addressed to the companion's ids for a command it did not send in
   the last :data:`FOREIGN_ACK_WINDOW_S`;
 * (PX4-like autopilots) ATTITUDE_TARGET, the setpoint the autopilot reports,
@@ -110,9 +110,9 @@ COMMAND_HOLD_MIN_S = 0.05
 MSG_ATTITUDE_TARGET = mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET
 CONTROL_MESSAGES = frozenset({mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
                               mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
-                              mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
-                              mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT})
-"""Messages with which another component would command the autopilot."""
+                              mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT})
+"""Setpoints with which another controller would fly the autopilot. (A ground station's
+forwarded COMMAND_LONGs are not among them: a pilot's mode change is the mode guard's.)"""
 SESSION_HANDLED = HANDLED | CONTROL_MESSAGES | {MSG_ATTITUDE_TARGET}
 FOREIGN_ACK_WINDOW_S = 10.0
 """A COMMAND_ACK for the companion's ids of a command it did not send this recently is another controller's [s]."""
@@ -227,8 +227,6 @@ class Session:
             raise ValueError(f"autopilot must be one of {', '.join(_AUTOPILOT_CHOICES)}, got {autopilot!r}")
         self.link = link
         self.codec = MavlinkCodec(sysid, compid, SESSION_HANDLED, signing_key, signing_link_id)
-        self.other_frames = 0
-        """Frames from other components than the autopilot (forwarded by it), ignored."""
         self.unsigned_ignored = 0
         """With a signing key: unsigned HEARTBEAT / RADIO_STATUS frames passed by the codec, ignored."""
         self.check_setpoints = False
@@ -324,7 +322,6 @@ class Session:
                 if mid == MSG_HEARTBEAT:
                     self._consider_autopilot(msg)
                 return
-            self.other_frames += 1
             self._other_component(msg, mid, src)
             return
         self._last_heard = self._clock()
@@ -432,7 +429,8 @@ class Session:
         out: dict[str, Any] = {
             "received": st.received if st else 0, "lost": st.lost if st else 0,
             "loss_share": st.loss_share if st else 0.0, "late": st.late if st else 0,
-            "foreign_datagrams": self.link.foreign_datagrams, "other_components": self.other_frames,
+            "foreign_datagrams": self.link.foreign_datagrams,
+            "other_components": sum(v.received for k, v in self.codec.seq_stats.items() if k != self.target),
             "bad_frames": self.codec.bad_frames,
         }
         if self.codec.verifier is not None:

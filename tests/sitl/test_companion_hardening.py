@@ -103,6 +103,31 @@ def test_another_onboard_controller_forwarded_by_the_autopilot_is_detected(fake_
     assert "HEARTBEAT of another onboard controller (sysid 1 compid 192)" in err.reason and err.landed
 
 
+def test_setpoints_of_another_component_forwarded_by_the_autopilot_are_detected(fake_autopilot, mission_file,
+                                                                               companion):
+    fake = fake_autopilot("px4")
+    flight = companion(mission_file(5.0), fake)
+    wait_until(flying(fake), what="the mission to start")
+    other = fake.encoder(2, 191)
+    fake.call_soon(lambda: fake.send_bytes(other.set_attitude_target_encode(
+        0, 1, 1, 128, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, 0.9).pack(other)))
+    err = flight.aborted()
+    assert "SET_ATTITUDE_TARGET from sysid 2 compid 191" in err.reason and err.landed
+
+
+def test_a_ground_stations_forwarded_command_is_not_a_second_controller(fake_autopilot, mission_file, companion):
+    fake = fake_autopilot("px4")
+    flight = companion(mission_file(1.0), fake)
+    wait_until(flying(fake), what="the mission to start")
+    gcs = fake.encoder(255, 190)
+    fake.call_soon(lambda: fake.send_bytes(gcs.heartbeat_encode(
+        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3).pack(gcs)))
+    fake.call_soon(lambda: fake.send_bytes(gcs.command_long_encode(
+        1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 33, 0, 0, 0, 0, 0, 0).pack(gcs)))
+    report = flight.result()
+    assert report.link["other_components"] == 2
+
+
 def test_restarted_autopilot_is_noticed(fake_autopilot, mission_file, companion):
     fake = fake_autopilot("px4")
     flight = companion(mission_file(8.0), fake)
