@@ -5,7 +5,7 @@ Declared in the mission file's ``[envelope]`` table; every field has a default::
     [envelope]
     max_altitude_m = 50.0          # highest z (above the local origin) [m]
     min_altitude_m = -1.0          # lowest z [m] (below the origin: a take-off from a slope)
-    max_speed_m_s = 10.0           # speed (norm of the NED velocity) [m/s]
+    max_speed_m_s = 50.0           # speed (norm of the NED velocity) [m/s]
     max_tilt_rad = 1.05            # tilt (angle of body z from world z) [rad], < pi/2
     max_rate_rad_s = 6.0           # any measured body rate [rad/s]
     max_reference_angle_rad = 0.7  # largest roll / pitch reference [rad]
@@ -45,7 +45,7 @@ class Envelope:
 
     max_altitude_m: float = 50.0
     min_altitude_m: float = -1.0
-    max_speed_m_s: float = 10.0
+    max_speed_m_s: float = 50.0
     max_tilt_rad: float = 1.05
     max_rate_rad_s: float = 6.0
     max_reference_angle_rad: float = 0.7
