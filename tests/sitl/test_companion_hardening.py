@@ -138,6 +138,20 @@ def test_restarted_autopilot_is_noticed(fake_autopilot, mission_file, companion)
     assert err.reason.endswith("stopped commanding")
 
 
+def test_an_autopilot_restarted_on_another_port_is_named_when_the_old_one_is_lost(fake_autopilot, mission_file,
+                                                                                  companion):
+    fake = fake_autopilot("px4")
+    flight = companion(mission_file(8.0), fake, stale_timeout_s=3.0)
+    wait_until(flying(fake), what="the mission to start")
+    fake.close()
+    again = fake_autopilot("px4")
+    again._peer = ("127.0.0.1", companion_port(fake))  # the new process sends from a new port
+    err = flight.aborted()
+    assert err.reason.startswith("autopilot lost: nothing from it for"), err.reason
+    assert "came from other addresses (127.0.0.1:" in err.reason and "the autopilot restarted elsewhere" in err.reason
+    assert again.setpoints == [] and again.commands == []
+
+
 def test_leaving_the_envelope_in_flight_lands(fake_autopilot, mission_file, companion):
     fake = fake_autopilot("px4")
     flight = companion(mission_file(5.0, extra="[envelope]\nmax_altitude_m = 20.0\n"), fake)
