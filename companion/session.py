@@ -408,11 +408,15 @@ class Session:
             return
         now = self._clock()
         got = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust)
-        recent = [sp for t, sp in self._sent_setpoints if now - t <= SETPOINT_MATCH_WINDOW_S]
+        recent = False
+        for t, sp in reversed(self._sent_setpoints):  # newest first: the match is usually the last one sent
+            if now - t > SETPOINT_MATCH_WINDOW_S:
+                break
+            recent = True
+            if all(abs(a - b) <= SETPOINT_TOLERANCE for a, b in zip(got, sp)):
+                self._mismatches = 0
+                return
         if not recent:
-            self._mismatches = 0
-            return
-        if any(all(abs(a - b) <= SETPOINT_TOLERANCE for a, b in zip(got, sp)) for sp in recent):
             self._mismatches = 0
             return
         self._mismatches += 1
