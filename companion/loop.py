@@ -827,6 +827,10 @@ def fly(mission: Mission, config: CompanionConfig = CompanionConfig(), sink: Tel
         return _Flight(session, mission, config, sink or NullTelemetry(), trace, stop or StopRequest()).run()
     finally:
         sys.setswitchinterval(switch)
+        senders = getattr(link, "foreign_senders", {})
+        if senders:
+            log.warning("%d datagram(s) from other addresses than the autopilot's were dropped: %s",
+                        link.foreign_datagrams, ", ".join(f"{a} ({n})" for a, n in list(senders.items())[:8]))
         link.close()
         if trace is not None:
             trace.close()
