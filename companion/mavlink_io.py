@@ -293,6 +293,10 @@ class MavlinkCodec:
 
     def _pack(self, msg: Message) -> bytes:
         mav = self._mav
+        if self.verifier is not None:
+            # Signing timestamp: the clock, never back, never below the newest one received.
+            sig = mav.signing
+            sig.timestamp = max(sig.timestamp, signing.now_timestamp(), self.verifier.newest)
         buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
         return buf
