@@ -38,18 +38,25 @@ command (hover in the mission, idle otherwise) instead of the controller's; the
 tilt limit levels the vehicle (``companion.safety``). No fresh state for the
 watchdog time (the larger of 3 control periods and ``stale_s``) of wall-clock
 time (simulated time may stop): the safe command is sent every period; after
-``stale_timeout_s`` the mission is aborted and the vehicle landed. Autopilot
-HEARTBEAT lost, the mode changed by someone else, or the vehicle disarmed: the
-loop stops commanding at once. A first SIGINT/SIGTERM (:class:`StopRequest`)
-lands, a second one stops at once.
+``stale_timeout_s`` the mission is aborted and the vehicle landed. The mission's
+flight envelope (``companion.envelope``) is checked before anything is sent
+(:func:`fly`: InputError naming the field) and on every lift-off and mission tick
+(:class:`EnvelopeExceeded`: landed). Another controller on the vehicle
+(``companion.session.SecondController``, also a vehicle armed before the companion
+armed it) aborts and lands. The autopilot lost or restarted, the mode changed by
+someone else, or the vehicle disarmed: the loop stops commanding at once. A first
+SIGINT/SIGTERM (:class:`StopRequest`) lands, a second one stops at once.
 
 Every replaced mission tick (stale, non-finite state or command) is counted by
 reason in the :class:`FlightReport`, and so are the ticks missing from a gap in
 the ATTITUDE stamps longer than ``stale_s`` (``gap``: counted in stamp time, so a
 lockstep simulation that waits for a slow companion shows none), in the
- ``mission_end`` event and the final log line; a flight
-that replaced more than ``max_replaced_share`` of its ticks is reported as not
-clean (:attr:`FlightReport.clean`; the command line exits 3).
+``mission_end`` event and the final log line; a flight that replaced more than
+``max_replaced_share`` of its ticks, or had that share levelled by the tilt limit,
+is reported as not clean (:attr:`FlightReport.clean`; the command line exits 3).
+``mission_end`` and the report also carry the control periods missing from
+ATTITUDE stamp gaps (``missing_ticks``) and the link's figures
+(``Session.link_stats``: sequence-number loss, foreign and refused frames).
 
 :func:`fly` runs a whole mission and returns a :class:`FlightReport` or raises
 ``FlightAborted`` naming the reason:
