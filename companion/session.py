@@ -180,9 +180,11 @@ class SessionTimeouts:
     readiness_rate_hz: float = 2.0
     """SYS_STATUS and (ArduPilot) EKF_STATUS_REPORT rate asked for while waiting."""
     ack_timeout_s: float = 0.5
-    command_attempts: int = 4
+    command_attempts: int = 8
+    """Sends of a command before NoAck: at 30 % loss each way a command and its ACK get
+    through 49 % of the time, so 8 attempts fail 0.5 % of the time (4 would fail 7 %)."""
     param_timeout_s: float = 0.5
-    param_attempts: int = 4
+    param_attempts: int = 8
     mode_confirm_s: float = 2.5
     """Wait this long for HEARTBEAT to show a mode the autopilot accepted."""
     arm_retry_s: float = 60.0
