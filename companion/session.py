@@ -185,8 +185,9 @@ class SessionTimeouts:
     through 49 % of the time, so 8 attempts fail 0.5 % of the time (4 would fail 7 %)."""
     param_timeout_s: float = 0.5
     param_attempts: int = 8
-    mode_confirm_s: float = 2.5
-    """Wait this long for HEARTBEAT to show a mode the autopilot accepted."""
+    mode_confirm_s: float = 5.0
+    """Wait this long for HEARTBEAT to show a mode (or arming) the autopilot accepted: 1 Hz
+    HEARTBEATs at 30 % loss miss 2.5 s one time in 11, 5 s one in 400."""
     arm_retry_s: float = 60.0
     """ArduPilot refuses to arm while it settles after boot: keep trying this long."""
     arm_retry_interval_s: float = 1.0
