@@ -436,7 +436,7 @@ class Session:
         out: dict[str, Any] = {
             "received": st.received if st else 0, "lost": st.lost if st else 0,
             "loss_share": st.loss_share if st else 0.0, "late": st.late if st else 0,
-            "foreign_datagrams": self.link.foreign_datagrams,
+            "foreign_datagrams": getattr(self.link, "foreign_datagrams", 0),
             "other_components": sum(v.received for k, v in self.codec.seq_stats.items() if k != self.target),
             "bad_frames": self.codec.bad_frames,
         }
@@ -460,7 +460,9 @@ class Session:
         self.autopilot = chosen
         self.readiness = Readiness(chosen.name)
         self.target = (msg.get_srcSystem(), AUTOPILOT_COMPID)
-        self.link.pin()
+        pin = getattr(self.link, "pin", None)  # test doubles of a Link may lack it
+        if pin is not None:
+            pin()
         self._last_heard = self._clock()
         log.info("autopilot %s found: sysid %d compid %d", chosen.name, *self.target)
         self._on_heartbeat(msg)
