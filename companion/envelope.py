@@ -22,7 +22,6 @@ envelope is named, and the companion lands (exit 1).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -137,7 +136,3 @@ def violation(env: Envelope, m: PaperMeasurement) -> str:
     if rate > env.max_rate_rad_s:
         return f"body rate {rate:.2f} rad/s above envelope.max_rate_rad_s {env.max_rate_rad_s:g} rad/s"
     return ""
-
-
-def as_dict(env: Envelope) -> dict[str, float]:
-    return dataclasses.asdict(env)
