@@ -728,6 +728,11 @@ class _Flight:
     def _prepare(self) -> None:
         s, loop = self.s, self.loop
         ap = s.wait_autopilot()
+        if s.armed:
+            # Someone else flies it: refuse before sending it anything but HEARTBEAT.
+            loop.phase = STOPPED
+            raise FlightAborted("the vehicle is armed already: another controller or a pilot flies it; "
+                                "not touching it", landed=False)
         probes = {} if self.mission.model_given else vehicle_check.probe_params(ap.name)
         params = s.read_params(ap.required_params, {**ap.optional_params, **probes})
         hover = params[ap.hover_param]
@@ -772,7 +777,8 @@ class _Flight:
         assert ap is not None
         s.tick_period_s = loop.period_s
         if s.armed:
-            raise SecondController("the vehicle is armed already: another controller or a pilot flies it")
+            raise SecondController("the vehicle was armed by someone else while the companion prepared: another "
+                                   "controller or a pilot flies it")
         s.set_mode(ap.control_mode)
         s.guard_mode = ap.control_mode
         loop.expect_arm()

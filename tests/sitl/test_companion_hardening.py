@@ -71,16 +71,29 @@ def test_udpout_link_reads_its_peer_only(fake_autopilot, mission_file, companion
     assert report.link["foreign_datagrams"] == 10
 
 
-def test_a_second_companion_on_the_same_vehicle_is_detected_and_both_stop(fake_autopilot, mission_file, companion):
+def test_two_companions_flying_the_same_vehicle_are_detected_and_both_stop(fake_autopilot, mission_file, companion):
+    fake = fake_autopilot("px4", gcs_streams=True)
+    gcs = f"udpout:127.0.0.1:{fake.gcs_port}"
+    first = companion(mission_file(8.0), fake)
+    second = companion(mission_file(8.0, extra='[controller]\nname = "pid"\n'), fake, endpoint=gcs)
+    reasons = [first.aborted(timeout_s=20.0).reason, second.aborted(timeout_s=20.0).reason]
+    assert any("another controller" in r or "armed by someone else" in r for r in reasons), reasons
+    assert all("another controller" in r or "armed by someone else" in r or "left OFFBOARD for AUTO_LAND" in r
+               for r in reasons), reasons
+    wait_until(lambda: not fake.armed, what="the vehicle to land and disarm")
+    assert fake.custom_mode != PX4_OFFBOARD
+
+
+def test_a_second_companion_finding_the_vehicle_flying_leaves_it_alone(fake_autopilot, mission_file,
+                                                                              companion):
     fake = fake_autopilot("px4", gcs_streams=True)
     first = companion(mission_file(8.0), fake)
     wait_until(flying(fake), what="the first mission to start")
     second = companion(mission_file(8.0), fake, endpoint=f"udpout:127.0.0.1:{fake.gcs_port}")
-    reasons = [first.aborted(timeout_s=20.0).reason, second.aborted(timeout_s=20.0).reason]
-    assert any("another controller" in r for r in reasons), reasons
-    assert all("another controller" in r or "left OFFBOARD for AUTO_LAND" in r for r in reasons), reasons
-    wait_until(lambda: not fake.armed, what="the vehicle to land and disarm")
-    assert fake.custom_mode != PX4_OFFBOARD
+    err = second.aborted(timeout_s=20.0)
+    assert err.reason == ("the vehicle is armed already: another controller or a pilot flies it; not touching it")
+    assert not err.landed
+    first.result(timeout_s=20.0)  # untouched by the second one: it completes
 
 
 def test_a_command_ack_for_a_command_never_sent_is_a_second_controller(fake_autopilot, mission_file, companion):
