@@ -54,11 +54,11 @@ def test_nan_state_never_reaches_the_wire_and_hover_is_sent_instead(fake_autopil
 
 def test_autopilot_heartbeat_lost_stops_commanding_and_fails(fake_autopilot, mission_file, companion):
     fake = fake_autopilot("px4")
-    flight = companion(mission_file(8.0), fake)
+    flight = companion(mission_file(8.0), fake, stale_timeout_s=3.0)  # only the HEARTBEAT rule may end it
     wait_until(flying(fake), what="the mission to start")
     fake.bad.heartbeat = False
     err = flight.aborted()
-    assert err.reason.startswith("autopilot HEARTBEAT lost: none for")
+    assert err.reason.startswith("autopilot HEARTBEAT lost: none for"), err.reason
     assert "although other messages still arrive" in err.reason
     assert err.reason.endswith("stopped commanding") and not err.landed
     assert not any(c.command == mavlink.MAV_CMD_DO_SET_MODE and c.params[1] == 4.0 for c in fake.commands)
