@@ -783,7 +783,7 @@ class _Flight:
         s.guard_mode = ap.control_mode
         loop.expect_arm()
         s.arm()
-        if not s.wait_for(lambda: s.armed, s.timeouts.mode_confirm_s):
+        if not s.wait_confirmed(lambda: s.armed):
             raise CommandFailed("COMPONENT_ARM_DISARM(arm) accepted but HEARTBEAT still shows disarmed")
         s.guard_armed = True
 

@@ -187,7 +187,10 @@ class SessionTimeouts:
     param_attempts: int = 8
     mode_confirm_s: float = 5.0
     """Wait this long for HEARTBEAT to show a mode (or arming) the autopilot accepted: 1 Hz
-    HEARTBEATs at 30 % loss miss 2.5 s one time in 11, 5 s one in 400."""
+    HEARTBEATs at 30 % loss miss 2.5 s one time in 11, 5 s one in 400. Of wall time and, while
+    the autopilot streams ATTITUDE, of its time_boot_ms too (a simulator in lockstep may run
+    slower than real time), at most ``confirm_wall_cap_s`` of wall time."""
+    confirm_wall_cap_s: float = 60.0
     arm_retry_s: float = 60.0
     """ArduPilot refuses to arm while it settles after boot: keep trying this long."""
     arm_retry_interval_s: float = 1.0
@@ -543,6 +546,29 @@ class Session:
             self.pump(deadline - now)
         return True
 
+    def wait_confirmed(self, predicate: Callable[[], bool]) -> bool:
+        """Pump until ``predicate()`` holds (True), or False once ``mode_confirm_s`` has passed of wall
+        time and of the autopilot's own time (its ATTITUDE stamps; wall time alone when they do not
+        advance), or ``confirm_wall_cap_s`` of wall time. HEARTBEAT confirms at 1 Hz of its clock."""
+        t = self.timeouts
+        start_wall, start_ms = self._clock(), self._boot_ms
+
+        def expired() -> bool:
+            wall = self._clock() - start_wall
+            if wall >= t.confirm_wall_cap_s:
+                return True
+            if wall < t.mode_confirm_s:
+                return False
+            if start_ms < 0 or self._boot_ms == start_ms:
+                return True  # no clock of its own to wait on (no ATTITUDE, or it stopped)
+            return self._boot_ms - start_ms >= 1000.0 * t.mode_confirm_s
+
+        while not predicate():
+            if expired():
+                return False
+            self.pump(0.05)
+        return True
+
     def wait_autopilot(self) -> Autopilot:
         """Wait for the autopilot's HEARTBEAT; HeartbeatTimeout after ``heartbeat_wait_s``."""
         t = self.timeouts.heartbeat_wait_s
@@ -660,7 +686,7 @@ class Session:
                 if attempt == attempts - 1:
                     raise
                 continue
-            if self.wait_for(lambda: self.in_mode(mode), self.timeouts.mode_confirm_s):
+            if self.wait_confirmed(lambda: self.in_mode(mode)):
                 return
             log.warning("%s accepted but HEARTBEAT still shows %s (attempt %d of %d)", label, self.mode_name,
                         attempt + 1, attempts)
@@ -707,7 +733,7 @@ class Session:
                 raise
             log.warning("%s; trying NAV_LAND", exc)
             self.command_ok(CMD_NAV_LAND, (), "NAV_LAND")
-            if not self.wait_for(lambda: self.in_mode(ap.land_mode), self.timeouts.mode_confirm_s):
+            if not self.wait_confirmed(lambda: self.in_mode(ap.land_mode)):
                 raise CommandFailed(f"NAV_LAND accepted but HEARTBEAT still shows {self.mode_name}") from None
 
     def wait_landed_and_disarmed(self) -> None:
