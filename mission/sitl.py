@@ -43,7 +43,7 @@ from mission.metrics import METRIC_NAMES, Metrics
 from mission.processes import ProcessFailed, ProcessGroup, free_port
 from mission.scenario import PLANT_PROFILES, Scenario
 from mission.trace import Trace
-from sitl_plant.parameters import SIM_FIELDS
+from sitl_plant.parameters import BY_NAME, SIM_FIELDS, hover_thrust
 
 log = logging.getLogger(__name__)
 
@@ -82,11 +82,21 @@ def wind_cli_spec(spec: dict[str, Any]) -> str:
 
 
 def plant_params(scenario: Scenario) -> list[str]:
-    """``--set`` arguments that make the plant simulate the scenario's true vehicle."""
+    """``--set`` arguments that make the plant simulate the scenario's true vehicle, configured as
+    the vehicle is believed to be.
+
+    The SIM_* parameters are the true vehicle (nominal with the uncertainty applied). MPC_THR_HOVER
+    is what a user configures, so it comes from the nominal vehicle, the one the scenario believes
+    in: left to the plant, it would be derived from the true mass, and the companion, which scales
+    its thrust by it, would be handed the mass error it is meant to reject.
+    """
     true = scenario.true_vehicle
     out = []
     for name, fld in SIM_FIELDS.items():
         out += ["--set", f"{name}={getattr(true, fld)!r}"]
+    spec = BY_NAME["MPC_THR_HOVER"]
+    believed = min(spec.hi, max(spec.lo, hover_thrust(scenario.vehicle)))
+    out += ["--set", f"MPC_THR_HOVER={believed!r}"]
     return out
 
 

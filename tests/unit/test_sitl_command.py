@@ -66,3 +66,28 @@ def test_an_unknown_profile_is_refused(jobs, capsys):
         cli.main(["paper", "--profile", "sih"])
     assert info.value.code == 2 and "--profile: invalid choice: 'sih'" in capsys.readouterr().err
     assert not jobs
+
+
+def _sets(cmd: list[str]) -> dict[str, float]:
+    """The plant's ``--set NAME=VALUE`` settings of a command line (the last of each name)."""
+    return {cmd[i + 1].split("=")[0]: float(cmd[i + 1].split("=")[1]) for i, a in enumerate(cmd) if a == "--set"}
+
+
+def test_the_hover_thrust_is_configured_from_the_believed_vehicle_not_the_true_one():
+    from sitl_plant.parameters import ParamTable
+
+    heavy = from_mapping({**DOC, "uncertainty": {"mass_kg": 0.3}})
+    nominal = from_mapping(DOC)
+    sets = _sets(plant_command(heavy, 14600, "px4", []))
+    assert sets["SIM_MASS"] == pytest.approx(1.3 * nominal.vehicle.mass_kg)
+    # The plant, given these settings in this order, holds the nominal vehicle's hover thrust ...
+    table = ParamTable()
+    for i, a in enumerate(cmd := plant_command(heavy, 14600, "px4", [])):
+        if a == "--set":
+            name, value = cmd[i + 1].split("=")
+            table.set(name, float(value))
+    assert table["MPC_THR_HOVER"] == pytest.approx(sets["MPC_THR_HOVER"])
+    assert table["MPC_THR_HOVER"] == pytest.approx(ParamTable()["MPC_THR_HOVER"])
+    # ... while the heavier vehicle it simulates needs 30 % more.
+    assert table.vehicle().mass_kg == pytest.approx(1.3 * nominal.vehicle.mass_kg)
+    assert sets["MPC_THR_HOVER"] == pytest.approx(_sets(plant_command(nominal, 14600, "px4", []))["MPC_THR_HOVER"])
