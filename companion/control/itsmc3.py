@@ -32,6 +32,7 @@ what makes the printed law overshoot.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -65,9 +66,17 @@ class Itsmc3Gains:
     k3: float = 2.0
     eps: float = 1e-3
     start_on_surface: bool = True
+    xi_layer: float = 0.0
+    """Half-width of a boundary layer around xi = 0 (units of s_dot; 0: none). Inside it the
+    twisting part is linear, ``-k1 xi / sqrt(xi_layer) + omega`` with ``omega_dot = -k2
+    xi / xi_layer``: the same values at its edges, but a bounded gain at xi = 0, so that
+    measurement noise and the actuators' lag meet a finite gain instead of an infinite one."""
 
     def __post_init__(self) -> None:
         check_positive(self, "c1", "c2", "k1", "k2", "k3", "eps")
+        if isinstance(self.xi_layer, bool) or not isinstance(self.xi_layer, (int, float)) \
+                or not math.isfinite(self.xi_layer) or self.xi_layer < 0.0:
+            raise GainError(f"Itsmc3Gains.xi_layer must be a finite number >= 0, got {self.xi_layer!r}")
         if not isinstance(self.start_on_surface, bool):
             raise GainError(f"Itsmc3Gains.start_on_surface must be true or false, got {self.start_on_surface!r}")
         if not 0.5 < self.alpha < 1.0:
@@ -121,10 +130,14 @@ def _twisting(
     s = g.c1 * e + g.c2 * integral
     s_dot = g.c1 * e_dot + g.c2 * phi
     xi = s_dot + g.k3 * sig(s, 2.0 / 3.0)
-    v = -g.k1 * sig(xi, 0.5) + state.omega
+    if abs(xi) < g.xi_layer:
+        root, switch = xi / math.sqrt(g.xi_layer), xi / g.xi_layer
+    else:
+        root, switch = sig(xi, 0.5), (1.0 if xi > 0.0 else (-1.0 if xi < 0.0 else 0.0))
+    v = -g.k1 * root + state.omega
     u_unsat = (accel_ff + v) / plant.b0
     u = clip(u_unsat, plant.u_min, plant.u_max)
-    d_omega = -g.k2 * (1.0 if xi > 0.0 else (-1.0 if xi < 0.0 else 0.0)) * dt
+    d_omega = -g.k2 * switch * dt
     omega = integrate_conditionally(state.omega, d_omega, u_unsat, plant.u_min, plant.u_max, 1.0)
     # A larger integral raises s and xi and so lowers u.
     integral = integrate_conditionally(state.integral, d_integral, u_unsat, plant.u_min, plant.u_max, -1.0)

@@ -201,3 +201,61 @@ def test_thrust_is_tilt_compensated_and_limited():
     far = flight.VehicleState(-50.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0)
     cmd, _ = flight.step(gains, model, flight.initial_state(gains), far, ref, 0.0)
     assert cmd.u[0] <= model.thrust_max_n
+
+
+def _hold_error(gains, beta, amp, freq_hz, t_end=12.0, dt=0.004, sub=4):
+    """Largest |e| over the last 20 % of a hold at 0 of ``x_ddot = beta u + amp sin(2 pi f t)``,
+    flown by the corrected law believing ``b0 = 1`` at a 250 Hz control rate."""
+    x, v, t, state, tail = 0.2, 0.0, 0.0, itsmc3.Itsmc3State(), 0.0
+    w = 2.0 * math.pi * freq_hz
+    for k in range(round(t_end / dt)):
+        cmd, state = itsmc3.step_corrected(gains, state, free_plant(x, v), Reference(0.0), dt if k else 0.0)
+        if t >= 0.8 * t_end:
+            tail = max(tail, abs(cmd.e))
+        h = dt / sub
+        for _ in range(sub):
+            def f(tt, vv):
+                return vv, beta * cmd.u + amp * math.sin(w * tt)
+            k1 = f(t, v)
+            k2 = f(t + h / 2, v + h / 2 * k1[1])
+            k3 = f(t + h / 2, v + h / 2 * k2[1])
+            k4 = f(t + h, v + h * k3[1])
+            x += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            v += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+            t += h
+    return tail
+
+
+def test_the_default_attitude_gains_hold_the_declared_set_and_a_k2_below_its_bound_does_not():
+    """Condition 1 of docs/controller-derivation.md: k2 beta_min > L. The declared set: effectiveness
+    beta = b / b0 down to 1/1.3, a disturbance 1.0 sin(2 pi t), so L / beta_min = 2 pi * 1.3 = 8.2."""
+    g = flight.DEFAULT_GAINS["itsmc3"]["roll"]
+    assert g.k2 * (1.0 / 1.3) > 2.0 * math.pi * 1.0
+    held = _hold_error(g, beta=1.0 / 1.3, amp=1.0, freq_hz=1.0)
+    assert held < 5e-4
+    # The same shape ratios (k1 / k2^(1/2), k3 / k2^(1/3)) at k2 = 4, below the bound: the
+    # integrator cannot follow and the error is an order of magnitude larger.
+    lam = 4.0 / g.k2
+    weak = itsmc3.Itsmc3Gains(c1=g.c1, c2=g.c2, alpha=g.alpha, k1=g.k1 * lam**0.5, k2=g.k2 * lam,
+                              k3=g.k3 * lam ** (1.0 / 3.0), eps=g.eps, xi_layer=g.xi_layer)
+    assert _hold_error(weak, beta=1.0 / 1.3, amp=1.0, freq_hz=1.0) > 10.0 * held
+
+
+def test_the_xi_layer_is_continuous_at_its_edge_with_a_finite_gain_inside():
+    layer = 0.02
+    g = itsmc3.Itsmc3Gains(c1=1.0, c2=1.0, alpha=0.7, k1=4.0, k2=10.0, k3=1.0, xi_layer=layer)
+    bare = itsmc3.Itsmc3Gains(c1=1.0, c2=1.0, alpha=0.7, k1=4.0, k2=10.0, k3=1.0)
+    def u_and_omega(gains, xi):
+        # At e = 0 with the surface integral at 0: s = 0, s_dot = e_dot = xi.
+        cmd, st = itsmc3._twisting(gains, itsmc3.Itsmc3State(phi_prev=0.0), free_plant(0.0, xi), 0.0, 0.0, xi,
+                                   0.0, 0.004)
+        return cmd.u, st.omega
+
+    for xi in (layer, -layer, 1.0):  # at and beyond the edge: the bare law
+        assert u_and_omega(g, xi) == pytest.approx(u_and_omega(bare, xi), rel=1e-12)
+    u_small, om_small = u_and_omega(g, 1e-6)
+    assert u_small == pytest.approx(-4.0 * 1e-6 / math.sqrt(layer), rel=1e-9)
+    assert om_small == pytest.approx(-10.0 * 1e-6 / layer * 0.004, rel=1e-9)
+    assert u_and_omega(bare, 1e-6)[0] == pytest.approx(-4.0 * 1e-3, rel=1e-9)  # sqrt: 20x the gain
+    with pytest.raises(GainError, match=r"Itsmc3Gains\.xi_layer must be a finite number >= 0, got -0\.1"):
+        itsmc3.Itsmc3Gains(xi_layer=-0.1)
