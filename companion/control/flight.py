@@ -125,7 +125,7 @@ CONTROLLER_NAMES = tuple(ALGORITHMS)
 
 # Default gains per controller and channel, tuned on the nominal vehicle
 # (docs/controller-derivation.md, "Gains").
-_ITSMC3_Z = itsmc3.Itsmc3Gains(c1=1.0, c2=1.4, alpha=0.7, k1=4.5, k2=10.0, k3=0.86, eps=1e-3, xi_layer=0.02)
+_ITSMC3_Z = itsmc3.Itsmc3Gains(c1=1.0, c2=1.4, alpha=0.7, k1=4.5, k2=10.0, k3=0.86, eps=1e-3, xi_layer=0.03)
 _ITSMC3_ATT = itsmc3.Itsmc3Gains(c1=1.0, c2=2.3, alpha=0.7, k1=6.7, k2=10.0, k3=1.7, eps=1e-3, xi_layer=0.02)
 DEFAULT_GAINS: dict[str, dict[str, object]] = {
     "itsmc3": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_ATT},
