@@ -3,6 +3,7 @@
     mission list                         the bundled scenarios
     mission paper [--path both|sitl|ideal] [--profile px4|ideal] [--out DIR]
     mission run FILE... [--path both|sitl|ideal] [--profile px4|ideal] [--controller NAME] [--out DIR]
+    mission tune FILE [--controller NAME] [--draws N] [--quantile Q] [--tv-budget R] [--out DIR]
     mission analyze [--sysid N] [--out FILE.json] [--until-mission-end] [--timeout S] [ZENOH]
     mission record --out FILE.mcap [--until-mission-end] [--timeout S] [ZENOH]
     mission dashboard [--host 127.0.0.1] [--port 8765] [--snapshot FILE.png] [--sysid N] [ZENOH]
@@ -88,6 +89,25 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("files", nargs="+", help="scenario TOML files or bundled names")
     rp.add_argument("--controller", choices=CONTROLLER_NAMES, help="override the scenario's controller")
 
+    tp = sub.add_parser("tune", help="gains for a declared uncertainty set, searched on the in-process path")
+    tp.add_argument("file", help="scenario TOML file or bundled name; its primary channel is tuned")
+    tp.add_argument("--controller", choices=CONTROLLER_NAMES, default="itsmc3", help="controller (default itsmc3)")
+    tp.add_argument("--draws", type=int, default=20, help="random draws of the uncertainty set (default 20)")
+    tp.add_argument("--quantile", type=float, default=1.0,
+                    help="the error judged: this quantile of the draws' last-20 %% max |e| (default 1: the worst)")
+    tp.add_argument("--tv-budget", type=float, default=0.05,
+                    help="largest median control TV, as a fraction of SMC's on the same draws (default 0.05)")
+    tp.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    tp.add_argument("--mass", type=float, default=0.3, help="mass error, uniform in +-F (default 0.3)")
+    tp.add_argument("--inertia", type=float, default=0.3, help="each inertia's error, uniform in +-F (default 0.3)")
+    tp.add_argument("--wind-amplitude", default="0:1", metavar="LO:HI",
+                    help="sine wind amplitude on altitude and roll, uniform (default 0:1)")
+    tp.add_argument("--wind-frequency", default="0.25:1", metavar="LO:HI",
+                    help="sine wind frequency [Hz], uniform (default 0.25:1)")
+    tp.add_argument("--max-evals", type=int, default=60, help="candidates flown at most (default 60)")
+    tp.add_argument("--out", type=Path, default=Path("results/tune"),
+                    help="folder for gains.toml and tune.json (default results/tune)")
+
     def zenoh(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
                         help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
@@ -136,6 +156,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"{s.name:18s} {s.primary_channel:5s} {s.timing.warmup_s:g}+{s.timing.duration_s:g} s  "
                       f"{s.description.splitlines()[0] if s.description else ''}")
             return 0
+        if args.command == "tune":
+            return _tune(args)
         if args.jobs < 1:
             raise ScenarioError("--jobs must be >= 1")
         paths = ("sitl", "ideal") if args.path == "both" else (args.path,)
@@ -158,6 +180,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Stopped:
         print("mission: stopped; every process of every run was stopped", file=sys.stderr)
         return 130
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from mission import tune
+
+    try:
+        doc, source = tune.read_document(args.file)
+        unc = tune.UncertaintySet(args.mass, args.inertia, tune.parse_range(args.wind_amplitude, "--wind-amplitude"),
+                                  tune.parse_range(args.wind_frequency, "--wind-frequency"))
+        result = tune.tune(doc, source, args.controller, args.draws, args.quantile, args.tv_budget, args.seed, unc,
+                           args.max_evals, progress=lambda text: print(text, file=sys.stderr, flush=True))
+    except tune.TuneError as exc:
+        print(f"mission: {exc}", file=sys.stderr)
+        return 2
+    path = tune.write(result, args.out)
+    s, b = result.start, result.best
+    print(f"{result.controller} on {result.channel}, {args.draws} draws, quantile {args.quantile:g}: "
+          f"error {s.error:.3g} -> {b.error:.3g}, TV {100 * s.tv_ratio:.2f} % -> {100 * b.tv_ratio:.2f} % of SMC's "
+          f"(budget {100 * args.tv_budget:g} %), {result.evaluations} candidates")
+    print(result.snippet(), end="")
+    print(f"wrote {path} and {args.out / 'tune.json'}")
+    return 0
 
 
 def _telemetry_command(args: argparse.Namespace) -> int:
