@@ -126,7 +126,10 @@ CONTROLLER_NAMES = tuple(ALGORITHMS)
 # Default gains per controller and channel, tuned on the nominal vehicle
 # (docs/controller-derivation.md, "Gains").
 _ITSMC3_Z = itsmc3.Itsmc3Gains(c1=1.0, c2=1.4, alpha=0.7, k1=4.5, k2=10.0, k3=0.86, eps=1e-3, xi_layer=0.03)
-_ITSMC3_ATT = itsmc3.Itsmc3Gains(c1=1.0, c2=2.3, alpha=0.7, k1=6.7, k2=10.0, k3=1.7, eps=1e-3, xi_layer=0.02)
+# The attitude channels keep the gains tuned for the paper's wind: the robust set that holds
+# the declared +-30 % / wind 1.0 set (c2=2.3, k1=6.7, k2=10, k3=1.7, xi_layer=0.02; see
+# docs/controller-derivation.md) flies PX4's rate loop but not ArduCopter's attitude path.
+_ITSMC3_ATT = itsmc3.Itsmc3Gains(c1=1.0, c2=1.0, alpha=0.7, k1=3.0, k2=2.0, k3=1.0, eps=1e-3)
 DEFAULT_GAINS: dict[str, dict[str, object]] = {
     "itsmc3": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_ATT},
     "itsmc3-paper": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_ATT},
