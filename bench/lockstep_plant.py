@@ -74,7 +74,6 @@ def measure(seconds: float, windows: int, polling: bool) -> list[float]:
         [sys.executable, "-m", "sitl_plant", "--clock", "lockstep", *plant_args, "--mavlink", f"udpout:127.0.0.1:{port}",
          "--mavlink", f"udpout:127.0.0.1:{gcs.getsockname()[1]}"],
         stderr=subprocess.DEVNULL)
-    rx = mavlink.MAVLink(None)
     tx = mavlink.MAVLink(None, 1, 191)
     sock.settimeout(10.0)
 

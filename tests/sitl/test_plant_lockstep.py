@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tests.sitl.plant_harness import PlantProcess, mavlink
+from tests.sitl.plant_harness import PlantProcess
 
 pytestmark = pytest.mark.sitl
 
