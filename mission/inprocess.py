@@ -10,13 +10,14 @@ time 0, when the armed vehicle begins the flight from the ground.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from companion.control import flight
 from mission.metrics import Metrics
-from mission.scenario import Scenario
+from mission.scenario import Scenario, Timing
 from mission.trace import Trace
 from sitl_plant import dynamics as dyn
 from sitl_plant.vehicle import Vehicle
@@ -71,10 +72,28 @@ def measure(v: Vehicle) -> flight.VehicleState:
     return flight.VehicleState(x[dyn.Z], x[dyn.VZ], roll, pitch, yaw, x[dyn.P], x[dyn.Q], x[dyn.R])
 
 
-def fly_ideal(scenario: Scenario, controller: str | None = None) -> RunResult:
-    """Fly ``scenario`` with ``controller`` (default: the scenario's) in process."""
+def latency_steps(timing: Timing, latency_s: float) -> int:
+    """Whole physics steps of a control latency of ``latency_s`` [s], in [0, one control period].
+
+    Raises ValueError naming the bounds otherwise.
+    """
+    steps = round(latency_s * timing.physics_rate_hz)
+    if not (math.isfinite(latency_s) and latency_s >= 0.0 and steps <= timing.physics_per_control):
+        raise ValueError(f"control latency must be in [0, {1.0 / timing.control_rate_hz:g}] s "
+                         f"(one control period), got {latency_s!r}")
+    return steps
+
+
+def fly_ideal(scenario: Scenario, controller: str | None = None, latency_s: float = 0.0) -> RunResult:
+    """Fly ``scenario`` with ``controller`` (default: the scenario's) in process.
+
+    ``latency_s`` [s] (rounded to whole physics steps, at most one control period):
+    each command takes effect that long after the measurement it was computed from;
+    the previous command (none before the first: zero wrench) is held until then.
+    """
     name = controller or scenario.controller
     timing = scenario.timing
+    n_late = latency_steps(timing, latency_s)
     rng = np.random.default_rng(scenario.seed)
     vehicle = Vehicle(scenario.true_vehicle, scenario.make_wind(rng), dt_s=1.0 / timing.physics_rate_hz)
     gains = scenario.gains(name)
@@ -85,6 +104,7 @@ def fly_ideal(scenario: Scenario, controller: str | None = None) -> RunResult:
     dt_c = n_sub / timing.physics_rate_hz
     n_ctrl = round(timing.total_s / dt_c)
     trace = Trace()
+    applied = (0.0, 0.0, 0.0, 0.0)
     for k in range(n_ctrl):
         t = k * dt_c
         meas = measure(vehicle)
@@ -97,8 +117,9 @@ def fly_ideal(scenario: Scenario, controller: str | None = None) -> RunResult:
             cmd.u,
             vehicle.rotor_energy_j,
         )
-        for _ in range(n_sub):
-            vehicle.step_wrench(cmd.u)
+        for j in range(n_sub):
+            vehicle.step_wrench(applied if j < n_late else cmd.u)
+        applied = cmd.u
     m = trace.metrics(timing.warmup_s, timing.total_s, rotor_energy_end_j=vehicle.rotor_energy_j)
     i0, i1 = trace.window(timing.warmup_s, timing.total_s)
     return RunResult(scenario.name, name, "ideal", trace, m, m, timing.warmup_s, Ticks(i1 - i0, 0, True))

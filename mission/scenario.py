@@ -29,6 +29,10 @@ A scenario file holds (all tables but ``reference`` optional)::
                                        # estimator, the default) or "ideal" (exact streams,
                                        # truth as the estimate)
 
+    [sweep]                            # ``mission sweep`` only, see mission.sweep:
+    draws = 100                        #   [sweep.vary] NAME = "uniform(-0.3, 0.3)", ...
+                                       #   [sweep.criteria] ss_abs_max = 5e-3, ...
+
     [controller]
     name = "itsmc3"                    # default when the runner is not told otherwise
     [controller.gains.itsmc3.z]        # per controller and channel gain overrides
@@ -109,6 +113,10 @@ class Scenario:
     companion_doc: dict[str, Any] = field(repr=False, compare=False)
     plant_profile: str = PLANT_PROFILES[0]
     """The realism profile the full-stack path flies (``sitl-plant --profile``)."""
+    sweep_spec: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    """The file's ``[sweep]`` table as written (validated by :mod:`mission.sweep`)."""
+    doc: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    """The document the scenario was built from (a sweep derives its draws' documents from it)."""
 
     @property
     def true_vehicle(self) -> QuadParams:
@@ -205,9 +213,10 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
         raise ScenarioError(f"{where}: {exc}") from None
 
     profile = _plant_profile(_table(doc, "plant", where), where)
+    sweep_spec = _table(doc, "sweep", where)
 
     # The companion's part, with the belief derived from the nominal vehicle made explicit.
-    companion_doc = {k: v for k, v in doc.items() if k != "plant"}
+    companion_doc = {k: v for k, v in doc.items() if k not in ("plant", "sweep")}
     companion_doc["model"] = _model_values(vehicle, _table(doc, "model", where))
     actuation = _table(doc, "actuation", where)
     actuation.setdefault("torque_scale_n_m", list(torque_scale_n_m(vehicle)))
@@ -246,6 +255,8 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
         mission=mission,
         companion_doc=companion_doc,
         plant_profile=profile,
+        sweep_spec=sweep_spec,
+        doc=dict(doc),
     )
 
 

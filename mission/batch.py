@@ -1,0 +1,734 @@
+"""The ideal path batched over many draws: one compiled kernel flies a whole batch (numba).
+
+:func:`mission.inprocess.fly_ideal` stays the reference: the kernel mirrors it
+operation for operation (controller of :mod:`companion.control`, RK4 of
+:mod:`sitl_plant.dynamics` with the wrench applied directly, ground contact and
+wind of :mod:`sitl_plant.vehicle`, references of :mod:`companion.references`,
+metrics of :mod:`mission.trace` and :mod:`mission.metrics`), so that both give
+the same floating-point results (tests compare them to 1e-9). Without numba (or
+with ``SITL_PLANT_PURE_PYTHON`` set) the same functions run as plain Python,
+correct but slow.
+
+A batch is a list of draws of one scenario: every draw shares the references,
+the measured window, the controller's gains and its belief model, and has its own
+true vehicle, wind, seed (turbulence), control rate and latency.
+
+Array layouts (float64 unless said):
+
+* ``prm`` (D, 12): true mass, Ixx, Iyy, Izz, arm, kf, km, Jr, drag x, y, z, g;
+* ``model`` (16): the belief: mass, Ixx, Iyy, Izz, arm, kf, km, Jr, drag z, g,
+  thrust min, thrust max, torque max roll, pitch, yaw, tilt max;
+* ``gains`` (4, 8): per channel (z, roll, pitch, yaw) the fields of the
+  controller's gains dataclass in declaration order (booleans as 0/1);
+* ``wkind`` (D, 6) int: per wind axis 0 calm, 1 constant, 2 sine, 3 gust,
+  4 turbulence; ``wprm`` (D, 6, 4) the model's fields in declaration order;
+  ``worder`` (D, 6) int: the axes in the order the wind advances them (-1 ends);
+* ``normals`` (D, M): per draw the standard normals its turbulence draws, in the
+  order the reference draws them (one per turbulence axis at construction, then
+  one per turbulence axis and physics step);
+* ``seg_*`` (4, S): reference segments per channel (kind 0 step, 1 hold, 2 ramp,
+  3 sine), with each segment's start value; ``nseg`` (4) int, ``ref0`` (4);
+* ``timing`` (D, 3) int: physics steps per control step, control steps, latency
+  in physics steps; ``rate_hz`` (D): physics rate [Hz];
+* result (D, 2, 8): per channel (z, roll) the :data:`mission.metrics.METRIC_NAMES`,
+  NaN for None.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Sequence
+
+import numpy as np
+
+from companion.control.flight import ALGORITHMS, CHANNELS
+from mission.inprocess import latency_steps
+from mission.metrics import METRIC_NAMES, Metrics
+from mission.scenario import Scenario
+from mission.trace import METRIC_CHANNELS
+from sitl_plant import disturbance as dist
+
+try:
+    if os.environ.get("SITL_PLANT_PURE_PYTHON"):
+        raise ImportError("disabled by SITL_PLANT_PURE_PYTHON")
+    from numba import njit
+except ImportError:  # pragma: no cover - the pure-Python fallback
+    njit = None
+
+CONTROLLER_KIND = {"itsmc3": 0, "itsmc3-paper": 1, "smc": 2, "smc-bl": 2, "pid": 3}
+"""Kernel law per controller name (smc-bl is smc with its boundary gain)."""
+_WIND_KIND = {dist.Constant: 1, dist.Sine: 2, dist.StepGust: 3, dist.Turbulence: 4}
+_SEG_KIND = {"step": 0, "hold": 1, "ramp": 2, "sine": 3}
+_EPS_S = 1e-6
+_TWO_PI = 2.0 * math.pi
+_NAN = math.nan
+
+
+# ----------------------------------------------------------------------------- helpers (compiled)
+def _sig(x, a):  # noqa: ANN001 - compiled
+    if x > 0.0:
+        return x**a
+    if x < 0.0:
+        return -((-x) ** a)
+    return 0.0
+
+
+def _sgn(x):  # noqa: ANN001
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+def _clip(u, lo, hi):  # noqa: ANN001
+    return lo if u < lo else (hi if u > hi else u)
+
+
+def _cond(value, inc, u_unsat, lo, hi, gain_sign):  # noqa: ANN001
+    push = inc * gain_sign
+    if (u_unsat > hi and push > 0.0) or (u_unsat < lo and push < 0.0):
+        return value
+    return value + inc
+
+
+def _ref_at(c, t, seg_kind, seg_at, seg_val, seg_dur, seg_amp, seg_freq, seg_phase, seg_off, seg_has_off,
+            seg_x0, nseg, ref0, out):  # noqa: ANN001
+    """companion.references.ChannelReference.at for channel ``c``: out = (x, x_dot, x_ddot)."""
+    i = nseg[c] - 1
+    while i >= 0 and seg_at[c, i] > t:
+        i -= 1
+    out[0] = 0.0
+    out[1] = 0.0
+    out[2] = 0.0
+    if i < 0:
+        out[0] = ref0[c]
+        return
+    kind = seg_kind[c, i]
+    x0 = seg_x0[c, i]
+    tau = t - seg_at[c, i]
+    if kind == 0:
+        out[0] = seg_val[c, i]
+    elif kind == 1:
+        out[0] = x0
+    elif kind == 2:
+        if tau >= seg_dur[c, i]:
+            out[0] = seg_val[c, i]
+        else:
+            slope = (seg_val[c, i] - x0) / seg_dur[c, i]
+            out[0] = x0 + slope * tau
+            out[1] = slope
+    else:
+        w = 2.0 * math.pi * seg_freq[c, i]
+        off = seg_off[c, i] if seg_has_off[c, i] else x0
+        arg = w * tau + seg_phase[c, i]
+        a = seg_amp[c, i]
+        out[0] = off + a * math.sin(arg)
+        out[1] = a * w * math.cos(arg)
+        out[2] = -a * w * w * math.sin(arg)
+
+
+def _terminal_power(e, alpha, eps, out):  # noqa: ANN001
+    ae = abs(e)
+    if ae >= eps:
+        p = ae**alpha
+        out[0] = p if e > 0.0 else -p
+        out[1] = alpha * p / ae
+        return
+    ea = eps ** (alpha - 1.0)
+    a = 0.5 * (3.0 - alpha) * ea
+    b = 0.5 * (alpha - 1.0) * ea / (eps * eps)
+    out[0] = e * (a + b * e * e)
+    out[1] = a + 3.0 * b * e * e
+
+
+def _itsmc3(corrected, g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp):  # noqa: ANN001
+    """One 3-ITSMC channel step (companion.control.itsmc3); ``st``: integral, omega, phi_prev,
+    has phi_prev, ref_prev x, x_dot, x_ddot, has ref_prev. Returns u."""
+    c1, c2, alpha, k1, k2, k3, eps = g[0], g[1], g[2], g[3], g[4], g[5], g[6]
+    e = x - rx
+    e_dot = xd - rxd
+    if corrected:
+        _terminal_power(e, alpha, eps, tp)
+        phi = tp[0]
+        dphi = tp[1]
+        if g[7] != 0.0:
+            if st[3] == 0.0:
+                st[0] = -c1 * e / c2
+            elif st[7] != 0.0:
+                jump = (rx - st[4]) - 0.5 * (rxd + st[5]) * dt - (rxdd - st[6]) * dt * dt / 12.0
+                if not abs(jump) > 1e-9 + 1e-6 * abs(rx):
+                    jump = 0.0
+                if jump != 0.0:
+                    st[0] = st[0] + c1 * jump / c2
+                    st[2] = phi
+        accel_ff = rxdd - f0 - (c2 / c1) * dphi * e_dot
+    else:
+        phi = _sig(e, alpha)
+        ratio = c2 / c1
+        accel_ff = rxdd - f0 + alpha * ratio * ratio * _sig(e, 2.0 * alpha - 1.0)
+    phi_prev = phi if st[3] == 0.0 else st[2]
+    d_integral = 0.5 * (phi_prev + phi) * dt
+    integral = st[0] + d_integral
+    s = c1 * e + c2 * integral
+    s_dot = c1 * e_dot + c2 * phi
+    xi = s_dot + k3 * _sig(s, 2.0 / 3.0)
+    v = -k1 * _sig(xi, 0.5) + st[1]
+    u_unsat = (accel_ff + v) / b0
+    u = _clip(u_unsat, lo, hi)
+    d_omega = -k2 * (1.0 if xi > 0.0 else (-1.0 if xi < 0.0 else 0.0)) * dt
+    st[1] = _cond(st[1], d_omega, u_unsat, lo, hi, 1.0)
+    st[0] = _cond(st[0], d_integral, u_unsat, lo, hi, -1.0)
+    st[2] = phi
+    st[3] = 1.0
+    if corrected:
+        st[4] = rx
+        st[5] = rxd
+        st[6] = rxdd
+        st[7] = 1.0
+    return u
+
+
+def _smc(g, x, xd, f0, b0, lo, hi, rx, rxd, rxdd):  # noqa: ANN001
+    lam, k, boundary = g[0], g[1], g[2]
+    e = x - rx
+    e_dot = xd - rxd
+    s = e_dot + lam * e
+    switch = _sgn(s) if boundary == 0.0 else _clip(s / boundary, -1.0, 1.0)
+    u_unsat = (rxdd - f0 - lam * e_dot - k * switch) / b0
+    return _clip(u_unsat, lo, hi)
+
+
+def _pid(g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt):  # noqa: ANN001
+    """One PID channel step (companion.control.pid); ``st``: integral, x_dot_prev, has x_dot_prev,
+    deriv, dt since the rate."""
+    kp_outer, kp, ki, kd, rate_max, i_max = g[0], g[1], g[2], g[3], g[4], g[5]
+    e = x - rx
+    rate_sp = _clip(rxd - kp_outer * e, -rate_max, rate_max)
+    rate_err = rate_sp - xd
+    deriv = st[3]
+    since = st[4] + dt
+    if st[2] == 0.0:
+        st[1] = xd
+        st[2] = 1.0
+        since = 0.0
+    elif xd != st[1] and since > 0.0:
+        deriv = -kd * (xd - st[1]) / since
+        st[1] = xd
+        since = 0.0
+    elif since > 0.1:
+        deriv = 0.0
+    a_sp = kp * rate_err + st[0] + deriv + rxdd
+    u_unsat = (a_sp - f0) / b0
+    u = _clip(u_unsat, lo, hi)
+    integral = _cond(st[0], ki * rate_err * dt, u_unsat, lo, hi, 1.0)
+    st[0] = _clip(integral, -i_max, i_max)
+    st[3] = deriv
+    st[4] = since
+    return u
+
+
+def _derivative(x, wr, prm, d, out):  # noqa: ANN001
+    """sitl_plant.dynamics.derivative with the wrench ``wr`` applied directly."""
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    pr, qr, rr = x[10], x[11], x[12]
+    o1, o2, o3, o4 = x[13], x[14], x[15], x[16]
+    w1, w2, w3, w4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+    m = prm[0]
+    u1, u2, u3, u4 = wr[0], wr[1], wr[2], wr[3]
+    thrust_acc = u1 / m
+    bzx = 2.0 * (qx * qz + qw * qy)
+    bzy = 2.0 * (qy * qz - qw * qx)
+    bzz = 1.0 - 2.0 * (qx * qx + qy * qy)
+    ixx, iyy, izz = prm[1], prm[2], prm[3]
+    hr = prm[7] * (o1 - o2 + o3 - o4)
+    tau_x = u2 + (iyy - izz) * qr * rr + hr * qr
+    tau_y = u3 + (izz - ixx) * pr * rr - hr * pr
+    tau_z = u4 + (ixx - iyy) * pr * qr
+    out[0] = x[3]
+    out[1] = x[4]
+    out[2] = x[5]
+    out[3] = bzx * thrust_acc - prm[8] / m * x[3] + d[0]
+    out[4] = bzy * thrust_acc - prm[9] / m * x[4] + d[1]
+    out[5] = bzz * thrust_acc - prm[11] - prm[10] / m * x[5] + d[2]
+    out[6] = 0.5 * (-qx * pr - qy * qr - qz * rr)
+    out[7] = 0.5 * (qw * pr + qy * rr - qz * qr)
+    out[8] = 0.5 * (qw * qr - qx * rr + qz * pr)
+    out[9] = 0.5 * (qw * rr + qx * qr - qy * pr)
+    out[10] = tau_x / ixx + d[3]
+    out[11] = tau_y / iyy + d[4]
+    out[12] = tau_z / izz + d[5]
+    out[13] = 0.0
+    out[14] = 0.0
+    out[15] = 0.0
+    out[16] = 0.0
+    out[17] = prm[6] * (w1 * o1 + w2 * o2 + w3 * o3 + w4 * o4)
+
+
+def _rk4(x, wr, prm, h, d0, dm, d1, k1, k2, k3, k4, tmp, out):  # noqa: ANN001
+    h2 = 0.5 * h
+    _derivative(x, wr, prm, d0, k1)
+    for i in range(18):
+        tmp[i] = x[i] + h2 * k1[i]
+    _derivative(tmp, wr, prm, dm, k2)
+    for i in range(18):
+        tmp[i] = x[i] + h2 * k2[i]
+    _derivative(tmp, wr, prm, dm, k3)
+    for i in range(18):
+        tmp[i] = x[i] + h * k3[i]
+    _derivative(tmp, wr, prm, d1, k4)
+    h6 = h / 6.0
+    for i in range(18):
+        out[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+    n = math.sqrt(out[6] * out[6] + out[7] * out[7] + out[8] * out[8] + out[9] * out[9])
+    out[6] /= n
+    out[7] /= n
+    out[8] /= n
+    out[9] /= n
+
+
+def _rest_on_ground(x):  # noqa: ANN001
+    yaw = math.atan2(2.0 * (x[6] * x[9] + x[7] * x[8]), 1.0 - 2.0 * (x[8] * x[8] + x[9] * x[9]))
+    x[2] = 0.0
+    x[3] = 0.0
+    x[4] = 0.0
+    x[5] = 0.0
+    x[10] = 0.0
+    x[11] = 0.0
+    x[12] = 0.0
+    x[6] = math.cos(0.5 * yaw)
+    x[7] = 0.0
+    x[8] = 0.0
+    x[9] = math.sin(0.5 * yaw)
+
+
+def _wind_value(kind, wp, turb, t):  # noqa: ANN001
+    if kind == 1:
+        return wp[0]
+    if kind == 2:
+        return wp[0] * math.sin(2.0 * math.pi * wp[1] * t + wp[2]) + wp[3]
+    if kind == 3:
+        tau = t - wp[1]
+        if tau < 0.0 or tau >= wp[2]:
+            return 0.0
+        edge = wp[2] - tau
+        if not edge < tau:
+            edge = tau
+        if wp[3] > 0.0 and edge < wp[3]:
+            return 0.5 * wp[0] * (1.0 - math.cos(math.pi * edge / wp[3]))
+        return wp[0]
+    if kind == 4:
+        return turb
+    return 0.0
+
+
+def _metrics(t, xs, rs, us, n, e_arr, e_final, start_s, end_s, out):  # noqa: ANN001
+    """mission.trace.Trace.metrics + mission.metrics.compute of the channels in ``xs`` (2, n)."""
+    for c in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            out[c, k] = _NAN
+    i0 = n
+    for i in range(n):
+        if t[i] >= start_s - _EPS_S:
+            i0 = i
+            break
+    i1 = n
+    for i in range(n):
+        if t[i] >= end_s - _EPS_S:
+            i1 = i
+            break
+    lead = 0 < i0 < n and t[i0] > start_s + _EPS_S
+    j0 = i0 - 1 if lead else i0
+    if i1 - j0 < 2:
+        return
+    e_end = e_arr[i1] if i1 < n else e_final
+    rotor = _NAN
+    if i0 < n:
+        rotor = e_end - e_arr[i0]
+    m = i1 - j0
+    tt = np.empty(m)
+    for k in range(m):
+        tt[k] = t[j0 + k]
+    if lead:
+        tt[0] = start_s
+    w = np.empty(m)
+    for k in range(m - 1):
+        w[k] = tt[k + 1] - tt[k]
+        if w[k] <= 0.0:
+            return
+    w[m - 1] = end_s - tt[m - 1] if end_s > tt[m - 1] else w[m - 2]
+    span = 0.0
+    for k in range(m):
+        span += w[k]
+    t_ss = tt[0] + (1.0 - 0.2) * (tt[m - 1] + w[m - 1] - tt[0])
+    for c in range(xs.shape[0]):
+        x0 = xs[c, j0]
+        sq = 0.0
+        en = 0.0
+        tv = 0.0
+        tail_w = 0.0
+        tail_e = 0.0
+        tail_max = -1.0
+        excursion = -1.0
+        constant = True
+        r0 = rs[c, j0]
+        for k in range(m):
+            e = xs[c, j0 + k] - rs[c, j0 + k]
+            sq += e * e * w[k]
+            u = us[c, j0 + k]
+            en += u * u * w[k]
+            if k > 0:
+                tv += abs(u - us[c, j0 + k - 1])
+            if tt[k] >= t_ss:
+                tail_w += w[k]
+                tail_e += e * w[k]
+                if abs(e) > tail_max:
+                    tail_max = abs(e)
+            ex = abs(rs[c, j0 + k] - x0)
+            if ex > excursion:
+                excursion = ex
+            if rs[c, j0 + k] != r0:
+                constant = False
+        if tail_max < 0.0:
+            e = xs[c, i1 - 1] - rs[c, i1 - 1]
+            tail_w = w[m - 1]
+            tail_e = e * w[m - 1]
+            tail_max = abs(e)
+        out[c, 0] = math.sqrt(sq / span)
+        out[c, 1] = tail_e / tail_w
+        out[c, 2] = tail_max
+        out[c, 3] = en
+        out[c, 4] = tv
+        out[c, 7] = rotor
+        if excursion >= 1e-3:
+            band = 0.02 * excursion
+            last_out = -1
+            for k in range(m - 1, -1, -1):
+                if abs(xs[c, j0 + k] - rs[c, j0 + k]) > band:
+                    last_out = k
+                    break
+            if last_out < 0:
+                out[c, 5] = 0.0
+            elif last_out < m - 1:
+                out[c, 5] = tt[last_out + 1] - tt[0]
+            if constant:
+                direction = 1.0 if r0 > x0 else -1.0
+                peak = -math.inf
+                for k in range(m):
+                    v = (xs[c, j0 + k] - r0) * direction
+                    if v > peak:
+                        peak = v
+                out[c, 6] = (peak if peak > 0.0 else 0.0) / excursion
+
+
+def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_late, rate_hz, warmup_s, total_s,
+         seg_kind, seg_at, seg_val, seg_dur, seg_amp, seg_freq, seg_phase, seg_off, seg_has_off, seg_x0, nseg,
+         ref0, out):  # noqa: ANN001
+    """One draw: mission.inprocess.fly_ideal, its metrics into ``out`` (2, 8)."""
+    x = np.zeros(18)
+    x[6] = 1.0
+    xn = np.zeros(18)
+    k1 = np.zeros(18)
+    k2 = np.zeros(18)
+    k3 = np.zeros(18)
+    k4 = np.zeros(18)
+    tmp = np.zeros(18)
+    d0 = np.zeros(6)
+    dm = np.zeros(6)
+    d1 = np.zeros(6)
+    turb = np.zeros(6)
+    st = np.zeros((4, 8))
+    refv = np.zeros((4, 3))
+    tp = np.zeros(2)
+    u = np.zeros(4)
+    applied = np.zeros(4)
+    wr = np.zeros(4)
+    u_prev_set = False
+    n_turb = 0
+    calm = True
+    for a in range(6):
+        if worder[a] < 0:
+            break
+        calm = False
+        if wkind[worder[a]] == 4:
+            turb[worder[a]] = wprm[worder[a], 0] * normals[n_turb]
+            n_turb += 1
+    next_normal = n_turb
+    on_ground = True
+    _rest_on_ground(x)
+    tt = np.empty(n_ctrl)
+    xs = np.empty((2, n_ctrl))
+    rs = np.empty((2, n_ctrl))
+    us = np.empty((2, n_ctrl))
+    es = np.empty(n_ctrl)
+    m_mass, m_ixx, m_iyy, m_izz, m_arm, m_kf, m_km, m_jr, m_dz, m_g = (
+        model[0], model[1], model[2], model[3], model[4], model[5], model[6], model[7], model[8], model[9])
+    full = law == 0 or law == 2
+    h = 1.0 / rate_hz
+    dt_c = n_sub / rate_hz
+    kf, arm, km = prm[5], prm[4], prm[6]
+    step_no = 0
+    for k in range(n_ctrl):
+        t = k * dt_c
+        qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+        roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+        sp = 2.0 * (qw * qy - qz * qx)
+        sp = sp if sp < 1.0 else 1.0
+        sp = sp if sp > -1.0 else -1.0
+        pitch = math.asin(sp)
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        for c in range(4):
+            _ref_at(c, t, seg_kind, seg_at, seg_val, seg_dur, seg_amp, seg_freq, seg_phase, seg_off, seg_has_off,
+                    seg_x0, nseg, ref0, refv[c])
+        dt = dt_c if k else 0.0
+        # flight.step: rotor speed estimate, channel plants
+        omega_r = 0.0
+        if u_prev_set and m_jr > 0.0:
+            a_ = u[0] / m_kf
+            dd = u[3] / m_km
+            lk = m_arm * m_kf
+            b_ = u[1] / lk
+            c_ = u[2] / lk
+            s13 = 0.5 * (a_ + dd)
+            s24 = 0.5 * (a_ - dd)
+            v0 = 0.5 * (s13 - c_)
+            v1 = 0.5 * (s24 - b_)
+            v2 = 0.5 * (s13 + c_)
+            v3 = 0.5 * (s24 + b_)
+            o0 = math.sqrt(v0) if v0 > 0.0 else 0.0
+            o1 = math.sqrt(v1) if v1 > 0.0 else 0.0
+            o2 = math.sqrt(v2) if v2 > 0.0 else 0.0
+            o3 = math.sqrt(v3) if v3 > 0.0 else 0.0
+            omega_r = o0 - o1 + o2 - o3
+        tilt_cos = math.cos(roll) * math.cos(pitch)
+        tilt_min = math.cos(model[15])
+        if tilt_min > tilt_cos:
+            tilt_cos = tilt_min
+        p_, q_, r_ = x[10], x[11], x[12]
+        if full:
+            hr = m_jr * omega_r
+            f_z = -m_g - m_dz / m_mass * x[5]
+            f_roll = ((m_iyy - m_izz) * q_ * r_ + hr * q_) / m_ixx
+            f_pitch = ((m_izz - m_ixx) * p_ * r_ - hr * p_) / m_iyy
+            f_yaw = (m_ixx - m_iyy) * p_ * q_ / m_izz
+        else:
+            f_z, f_roll, f_pitch, f_yaw = -m_g, 0.0, 0.0, 0.0
+        for c in range(4):
+            if c == 0:
+                xv, xd, f0, b0, lo, hi = x[2], x[5], f_z, tilt_cos / m_mass, model[10], model[11]
+            elif c == 1:
+                xv, xd, f0, b0, lo, hi = roll, p_, f_roll, 1.0 / m_ixx, -model[12], model[12]
+            elif c == 2:
+                xv, xd, f0, b0, lo, hi = pitch, q_, f_pitch, 1.0 / m_iyy, -model[13], model[13]
+            else:
+                xv, xd, f0, b0, lo, hi = yaw, r_, f_yaw, 1.0 / m_izz, -model[14], model[14]
+            rx, rxd, rxdd = refv[c, 0], refv[c, 1], refv[c, 2]
+            if law <= 1:
+                u[c] = _itsmc3(law == 0, gains[c], st[c], xv, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp)
+            elif law == 2:
+                u[c] = _smc(gains[c], xv, xd, f0, b0, lo, hi, rx, rxd, rxdd)
+            else:
+                u[c] = _pid(gains[c], st[c], xv, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt)
+        u_prev_set = True
+        tt[k] = t
+        xs[0, k] = x[2]
+        xs[1, k] = roll
+        rs[0, k] = refv[0, 0]
+        rs[1, k] = refv[1, 0]
+        us[0, k] = u[0]
+        us[1, k] = u[1]
+        es[k] = x[17]
+        for j in range(n_sub):
+            for i in range(4):
+                wr[i] = applied[i] if j < n_late else u[i]
+            # step_wrench: rotor speeds the wrench implies
+            a_ = wr[0] / kf
+            b_ = wr[1] / (arm * kf)
+            c_ = wr[2] / (arm * kf)
+            dd = wr[3] / km
+            s13 = 0.5 * (a_ + dd)
+            s24 = 0.5 * (a_ - dd)
+            v0 = 0.5 * (s13 - c_)
+            v1 = 0.5 * (s24 - b_)
+            v2 = 0.5 * (s13 + c_)
+            v3 = 0.5 * (s24 + b_)
+            x[13] = math.sqrt(v0) if v0 > 0.0 else 0.0
+            x[14] = math.sqrt(v1) if v1 > 0.0 else 0.0
+            x[15] = math.sqrt(v2) if v2 > 0.0 else 0.0
+            x[16] = math.sqrt(v3) if v3 > 0.0 else 0.0
+            # wind at the start, middle and end of the step, then advance it
+            for i in range(6):
+                d0[i] = 0.0
+                dm[i] = 0.0
+                d1[i] = 0.0
+            if not calm:
+                tw = step_no * h
+                for a in range(6):
+                    ax = worder[a]
+                    if ax < 0:
+                        break
+                    d0[ax] = _wind_value(wkind[ax], wprm[ax], turb[ax], tw)
+                    dm[ax] = _wind_value(wkind[ax], wprm[ax], turb[ax], tw + 0.5 * h)
+                    d1[ax] = _wind_value(wkind[ax], wprm[ax], turb[ax], tw + h)
+                for a in range(6):
+                    ax = worder[a]
+                    if ax < 0:
+                        break
+                    if wkind[ax] == 4:
+                        sigma, tau_s = wprm[ax, 0], wprm[ax, 1]
+                        aa = math.exp(-h / tau_s)
+                        turb[ax] = aa * turb[ax] + sigma * math.sqrt(1.0 - aa * aa) * normals[next_normal]
+                        next_normal += 1
+            held = False
+            if on_ground:
+                bzz = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])
+                va = bzz * wr[0] / prm[0] - prm[11] - prm[10] / prm[0] * x[5] + d0[2]
+                held = va <= 0.0
+            _rk4(x, wr, prm, h, d0, dm, d1, k1, k2, k3, k4, tmp, xn)
+            if held:
+                for i in range(13):
+                    xn[i] = x[i]
+            elif xn[2] < 0.0:
+                _rest_on_ground(xn)
+                held = True
+            on_ground = held
+            for i in range(18):
+                x[i] = xn[i]
+            step_no += 1
+        for i in range(4):
+            applied[i] = u[i]
+    _metrics(tt, xs, rs, us, n_ctrl, es, x[17], warmup_s, total_s, out)
+
+
+def _fly_batch(law, gains, model, prm, wkind, wprm, worder, normals, timing, rate_hz, warmup_s, total_s, seg_kind, seg_at,
+               seg_val, seg_dur, seg_amp, seg_freq, seg_phase, seg_off, seg_has_off, seg_x0, nseg, ref0,
+               out):  # noqa: ANN001
+    for d in range(prm.shape[0]):
+        _fly(law, gains, model, prm[d], wkind[d], wprm[d], worder[d], normals[d], timing[d, 0], timing[d, 1],
+             timing[d, 2], rate_hz[d], warmup_s, total_s, seg_kind, seg_at, seg_val, seg_dur, seg_amp, seg_freq,
+             seg_phase, seg_off, seg_has_off, seg_x0, nseg, ref0, out[d])
+
+
+if njit is not None:
+    _sig = njit(cache=True)(_sig)
+    _sgn = njit(cache=True)(_sgn)
+    _clip = njit(cache=True)(_clip)
+    _cond = njit(cache=True)(_cond)
+    _ref_at = njit(cache=True)(_ref_at)
+    _terminal_power = njit(cache=True)(_terminal_power)
+    _itsmc3 = njit(cache=True)(_itsmc3)
+    _smc = njit(cache=True)(_smc)
+    _pid = njit(cache=True)(_pid)
+    _derivative = njit(cache=True)(_derivative)
+    _rk4 = njit(cache=True)(_rk4)
+    _rest_on_ground = njit(cache=True)(_rest_on_ground)
+    _wind_value = njit(cache=True)(_wind_value)
+    _metrics = njit(cache=True)(_metrics)
+    _fly = njit(cache=True)(_fly)
+    _fly_batch = njit(cache=True)(_fly_batch)
+
+
+# ----------------------------------------------------------------------------- packing (Python)
+def _gain_row(g: object) -> list[float]:
+    return [float(getattr(g, f.name)) for f in dataclasses.fields(g)]
+
+
+def _pack_references(scenario: Scenario) -> tuple[np.ndarray, ...]:
+    refs = [scenario.references[c] for c in CHANNELS]
+    n = max(1, max(len(r.segments) for r in refs))
+    kind = np.zeros((4, n), dtype=np.int64)
+    cols = [np.zeros((4, n)) for _ in range(9)]
+    at, val, dur, amp, freq, phase, off, has_off, x0 = cols
+    nseg = np.zeros(4, dtype=np.int64)
+    ref0 = np.zeros(4)
+    for c, r in enumerate(refs):
+        nseg[c] = len(r.segments)
+        ref0[c] = r.initial
+        for i, s in enumerate(r.segments):
+            kind[c, i] = _SEG_KIND[s.kind]
+            at[c, i], val[c, i], dur[c, i] = s.at_s, s.value, s.duration_s
+            amp[c, i], freq[c, i], phase[c, i] = s.amplitude, s.frequency_hz, s.phase_rad
+            has_off[c, i] = 0.0 if s.offset is None else 1.0
+            off[c, i] = 0.0 if s.offset is None else s.offset
+            x0[c, i] = r._start_values[i]
+    return (kind, at, val, dur, amp, freq, phase, off, has_off, x0, nseg, ref0)
+
+
+def _pack_wind(scenario: Scenario, n_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Wind arrays of one draw; the turbulence normals drawn as the reference draws them."""
+    wind = scenario.make_wind(np.random.default_rng(0))  # structure only; the normals come below
+    kind = np.zeros(6, dtype=np.int64)
+    prm = np.zeros((6, 4))
+    order = -np.ones(6, dtype=np.int64)
+    n_turb = 0
+    for i, (name, model) in enumerate(wind.axes.items()):
+        ax = dist.AXES.index(name)
+        order[i] = ax
+        kind[ax] = _WIND_KIND[type(model)]
+        if isinstance(model, dist.Turbulence):
+            prm[ax, :2] = (model.sigma, model.tau_s)
+            n_turb += 1
+        else:
+            vals = [float(getattr(model, f.name)) for f in dataclasses.fields(model)]
+            prm[ax, : len(vals)] = vals
+    normals = np.random.default_rng(scenario.seed).standard_normal(n_turb * (n_steps + 1)) if n_turb else np.zeros(0)
+    return kind, prm, order, normals
+
+
+def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str,
+                    latencies_s: Sequence[float] | None = None) -> list[dict[str, Metrics]]:
+    """Metrics (per channel of :data:`mission.trace.METRIC_CHANNELS`) of each scenario flown with
+    ``controller`` on the ideal path, as :func:`mission.inprocess.fly_ideal` gives them.
+
+    The scenarios must share references, measured window, gains and belief model
+    (draws of one scenario); ``latencies_s`` [s] per scenario (default 0).
+    """
+    if not scenarios:
+        return []
+    if controller not in CONTROLLER_KIND:
+        raise ValueError(f"unknown controller {controller!r} (known: {', '.join(CONTROLLER_KIND)})")
+    base = scenarios[0]
+    gains_obj = base.gains(controller)
+    for s in scenarios[1:]:
+        if (s.timing.warmup_s, s.timing.duration_s) != (base.timing.warmup_s, base.timing.duration_s) \
+                or s.gains(controller) != gains_obj or s.model != base.model:
+            raise ValueError(f"{s.source}: a batch's draws must share the window, gains and model")
+    gains = np.zeros((4, 8))
+    for c, ch in enumerate(CHANNELS):
+        row = _gain_row(getattr(gains_obj, ch))
+        gains[c, : len(row)] = row
+    assert isinstance(gains_obj.z, ALGORITHMS[controller].gains_type)
+    m = base.model
+    model = np.array([m.mass_kg, m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2, m.arm_length_m, m.kf_n_s2, m.km_n_m_s2,
+                      m.jr_kg_m2, m.drag_z_n_s_m, m.gravity_m_s2, m.thrust_min_n, m.thrust_max_n,
+                      m.torque_max_roll_n_m, m.torque_max_pitch_n_m, m.torque_max_yaw_n_m, m.tilt_max_rad])
+    n = len(scenarios)
+    prm = np.zeros((n, 12))
+    timing = np.zeros((n, 3), dtype=np.int64)
+    rate_hz = np.zeros(n)
+    wkind = np.zeros((n, 6), dtype=np.int64)
+    wprm = np.zeros((n, 6, 4))
+    worder = np.zeros((n, 6), dtype=np.int64)
+    normals_list = []
+    lat = latencies_s if latencies_s is not None else [0.0] * n
+    for d, s in enumerate(scenarios):
+        p = s.true_vehicle
+        prm[d] = (p.mass_kg, p.ixx_kg_m2, p.iyy_kg_m2, p.izz_kg_m2, p.arm_length_m, p.kf_n_s2, p.km_n_m_s2,
+                  p.jr_kg_m2, p.drag_x_n_s_m, p.drag_y_n_s_m, p.drag_z_n_s_m, p.gravity_m_s2)
+        n_sub = s.timing.physics_per_control
+        dt_c = n_sub / s.timing.physics_rate_hz
+        n_ctrl = round(s.timing.total_s / dt_c)
+        timing[d] = (n_sub, n_ctrl, latency_steps(s.timing, lat[d]))
+        rate_hz[d] = s.timing.physics_rate_hz
+        wkind[d], wprm[d], worder[d], nrm = _pack_wind(s, n_sub * n_ctrl)
+        normals_list.append(nrm)
+    width = max(1, max(len(a) for a in normals_list))
+    normals = np.zeros((n, width))
+    for d, a in enumerate(normals_list):
+        normals[d, : len(a)] = a
+    out = np.zeros((n, len(METRIC_CHANNELS), len(METRIC_NAMES)))
+    _fly_batch(CONTROLLER_KIND[controller], gains, model, prm, wkind, wprm, worder, normals, timing, rate_hz,
+               float(base.timing.warmup_s), float(base.timing.total_s), *_pack_references(base), out)
+    results = []
+    for d in range(n):
+        results.append({ch: Metrics(*(None if math.isnan(v) else float(v) for v in out[d, c]))
+                        for c, ch in enumerate(METRIC_CHANNELS)})
+    return results
