@@ -140,9 +140,11 @@ def _terminal_power(e, alpha, eps, out):  # noqa: ANN001
     out[1] = a + 3.0 * b * e * e
 
 
-def _itsmc3(corrected, g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp):  # noqa: ANN001
+def _itsmc3(corrected, g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp, powers):  # noqa: ANN001
     """One 3-ITSMC channel step (companion.control.itsmc3); ``st``: integral, omega, phi_prev,
-    has phi_prev, ref_prev x, x_dot, x_ddot, has ref_prev. Returns u."""
+    has phi_prev, ref_prev x, x_dot, x_ddot, has ref_prev; ``powers``: 2/3 and 1/2, read at run
+    time so that the compiler cannot turn pow(xi, 0.5) into sqrt (which rounds differently from the
+    C library's pow, which Python calls). Returns u."""
     c1, c2, alpha, k1, k2, k3, eps = g[0], g[1], g[2], g[3], g[4], g[5], g[6]
     e = x - rx
     e_dot = xd - rxd
@@ -170,8 +172,8 @@ def _itsmc3(corrected, g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp):  # 
     integral = st[0] + d_integral
     s = c1 * e + c2 * integral
     s_dot = c1 * e_dot + c2 * phi
-    xi = s_dot + k3 * _sig(s, 2.0 / 3.0)
-    v = -k1 * _sig(xi, 0.5) + st[1]
+    xi = s_dot + k3 * _sig(s, powers[0])
+    v = -k1 * _sig(xi, powers[1]) + st[1]
     u_unsat = (accel_ff + v) / b0
     u = _clip(u_unsat, lo, hi)
     d_omega = -k2 * (1.0 if xi > 0.0 else (-1.0 if xi < 0.0 else 0.0)) * dt
@@ -438,6 +440,7 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
     st = np.zeros((4, 8))
     refv = np.zeros((4, 3))
     tp = np.zeros(2)
+    powers = np.array([2.0 / 3.0, 0.5])
     u = np.zeros(4)
     applied = np.zeros(4)
     wr = np.zeros(4)
@@ -522,7 +525,7 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
                 xv, xd, f0, b0, lo, hi = yaw, r_, f_yaw, 1.0 / m_izz, -model[14], model[14]
             rx, rxd, rxdd = refv[c, 0], refv[c, 1], refv[c, 2]
             if law <= 1:
-                u[c] = _itsmc3(law == 0, gains[c], st[c], xv, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp)
+                u[c] = _itsmc3(law == 0, gains[c], st[c], xv, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp, powers)
             elif law == 2:
                 u[c] = _smc(gains[c], xv, xd, f0, b0, lo, hi, rx, rxd, rxdd)
             else:
