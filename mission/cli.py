@@ -3,6 +3,10 @@
     mission list                         the bundled scenarios
     mission paper [--path both|sitl|ideal] [--profile px4|ideal] [--out DIR]
     mission run FILE... [--path both|sitl|ideal] [--profile px4|ideal] [--controller NAME] [--out DIR]
+                         [--draw K [--seed S] [--vary NAME=DIST]...]
+    mission sweep FILE --draws N [--controller NAME]... [--vary NAME=DIST]... [--criterion NAME=BOUND]...
+                       [--path ideal|sitl] [--profile px4|ideal] [--seed S] [--out DIR]
+                       [--workers N | --scheduler tcp://HOST:PORT]
     mission analyze [--sysid N] [--out FILE.json] [--until-mission-end] [--timeout S] [ZENOH]
     mission record --out FILE.mcap [--until-mission-end] [--timeout S] [ZENOH]
     mission dashboard [--host 127.0.0.1] [--port 8765] [--snapshot FILE.png] [--sysid N] [ZENOH]
@@ -87,6 +91,8 @@ def _parser() -> argparse.ArgumentParser:
     common(rp)
     rp.add_argument("files", nargs="+", help="scenario TOML files or bundled names")
     rp.add_argument("--controller", choices=CONTROLLER_NAMES, help="override the scenario's controller")
+    _add_draw_options(rp)
+    _add_sweep_parser(sub)
 
     def zenoh(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
@@ -136,15 +142,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"{s.name:18s} {s.primary_channel:5s} {s.timing.warmup_s:g}+{s.timing.duration_s:g} s  "
                       f"{s.description.splitlines()[0] if s.description else ''}")
             return 0
-        if args.jobs < 1:
+        if getattr(args, "jobs", 1) < 1:
             raise ScenarioError("--jobs must be >= 1")
         paths = ("sitl", "ideal") if args.path == "both" else (args.path,)
         if args.command == "paper":
             scenarios = [find(n) for n in _split(args.scenarios, PAPER_SCENARIOS, "scenario")]
             controllers = _split(args.controllers, CONTROLLER_NAMES, "controller")
             jobs = [Job(s, c, p, _profile(args, s, p)) for p in paths for s in scenarios for c in controllers]
+        elif args.command == "sweep":
+            return _sweep_command(args)
         else:
             scenarios = [find(f) for f in args.files]
+            if args.draw is not None:
+                return _run_draw(args, scenarios, paths)
             jobs = [Job(s, args.controller or s.controller, p, _profile(args, s, p)) for p in paths for s in scenarios]
         results = run_all(jobs, args.out, args.jobs, sys.stderr)
         write_outputs(results, scenarios, args.out)
@@ -158,6 +168,99 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Stopped:
         print("mission: stopped; every process of every run was stopped", file=sys.stderr)
         return 130
+
+
+def _add_draw_options(rp: argparse.ArgumentParser) -> None:
+    """``mission run --draw K``: refly one draw of a sweep."""
+    rp.add_argument("--draw", type=int, metavar="K",
+                    help="fly draw K of the scenario's sweep (mission sweep) with exactly its parameters")
+    rp.add_argument("--seed", type=int, metavar="S", help="with --draw: the sweep's seed (default: its [sweep] seed "
+                                                          "or the scenario's)")
+    rp.add_argument("--vary", action="append", default=[], metavar="NAME=DIST",
+                    help="with --draw: the sweep's --vary options, as given to mission sweep")
+
+
+def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
+    sw = sub.add_parser("sweep", help="Monte Carlo over vehicle, wind and timing; every controller on each draw",
+                        description="Monte Carlo sweep of a scenario (see mission.sweep for the names and "
+                                    "distributions). Writes sweep.json and report.md (with figures) to --out.")
+    sw.add_argument("file", help="scenario TOML file or bundled name")
+    sw.add_argument("--draws", type=int, metavar="N", help="number of draws (default: [sweep] draws, else 100)")
+    sw.add_argument("--controller", action="append", choices=CONTROLLER_NAMES, metavar="NAME",
+                    help=f"controller to fly on every draw (repeatable; default: [sweep] controllers, else all of "
+                         f"{', '.join(CONTROLLER_NAMES)})")
+    sw.add_argument("--vary", action="append", default=[], metavar="NAME=DIST",
+                    help="vary NAME by DIST, e.g. mass_kg=uniform(-0.3,0.3), wind.amplitude=uniform(0,1), "
+                         "timing.control_rate_hz=choice(200,250,500) (repeatable; over the file's [sweep.vary])")
+    sw.add_argument("--criterion", action="append", default=[], metavar="NAME=BOUND",
+                    help="success needs METRIC (primary channel) or CHANNEL.METRIC <= BOUND, e.g. ss_abs_max=5e-3 "
+                         "(repeatable; over the file's [sweep.criteria])")
+    sw.add_argument("--path", choices=("ideal", "sitl"), default="ideal",
+                    help="ideal (default): batches in process, compiled; sitl: each draw through the full stack")
+    sw.add_argument("--profile", choices=PLANT_PROFILES, help="the plant's realism profile on the sitl path")
+    sw.add_argument("--seed", type=int, metavar="S", help="sweep seed (default: [sweep] seed, else the scenario's)")
+    sw.add_argument("--out", type=Path, default=Path("sweep"), help="output folder (default: sweep)")
+    where = sw.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N", help="run on a local Dask cluster of N worker processes "
+                                                                 "(127.0.0.1, no dashboard)")
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on the Dask cluster of this scheduler")
+
+
+def _sweep_spec(args: argparse.Namespace, scenario: Scenario, draws: int | None,
+                controllers: Sequence[str] | None, criteria: Sequence[str] = ()) -> object:
+    from mission import sweep
+
+    vary = [sweep.parse_vary_option(v) for v in args.vary]
+    crit = [sweep.parse_criterion_option(c, scenario.primary_channel) for c in criteria]
+    return sweep.spec_from(scenario, draws, args.seed, controllers, vary, crit)
+
+
+def _sweep_command(args: argparse.Namespace) -> int:
+    from mission import sweep_run
+
+    if args.workers is not None and args.workers < 1:
+        raise ScenarioError("--workers must be >= 1")
+    scenario = find(args.file)
+    spec = _sweep_spec(args, scenario, args.draws, args.controller, args.criterion)
+    doc = sweep_run.run_sweep(scenario, spec, args.path, args.profile or scenario.plant_profile, args.out,
+                              args.workers, args.scheduler, sys.stderr)
+    path = sweep_run.write_outputs(doc, args.out, args.file, args.vary)
+    for c in spec.controllers:
+        s = doc["summary"][c]
+        print(f"{c:13s} success {s['successes']}/{spec.draws} ({s['success_rate'] * 100:.1f} %)")
+    print(f"wrote {path} and {args.out / 'report.md'}")
+    return 0
+
+
+def _run_draw(args: argparse.Namespace, scenarios: Sequence[Scenario], paths: Sequence[str]) -> int:
+    """``mission run FILE --draw K``: the draw's scenario on each path, as the sweep flew it."""
+    import tomli_w
+
+    from mission import sweep
+    from mission.inprocess import fly_ideal
+
+    results: list[RunResult] = []
+    drawn_all = []
+    for s in scenarios:
+        spec = _sweep_spec(args, s, None, None)
+        drawn, params, latency = sweep.draw_scenario(s, spec, args.draw)
+        drawn_all.append(drawn)
+        args.out.mkdir(parents=True, exist_ok=True)
+        doc_path = args.out / f"{s.name}-draw-{args.draw}.toml"
+        doc, _ = sweep.draw_document(s, params, drawn.seed)
+        doc_path.write_text(tomli_w.dumps(doc), encoding="utf-8")
+        print(f"{s.name} draw {args.draw} (seed {spec.seed}): "
+              + ", ".join(f"{k}={v:.6g}" for k, v in params.items()) + f"; its scenario: {doc_path}")
+        controller = args.controller or s.controller
+        if "sitl" in paths:
+            if latency:
+                raise ScenarioError("control.latency_s can be varied on the ideal path only")
+            results += run_all([Job(drawn, controller, "sitl", _profile(args, drawn, "sitl"))], args.out, 1,
+                               sys.stderr)
+        if "ideal" in paths:
+            results.append(fly_ideal(drawn, controller, latency))
+    write_outputs(results, drawn_all, args.out)
+    return 0
 
 
 def _telemetry_command(args: argparse.Namespace) -> int:
