@@ -226,7 +226,8 @@ def write_report(doc: dict[str, Any], out_dir: Path, source: str, cli_vary: Sequ
             if key == f"{primary}.{metric}":
                 ax.axvline(bound, color="k", linestyle="--", linewidth=0.8, label=f"criterion {bound:g}")
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
         ax.set_title(f"{doc['scenario']}: CDF of {metric} ({doc['draws']} draws, {doc['path']} path)", fontsize=9)
         name = f"cdf_{metric}.png"
         fig.tight_layout()
