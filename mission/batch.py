@@ -53,9 +53,10 @@ from sitl_plant import disturbance as dist
 try:
     if os.environ.get("SITL_PLANT_PURE_PYTHON"):
         raise ImportError("disabled by SITL_PLANT_PURE_PYTHON")
-    from numba import njit
+    from numba import njit, prange
 except ImportError:  # pragma: no cover - the pure-Python fallback
     njit = None
+    prange = range
 
 CONTROLLER_KIND = {"itsmc3": 0, "itsmc3-paper": 1, "smc": 2, "smc-bl": 2, "pid": 3}
 """Kernel law per controller name (smc-bl is smc with its boundary gain)."""
@@ -610,23 +611,34 @@ def _fly_batch(law, gains, model, prm, wkind, wprm, worder, normals, timing, rat
              seg_phase, seg_off, seg_has_off, seg_x0, nseg, ref0, out[d])
 
 
+def _fly_batch_parallel(law, gains, model, prm, wkind, wprm, worder, normals, timing, rate_hz, warmup_s, total_s,
+                        seg_kind, seg_at, seg_val, seg_dur, seg_amp, seg_freq, seg_phase, seg_off, seg_has_off, seg_x0,
+                        nseg, ref0, out):  # noqa: ANN001
+    """:func:`_fly_batch` with the draws spread over numba's threads (each draw is independent)."""
+    for d in prange(prm.shape[0]):
+        _fly(law, gains, model, prm[d], wkind[d], wprm[d], worder[d], normals[d], timing[d, 0], timing[d, 1],
+             timing[d, 2], rate_hz[d], warmup_s, total_s, seg_kind, seg_at, seg_val, seg_dur, seg_amp, seg_freq,
+             seg_phase, seg_off, seg_has_off, seg_x0, nseg, ref0, out[d])
+
+
 if njit is not None:
-    _sig = njit(cache=True)(_sig)
-    _sgn = njit(cache=True)(_sgn)
-    _clip = njit(cache=True)(_clip)
-    _cond = njit(cache=True)(_cond)
-    _ref_at = njit(cache=True)(_ref_at)
-    _terminal_power = njit(cache=True)(_terminal_power)
-    _itsmc3 = njit(cache=True)(_itsmc3)
-    _smc = njit(cache=True)(_smc)
-    _pid = njit(cache=True)(_pid)
-    _derivative = njit(cache=True)(_derivative)
-    _rk4 = njit(cache=True)(_rk4)
-    _rest_on_ground = njit(cache=True)(_rest_on_ground)
-    _wind_value = njit(cache=True)(_wind_value)
-    _metrics = njit(cache=True)(_metrics)
-    _fly = njit(cache=True)(_fly)
-    _fly_batch = njit(cache=True)(_fly_batch)
+    _sig = njit(cache=True, error_model="numpy")(_sig)
+    _sgn = njit(cache=True, error_model="numpy")(_sgn)
+    _clip = njit(cache=True, error_model="numpy")(_clip)
+    _cond = njit(cache=True, error_model="numpy")(_cond)
+    _ref_at = njit(cache=True, error_model="numpy")(_ref_at)
+    _terminal_power = njit(cache=True, error_model="numpy")(_terminal_power)
+    _itsmc3 = njit(cache=True, error_model="numpy")(_itsmc3)
+    _smc = njit(cache=True, error_model="numpy")(_smc)
+    _pid = njit(cache=True, error_model="numpy")(_pid)
+    _derivative = njit(cache=True, error_model="numpy")(_derivative)
+    _rk4 = njit(cache=True, error_model="numpy")(_rk4)
+    _rest_on_ground = njit(cache=True, error_model="numpy")(_rest_on_ground)
+    _wind_value = njit(cache=True, error_model="numpy")(_wind_value)
+    _metrics = njit(cache=True, error_model="numpy")(_metrics)
+    _fly = njit(cache=True, error_model="numpy")(_fly)
+    _fly_batch = njit(cache=True, error_model="numpy")(_fly_batch)
+    _fly_batch_parallel = njit(cache=True, error_model="numpy", parallel=True)(_fly_batch_parallel)
 
 
 # ----------------------------------------------------------------------------- packing (Python)
@@ -676,13 +688,15 @@ def _pack_wind(scenario: Scenario, n_steps: int) -> tuple[np.ndarray, np.ndarray
     return kind, prm, order, normals
 
 
-def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str,
-                    latencies_s: Sequence[float] | None = None) -> list[dict[str, Metrics]]:
+def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str, latencies_s: Sequence[float] | None = None,
+                    parallel: bool = False) -> list[dict[str, Metrics]]:
     """Metrics (per channel of :data:`mission.trace.METRIC_CHANNELS`) of each scenario flown with
     ``controller`` on the ideal path, as :func:`mission.inprocess.fly_ideal` gives them.
 
     The scenarios must share references, measured window, gains and belief model
-    (draws of one scenario); ``latencies_s`` [s] per scenario (default 0).
+    (draws of one scenario); ``latencies_s`` [s] per scenario (default 0). ``parallel``: spread
+    the draws over numba's threads (the results are the same; leave it off where processes
+    already share the cores, as Dask workers do).
     """
     if not scenarios:
         return []
@@ -728,7 +742,8 @@ def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str,
     for d, a in enumerate(normals_list):
         normals[d, : len(a)] = a
     out = np.zeros((n, len(METRIC_CHANNELS), len(METRIC_NAMES)))
-    _fly_batch(CONTROLLER_KIND[controller], gains, model, prm, wkind, wprm, worder, normals, timing, rate_hz,
+    kernel = _fly_batch_parallel if parallel and len(scenarios) > 1 else _fly_batch
+    kernel(CONTROLLER_KIND[controller], gains, model, prm, wkind, wprm, worder, normals, timing, rate_hz,
                float(base.timing.warmup_s), float(base.timing.total_s), *_pack_references(base), out)
     results = []
     for d in range(n):

@@ -34,8 +34,10 @@ REPORT_METRICS = ("ss_abs_max", "settling_time_s", "control_tv", "energy")
 WORST_SHOWN = 5
 
 
-def ideal_task(doc: dict[str, Any], source: str, spec: SweepSpec, indices: Sequence[int]) -> list[tuple[int, dict]]:
-    """Fly draws ``indices`` of ``spec`` on the ideal path with every controller of the sweep.
+def ideal_task(doc: dict[str, Any], source: str, spec: SweepSpec, indices: Sequence[int],
+               parallel: bool = False) -> list[tuple[int, dict]]:
+    """Fly draws ``indices`` of ``spec`` on the ideal path with every controller of the sweep
+    (``parallel``: on every core, see :func:`mission.batch.fly_ideal_batch`).
 
     Returns per draw ``(index, {controller: metrics document})``.
     """
@@ -43,7 +45,7 @@ def ideal_task(doc: dict[str, Any], source: str, spec: SweepSpec, indices: Seque
     drawn = [draw_scenario(base, spec, k) for k in indices]
     scenarios = [d[0] for d in drawn]
     latencies = [d[2] for d in drawn]
-    per_c = {c: fly_ideal_batch(scenarios, c, latencies) for c in spec.controllers}
+    per_c = {c: fly_ideal_batch(scenarios, c, latencies, parallel) for c in spec.controllers}
     return [(k, {c: {"metrics": metrics_document(per_c[c][i])} for c in spec.controllers})
             for i, k in enumerate(indices)]
 
@@ -87,13 +89,13 @@ class Progress:
               f"~{eta:.0f} s left", file=self.out, flush=True)
 
 
-def _tasks(scenario: Scenario, spec: SweepSpec, path: str, profile: str | None,
-           run_root: Path) -> list[tuple[Callable[..., list[tuple[int, dict]]], tuple, int]]:
-    """(function, arguments, draws it completes) per task."""
+def _tasks(scenario: Scenario, spec: SweepSpec, path: str, profile: str | None, run_root: Path,
+           parallel: bool) -> list[tuple[Callable[..., list[tuple[int, dict]]], tuple, int]]:
+    """(function, arguments, draws it completes) per task (``parallel``: ideal batches on every core)."""
     doc, src = scenario.doc, scenario.source
     if path == "ideal":
         idx = list(range(spec.draws))
-        return [(ideal_task, (doc, src, spec, idx[i:i + IDEAL_BATCH]), len(idx[i:i + IDEAL_BATCH]))
+        return [(ideal_task, (doc, src, spec, idx[i:i + IDEAL_BATCH], parallel), len(idx[i:i + IDEAL_BATCH]))
                 for i in range(0, len(idx), IDEAL_BATCH)]
     n_c = len(spec.controllers)
     return [(sitl_task, (doc, src, spec, k, c, profile, str(run_root)), 1 if j == n_c - 1 else 0)
@@ -144,11 +146,11 @@ def run_sweep(scenario: Scenario, spec: SweepSpec, path: str = "ideal", profile:
     # Every draw must be valid before anything flies (errors name the draw and field).
     for k in range(spec.draws):
         draw_scenario(scenario, spec, k)
-    tasks = _tasks(scenario, spec, path, profile if path == "sitl" else None, out_dir / "runs")
+    in_process = workers is None and scheduler is None
+    tasks = _tasks(scenario, spec, path, profile if path == "sitl" else None, out_dir / "runs", in_process)
     progress = Progress(spec.draws, progress_out or _NullOut(), f"sweep {scenario.name} ({path})")
     results: dict[int, dict[str, dict]] = {k: {} for k in range(spec.draws)}
-    stream = _run_local(tasks, progress) if workers is None and scheduler is None \
-        else _run_dask(tasks, progress, workers, scheduler)
+    stream = _run_local(tasks, progress) if in_process else _run_dask(tasks, progress, workers, scheduler)
     for part in stream:
         for k, per_c in part:
             results[k].update(per_c)
