@@ -194,3 +194,26 @@ def test_cli_errors_exit_2_naming_the_option(capsys) -> None:
 
 def test_bundled_scenarios_still_load_without_a_sweep_table() -> None:
     assert find("paper-z-step").sweep_spec == {}
+
+
+def test_a_draw_reflown_alone_has_the_metrics_it_had_in_the_sweep(tmp_path) -> None:
+    import json
+    import math
+
+    import tomli_w
+
+    path = tmp_path / "short.toml"
+    path.write_text(tomli_w.dumps({**SHORT, "sweep": {"vary": {"ixx_kg_m2": "uniform(-0.3, 0.3)"}}}))
+    vary = ["--vary", "mass_kg=uniform(-0.3,0.3)", "--vary", "wind.amplitude=uniform(0,1)"]
+    assert cli.main(["sweep", str(path), "--draws", "3", "--seed", "8", "--controller", "smc-bl", *vary,
+                     "--out", str(tmp_path / "sw")]) == 0
+    swept = json.loads((tmp_path / "sw" / "sweep.json").read_text())["results"][2]
+    assert cli.main(["run", str(path), "--path", "ideal", "--controller", "smc-bl", "--draw", "2", "--seed", "8",
+                     *vary, "--out", str(tmp_path / "re")]) == 0
+    runs = {r["channel"]: r for r in json.loads((tmp_path / "re" / "results.json").read_text())["runs"]}
+    for ch in ("z", "roll"):
+        for name, want in swept["controllers"]["smc-bl"]["metrics"][ch].items():
+            got = runs[ch]["metrics_truth"][name]
+            assert (got is None and want is None) or math.isclose(got, want, rel_tol=1e-9, abs_tol=1e-12), (ch, name)
+    drawn = (tmp_path / "re" / "short-roll-draw-2.toml").read_text()
+    assert f"seed = {swept['seed']}" in drawn
