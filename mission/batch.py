@@ -229,55 +229,70 @@ def _pid(g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt):  # noqa: ANN001
     return u
 
 
-def _derivative(x, wr, prm, d, out):  # noqa: ANN001
-    """sitl_plant.dynamics.derivative with the wrench ``wr`` applied directly."""
-    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    pr, qr, rr = x[10], x[11], x[12]
+def _stage_constants(x, wr, prm, c):  # noqa: ANN001
+    """What :func:`_derivative` needs that is the same at every RK4 stage of a step with the wrench
+    ``wr`` applied (the rotor speeds do not evolve then, so each stage sees the step's), computed
+    with the reference's operations: thrust / m, drag / m per axis, J_r omega_r, the rotor power and
+    the inertia differences."""
+    m = prm[0]
     o1, o2, o3, o4 = x[13], x[14], x[15], x[16]
     w1, w2, w3, w4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
-    m = prm[0]
-    u1, u2, u3, u4 = wr[0], wr[1], wr[2], wr[3]
-    thrust_acc = u1 / m
+    c[0] = wr[0] / m
+    c[1] = prm[8] / m
+    c[2] = prm[9] / m
+    c[3] = prm[10] / m
+    c[4] = prm[7] * (o1 - o2 + o3 - o4)
+    c[5] = prm[6] * (w1 * o1 + w2 * o2 + w3 * o3 + w4 * o4)
+    c[6] = prm[2] - prm[3]
+    c[7] = prm[3] - prm[1]
+    c[8] = prm[1] - prm[2]
+
+
+def _derivative(x, wr, prm, c, d, out):  # noqa: ANN001
+    """sitl_plant.dynamics.derivative with the wrench ``wr`` applied directly (``c``: :func:`_stage_constants`)."""
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    pr, qr, rr = x[10], x[11], x[12]
+    thrust_acc = c[0]
     bzx = 2.0 * (qx * qz + qw * qy)
     bzy = 2.0 * (qy * qz - qw * qx)
     bzz = 1.0 - 2.0 * (qx * qx + qy * qy)
-    ixx, iyy, izz = prm[1], prm[2], prm[3]
-    hr = prm[7] * (o1 - o2 + o3 - o4)
-    tau_x = u2 + (iyy - izz) * qr * rr + hr * qr
-    tau_y = u3 + (izz - ixx) * pr * rr - hr * pr
-    tau_z = u4 + (ixx - iyy) * pr * qr
+    hr = c[4]
+    tau_x = wr[1] + c[6] * qr * rr + hr * qr
+    tau_y = wr[2] + c[7] * pr * rr - hr * pr
+    tau_z = wr[3] + c[8] * pr * qr
     out[0] = x[3]
     out[1] = x[4]
     out[2] = x[5]
-    out[3] = bzx * thrust_acc - prm[8] / m * x[3] + d[0]
-    out[4] = bzy * thrust_acc - prm[9] / m * x[4] + d[1]
-    out[5] = bzz * thrust_acc - prm[11] - prm[10] / m * x[5] + d[2]
+    out[3] = bzx * thrust_acc - c[1] * x[3] + d[0]
+    out[4] = bzy * thrust_acc - c[2] * x[4] + d[1]
+    out[5] = bzz * thrust_acc - prm[11] - c[3] * x[5] + d[2]
     out[6] = 0.5 * (-qx * pr - qy * qr - qz * rr)
     out[7] = 0.5 * (qw * pr + qy * rr - qz * qr)
     out[8] = 0.5 * (qw * qr - qx * rr + qz * pr)
     out[9] = 0.5 * (qw * rr + qx * qr - qy * pr)
-    out[10] = tau_x / ixx + d[3]
-    out[11] = tau_y / iyy + d[4]
-    out[12] = tau_z / izz + d[5]
+    out[10] = tau_x / prm[1] + d[3]
+    out[11] = tau_y / prm[2] + d[4]
+    out[12] = tau_z / prm[3] + d[5]
     out[13] = 0.0
     out[14] = 0.0
     out[15] = 0.0
     out[16] = 0.0
-    out[17] = prm[6] * (w1 * o1 + w2 * o2 + w3 * o3 + w4 * o4)
+    out[17] = c[5]
 
 
-def _rk4(x, wr, prm, h, d0, dm, d1, k1, k2, k3, k4, tmp, out):  # noqa: ANN001
+def _rk4(x, wr, prm, h, d0, dm, d1, k1, k2, k3, k4, tmp, c, out):  # noqa: ANN001
     h2 = 0.5 * h
-    _derivative(x, wr, prm, d0, k1)
-    for i in range(18):
+    _stage_constants(x, wr, prm, c)
+    _derivative(x, wr, prm, c, d0, k1)
+    for i in range(13):
         tmp[i] = x[i] + h2 * k1[i]
-    _derivative(tmp, wr, prm, dm, k2)
-    for i in range(18):
+    _derivative(tmp, wr, prm, c, dm, k2)
+    for i in range(13):
         tmp[i] = x[i] + h2 * k2[i]
-    _derivative(tmp, wr, prm, dm, k3)
-    for i in range(18):
+    _derivative(tmp, wr, prm, c, dm, k3)
+    for i in range(13):
         tmp[i] = x[i] + h * k3[i]
-    _derivative(tmp, wr, prm, d1, k4)
+    _derivative(tmp, wr, prm, c, d1, k4)
     h6 = h / 6.0
     for i in range(18):
         out[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
@@ -434,6 +449,7 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
     k3 = np.zeros(18)
     k4 = np.zeros(18)
     tmp = np.zeros(18)
+    sc = np.zeros(9)
     d0 = np.zeros(6)
     dm = np.zeros(6)
     d1 = np.zeros(6)
@@ -456,6 +472,16 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
             turb[worder[a]] = wprm[worder[a], 0] * normals[n_turb]
             n_turb += 1
     next_normal = n_turb
+    wsame = -np.ones(6, dtype=np.int64)
+    for a in range(6):
+        ax = worder[a]
+        if ax < 0:
+            break
+        for b in range(a):
+            bx = worder[b]
+            if wsame[ax] < 0 and wkind[ax] == wkind[bx] and wkind[ax] != 4 and wprm[ax, 0] == wprm[bx, 0] \
+                    and wprm[ax, 1] == wprm[bx, 1] and wprm[ax, 2] == wprm[bx, 2] and wprm[ax, 3] == wprm[bx, 3]:
+                wsame[ax] = bx
     on_ground = True
     _rest_on_ground(x)
     tt = np.empty(n_ctrl)
@@ -466,6 +492,7 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
     m_mass, m_ixx, m_iyy, m_izz, m_arm, m_kf, m_km, m_jr, m_dz, m_g = (
         model[0], model[1], model[2], model[3], model[4], model[5], model[6], model[7], model[8], model[9])
     full = law == 0 or law == 2
+    tilt_min = math.cos(model[15])
     h = 1.0 / rate_hz
     dt_c = n_sub / rate_hz
     kf, arm, km = prm[5], prm[4], prm[6]
@@ -503,7 +530,6 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
             o3 = math.sqrt(v3) if v3 > 0.0 else 0.0
             omega_r = o0 - o1 + o2 - o3
         tilt_cos = math.cos(roll) * math.cos(pitch)
-        tilt_min = math.cos(model[15])
         if tilt_min > tilt_cos:
             tilt_cos = tilt_min
         p_, q_, r_ = x[10], x[11], x[12]
@@ -569,6 +595,11 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
                     ax = worder[a]
                     if ax < 0:
                         break
+                    if wsame[ax] >= 0:  # the same model as an earlier axis: the same values
+                        d0[ax] = d0[wsame[ax]]
+                        dm[ax] = dm[wsame[ax]]
+                        d1[ax] = d1[wsame[ax]]
+                        continue
                     d0[ax] = _wind_value(wkind[ax], wprm[ax], turb[ax], tw)
                     dm[ax] = _wind_value(wkind[ax], wprm[ax], turb[ax], tw + 0.5 * h)
                     d1[ax] = _wind_value(wkind[ax], wprm[ax], turb[ax], tw + h)
@@ -586,7 +617,7 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
                 bzz = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])
                 va = bzz * wr[0] / prm[0] - prm[11] - prm[10] / prm[0] * x[5] + d0[2]
                 held = va <= 0.0
-            _rk4(x, wr, prm, h, d0, dm, d1, k1, k2, k3, k4, tmp, xn)
+            _rk4(x, wr, prm, h, d0, dm, d1, k1, k2, k3, k4, tmp, sc, xn)
             if held:
                 for i in range(13):
                     xn[i] = x[i]
@@ -631,6 +662,7 @@ if njit is not None:
     _itsmc3 = njit(cache=True, error_model="numpy")(_itsmc3)
     _smc = njit(cache=True, error_model="numpy")(_smc)
     _pid = njit(cache=True, error_model="numpy")(_pid)
+    _stage_constants = njit(cache=True, error_model="numpy")(_stage_constants)
     _derivative = njit(cache=True, error_model="numpy")(_derivative)
     _rk4 = njit(cache=True, error_model="numpy")(_rk4)
     _rest_on_ground = njit(cache=True, error_model="numpy")(_rest_on_ground)
