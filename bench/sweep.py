@@ -7,7 +7,9 @@ every controller on each draw, and prints:
 * the per-run reference (:func:`mission.inprocess.fly_ideal`, plain Python): seconds per flight;
 * the batched path (:mod:`mission.batch`, compiled): compile/cache-load time, wall time of the
   whole sweep, draws/s and flights/s, and the ratio to the reference;
-* the wall time of the target size (1000 draws x 5 controllers; target <= 60 s on 2 cores).
+* the wall time of the target size (1000 draws x 5 controllers; target <= 60 s on 2 cores),
+  and (in process) the CPU time, which is what the wall time is on otherwise idle cores
+  (on a shared machine the wall time mostly measures the other load).
 
     python bench/sweep.py [--draws 1000] [--workers N] [--reference-flights 5]
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import os
 import time
 
 from companion.control.flight import CONTROLLER_NAMES
@@ -55,20 +58,30 @@ def main() -> None:
 
     drawn = [sweep.draw_scenario(scenario, spec, k) for k in range(args.reference_flights)]
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for i, (s, _, latency) in enumerate(drawn):
         fly_ideal(s, spec.controllers[i % n_c], latency)
     per_run = (time.perf_counter() - t0) / max(1, len(drawn))
-    print(f"per-run reference (fly_ideal): {per_run:.3f} s per flight ({sim_s / per_run:.0f}x real time)")
+    per_run_cpu = (time.process_time() - c0) / max(1, len(drawn))
+    print(f"per-run reference (fly_ideal): {per_run:.3f} s wall, {per_run_cpu:.3f} s CPU per flight "
+          f"({sim_s / per_run_cpu:.0f}x real time)")
 
     progress = io.StringIO()
     t0 = time.perf_counter()
+    c0 = time.process_time()
     sweep_run.run_sweep(scenario, spec, workers=args.workers, progress_out=progress)
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     flights = args.draws * n_c
     where = f"Dask LocalCluster, {args.workers} workers" if args.workers else "in process, numba threads"
     print(f"batched sweep ({where}): {wall:.1f} s wall, {args.draws / wall:.1f} draws/s, {flights / wall:.1f} flights/s, "
           f"{wall / flights * 1e3:.2f} ms per flight")
-    print(f"batched vs per-run: {per_run / (wall / flights):.0f}x faster per flight")
+    print(f"batched vs per-run: {per_run / (wall / flights):.0f}x faster per flight (wall)")
+    if not args.workers:
+        cores = os.cpu_count() or 1
+        print(f"CPU time of this process (all its threads): {cpu:.1f} s, {cpu / flights * 1e3:.2f} ms per flight, "
+              f"{per_run_cpu / (cpu / flights):.0f}x less than per run; on {cores} otherwise idle cores the target "
+              f"size takes {cpu / args.draws * TARGET_DRAWS / cores:.1f} s wall")
     target = wall / args.draws * TARGET_DRAWS
     print(f"{TARGET_DRAWS} draws x {n_c} controllers x {sim_s:g} s: {target:.1f} s wall "
           f"({'meets' if target <= TARGET_WALL_S else 'misses'} the {TARGET_WALL_S:g} s target)")

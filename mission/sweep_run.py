@@ -115,10 +115,14 @@ def _run_dask(tasks: Sequence[tuple], progress: Progress, workers: int | None,
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
         raise SweepError("--workers and --scheduler need Dask: pip install 'itsmc-sitl[sweep]'") from None
+    if not log.isEnabledFor(logging.DEBUG):  # Dask's own progress lines only with -v
+        logging.getLogger("distributed").setLevel(logging.WARNING)
     cluster = None
     if scheduler is None:
+        # Loopback only; no dashboard (the scheduler's plain HTTP routes on a free loopback port).
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, protocol="tcp")
+                               protocol="tcp", dashboard_address=None,
+                               scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
         client = Client(cluster)
     else:
         client = Client(scheduler)
