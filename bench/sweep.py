@@ -15,6 +15,15 @@ every controller on each draw, and prints:
 
 ``--workers N`` runs the sweep on a local Dask cluster of N processes instead of in
 process (where the draws of a batch share the cores through numba's threads).
+
+Where the time goes (``python -m cProfile``): in the per-run reference, of an 18 s
+itsmc3 flight (2.65 s under the profiler) RK4 takes 40 % (``dynamics.derivative`` alone
+0.51 s for its 72,000 calls), the wind's three samples per physics step 16 %, the
+controller (``flight.step``, 4,500 calls) 22 %, the vehicle's step bookkeeping the rest.
+In the batched path the compiled kernel is 80 % of a 100-draw sweep's time, the rest
+imports, drawing and packing the draws; inside the kernel a flight costs about 5 ms of
+CPU for the physics (the wind's sines about 0.6 ms of it) and the 3-ITSMC law's
+fractional powers (three pow() per channel and control step) about 3 ms more than SMC's.
 """
 
 from __future__ import annotations

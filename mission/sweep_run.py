@@ -151,7 +151,7 @@ def run_sweep(scenario: Scenario, spec: SweepSpec, path: str = "ideal", profile:
     for k in range(spec.draws):
         draw_scenario(scenario, spec, k)
     in_process = workers is None and scheduler is None
-    tasks = _tasks(scenario, spec, path, profile if path == "sitl" else None, out_dir / "runs", in_process)
+    tasks = _tasks(scenario, spec, path, profile if path == "sitl" else None, (out_dir / "runs").resolve(), in_process)
     progress = Progress(spec.draws, progress_out or _NullOut(), f"sweep {scenario.name} ({path})")
     results: dict[int, dict[str, dict]] = {k: {} for k in range(spec.draws)}
     stream = _run_local(tasks, progress) if in_process else _run_dask(tasks, progress, workers, scheduler)
