@@ -43,7 +43,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from companion.control.flight import ALGORITHMS, CHANNELS
+from companion.control.flight import CHANNELS
 from mission.inprocess import latency_steps
 from mission.metrics import METRIC_NAMES, Metrics
 from mission.scenario import Scenario
@@ -744,7 +744,6 @@ def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str, latencies_s:
     for c, ch in enumerate(CHANNELS):
         row = _gain_row(getattr(gains_obj, ch))
         gains[c, : len(row)] = row
-    assert isinstance(gains_obj.z, ALGORITHMS[controller].gains_type)
     m = base.model
     model = np.array([m.mass_kg, m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2, m.arm_length_m, m.kf_n_s2, m.km_n_m_s2,
                       m.jr_kg_m2, m.drag_z_n_s_m, m.gravity_m_s2, m.thrust_min_n, m.thrust_max_n,

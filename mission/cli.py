@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from companion.control.flight import CONTROLLER_NAMES
-from mission import report
+from mission import report, sweep
 from mission.inprocess import RunResult
 from mission.processes import Stopped
 from mission.runner import Job, RunFailed, run_all
@@ -207,9 +207,7 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _sweep_spec(args: argparse.Namespace, scenario: Scenario, draws: int | None,
-                controllers: Sequence[str] | None, criteria: Sequence[str] = ()) -> object:
-    from mission import sweep
-
+                controllers: Sequence[str] | None, criteria: Sequence[str] = ()) -> sweep.SweepSpec:
     vary = [sweep.parse_vary_option(v) for v in args.vary]
     crit = [sweep.parse_criterion_option(c, scenario.primary_channel) for c in criteria]
     return sweep.spec_from(scenario, draws, args.seed, controllers, vary, crit)
@@ -236,7 +234,6 @@ def _run_draw(args: argparse.Namespace, scenarios: Sequence[Scenario], paths: Se
     """``mission run FILE --draw K``: the draw's scenario on each path, as the sweep flew it."""
     import tomli_w
 
-    from mission import sweep
     from mission.inprocess import fly_ideal
 
     results: list[RunResult] = []
