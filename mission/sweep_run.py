@@ -22,7 +22,9 @@ from pathlib import Path
 from typing import IO, Any
 
 from mission.batch import fly_ideal_batch
+from mission.metrics import METRIC_NAMES
 from mission.scenario import Scenario, from_mapping
+from mission.trace import METRIC_CHANNELS
 from mission.sweep import SweepError, SweepSpec, draw_parameters, draw_scenario, flight_seed, judge, \
     metrics_document, sweep_document
 
@@ -52,14 +54,25 @@ def ideal_task(doc: dict[str, Any], source: str, spec: SweepSpec, indices: Seque
 
 def sitl_task(doc: dict[str, Any], source: str, spec: SweepSpec, index: int, controller: str, profile: str | None,
               run_root: str) -> list[tuple[int, dict]]:
-    """Fly draw ``index`` with ``controller`` through the full stack (logs under ``run_root``)."""
+    """Fly draw ``index`` with ``controller`` through the full stack (logs under ``run_root``).
+
+    A run that fails (a process exits non-zero, the companion ends the flight) is recorded
+    with no metrics and its ``error`` (the first line of the failure), so the draw fails.
+    """
     from mission.sitl import fly_sitl
 
     base = from_mapping(doc, source)
     drawn, params, latency = draw_scenario(base, spec, index)
     if latency:
         raise SweepError("control.latency_s can be varied on the ideal path only")
-    res = fly_sitl(drawn, controller, Path(run_root) / f"draw-{index}-{controller}", profile=profile)
+    run_dir = Path(run_root) / f"draw-{index}-{controller}"
+    try:
+        res = fly_sitl(drawn, controller, run_dir, profile=profile)
+    except Exception as exc:  # a failed flight is a failed draw, not a failed sweep
+        log.warning("draw %d, %s: the full-stack run failed: %s", index, controller, exc)
+        none = {ch: dict.fromkeys(METRIC_NAMES) for ch in METRIC_CHANNELS}
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        return [(index, {controller: {"metrics": none, "metrics_estimate": none, "error": first}})]
     truth = res.metrics_truth or res.metrics_estimate
     return [(index, {controller: {"metrics": metrics_document(truth),
                                   "metrics_estimate": metrics_document(res.metrics_estimate)}})]
