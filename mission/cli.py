@@ -155,6 +155,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             scenarios = [find(f) for f in args.files]
             if args.draw is not None:
                 return _run_draw(args, scenarios, paths)
+            if args.seed is not None or args.vary:
+                raise ScenarioError("--seed and --vary choose a sweep's draw: they need --draw K")
             jobs = [Job(s, args.controller or s.controller, p, _profile(args, s, p)) for p in paths for s in scenarios]
         results = run_all(jobs, args.out, args.jobs, sys.stderr)
         write_outputs(results, scenarios, args.out)

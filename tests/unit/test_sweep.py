@@ -217,3 +217,8 @@ def test_a_draw_reflown_alone_has_the_metrics_it_had_in_the_sweep(tmp_path) -> N
             assert (got is None and want is None) or math.isclose(got, want, rel_tol=1e-9, abs_tol=1e-12), (ch, name)
     drawn = (tmp_path / "re" / "short-roll-draw-2.toml").read_text()
     assert f"seed = {swept['seed']}" in drawn
+
+
+def test_run_seed_and_vary_need_a_draw(capsys) -> None:
+    assert cli.main(["run", "paper-z-step", "--path", "ideal", "--seed", "3"]) == 2
+    assert "they need --draw K" in capsys.readouterr().err
