@@ -135,6 +135,7 @@ def _run_dask(tasks: Sequence[tuple], progress: Progress, workers: int | None,
         # Loopback only; no dashboard (the scheduler's plain HTTP routes on a free loopback port).
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                                protocol="tcp", dashboard_address=None,
+                               silence_logs=logging.WARNING if log.isEnabledFor(logging.DEBUG) else logging.CRITICAL,
                                scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
         client = Client(cluster)
     else:
