@@ -13,8 +13,8 @@ every controller on each draw, and prints:
 
     python bench/sweep.py [--draws 1000] [--workers N] [--reference-flights 5]
 
-``--workers N`` runs the sweep on a local Dask cluster of N processes instead of in
-process (where the draws of a batch share the cores through numba's threads).
+``--workers N`` runs the sweep on a local Dask cluster of N processes instead of the
+in-process pool (``--jobs``, default the cores).
 
 Where the time goes (``python -m cProfile``): in the per-run reference, of an 18 s
 itsmc3 flight (2.65 s under the profiler) RK4 takes 40 % (``dynamics.derivative`` alone
@@ -45,10 +45,17 @@ TARGET_DRAWS = 1000
 TARGET_WALL_S = 60.0
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its finished children (the pool's processes)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--draws", type=int, default=TARGET_DRAWS)
-    ap.add_argument("--workers", type=int, help="local Dask cluster of N processes (default: in process)")
+    ap.add_argument("--workers", type=int, help="local Dask cluster of N processes (default: a local process pool)")
+    ap.add_argument("--jobs", type=int, help="processes of the local pool (default: cores)")
     ap.add_argument("--reference-flights", type=int, default=5, help="per-run reference flights to time")
     ap.add_argument("--scenario", default="paper-roll-sine")
     args = ap.parse_args()
@@ -77,18 +84,19 @@ def main() -> None:
 
     progress = io.StringIO()
     t0 = time.perf_counter()
-    c0 = time.process_time()
-    sweep_run.run_sweep(scenario, spec, workers=args.workers, progress_out=progress)
+    c0 = _cpu_s()
+    sweep_run.run_sweep(scenario, spec, workers=args.workers, progress_out=progress, jobs=args.jobs)
     wall = time.perf_counter() - t0
-    cpu = time.process_time() - c0
+    cpu = _cpu_s() - c0
     flights = args.draws * n_c
-    where = f"Dask LocalCluster, {args.workers} workers" if args.workers else "in process, numba threads"
+    where = f"Dask LocalCluster, {args.workers} workers" if args.workers else \
+        f"local pool of {args.jobs or os.cpu_count()} processes"
     print(f"batched sweep ({where}): {wall:.1f} s wall, {args.draws / wall:.1f} draws/s, {flights / wall:.1f} flights/s, "
           f"{wall / flights * 1e3:.2f} ms per flight")
     print(f"batched vs per-run: {per_run / (wall / flights):.0f}x faster per flight (wall)")
     if not args.workers:
         cores = os.cpu_count() or 1
-        print(f"CPU time of this process (all its threads): {cpu:.1f} s, {cpu / flights * 1e3:.2f} ms per flight, "
+        print(f"CPU time of this process and its pool: {cpu:.1f} s, {cpu / flights * 1e3:.2f} ms per flight, "
               f"{per_run_cpu / (cpu / flights):.0f}x less than per run; on {cores} otherwise idle cores the target "
               f"size takes {cpu / args.draws * TARGET_DRAWS / cores:.1f} s wall")
     target = wall / args.draws * TARGET_DRAWS

@@ -53,10 +53,9 @@ from sitl_plant import disturbance as dist
 try:
     if os.environ.get("SITL_PLANT_PURE_PYTHON"):
         raise ImportError("disabled by SITL_PLANT_PURE_PYTHON")
-    from numba import njit, prange
+    from numba import njit
 except ImportError:  # pragma: no cover - the pure-Python fallback
     njit = None
-    prange = range
 
 CONTROLLER_KIND = {"itsmc3": 0, "itsmc3-paper": 1, "smc": 2, "smc-bl": 2, "pid": 3}
 """Kernel law per controller name (smc-bl is smc with its boundary gain)."""
@@ -642,16 +641,6 @@ def _fly_batch(law, gains, model, prm, wkind, wprm, worder, normals, timing, rat
              seg_phase, seg_off, seg_has_off, seg_x0, nseg, ref0, out[d])
 
 
-def _fly_batch_parallel(law, gains, model, prm, wkind, wprm, worder, normals, timing, rate_hz, warmup_s, total_s,
-                        seg_kind, seg_at, seg_val, seg_dur, seg_amp, seg_freq, seg_phase, seg_off, seg_has_off, seg_x0,
-                        nseg, ref0, out):  # noqa: ANN001
-    """:func:`_fly_batch` with the draws spread over numba's threads (each draw is independent)."""
-    for d in prange(prm.shape[0]):
-        _fly(law, gains, model, prm[d], wkind[d], wprm[d], worder[d], normals[d], timing[d, 0], timing[d, 1],
-             timing[d, 2], rate_hz[d], warmup_s, total_s, seg_kind, seg_at, seg_val, seg_dur, seg_amp, seg_freq,
-             seg_phase, seg_off, seg_has_off, seg_x0, nseg, ref0, out[d])
-
-
 if njit is not None:
     _sig = njit(cache=True, error_model="numpy")(_sig)
     _sgn = njit(cache=True, error_model="numpy")(_sgn)
@@ -670,7 +659,6 @@ if njit is not None:
     _metrics = njit(cache=True, error_model="numpy")(_metrics)
     _fly = njit(cache=True, error_model="numpy")(_fly)
     _fly_batch = njit(cache=True, error_model="numpy")(_fly_batch)
-    _fly_batch_parallel = njit(cache=True, error_model="numpy", parallel=True)(_fly_batch_parallel)
 
 
 # ----------------------------------------------------------------------------- packing (Python)
@@ -720,15 +708,14 @@ def _pack_wind(scenario: Scenario, n_steps: int) -> tuple[np.ndarray, np.ndarray
     return kind, prm, order, normals
 
 
-def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str, latencies_s: Sequence[float] | None = None,
-                    parallel: bool = False) -> list[dict[str, Metrics]]:
+def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str,
+                    latencies_s: Sequence[float] | None = None) -> list[dict[str, Metrics]]:
     """Metrics (per channel of :data:`mission.trace.METRIC_CHANNELS`) of each scenario flown with
     ``controller`` on the ideal path, as :func:`mission.inprocess.fly_ideal` gives them.
 
     The scenarios must share references, measured window, gains and belief model
-    (draws of one scenario); ``latencies_s`` [s] per scenario (default 0). ``parallel``: spread
-    the draws over numba's threads (the results are the same; leave it off where processes
-    already share the cores, as Dask workers do).
+    (draws of one scenario); ``latencies_s`` [s] per scenario (default 0). One core: a sweep
+    spreads its batches over processes.
     """
     if not scenarios:
         return []
@@ -773,8 +760,7 @@ def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str, latencies_s:
     for d, a in enumerate(normals_list):
         normals[d, : len(a)] = a
     out = np.zeros((n, len(METRIC_CHANNELS), len(METRIC_NAMES)))
-    kernel = _fly_batch_parallel if parallel and len(scenarios) > 1 else _fly_batch
-    kernel(CONTROLLER_KIND[controller], gains, model, prm, wkind, wprm, worder, normals, timing, rate_hz,
+    _fly_batch(CONTROLLER_KIND[controller], gains, model, prm, wkind, wprm, worder, normals, timing, rate_hz,
                float(base.timing.warmup_s), float(base.timing.total_s), *_pack_references(base), out)
     results = []
     for d in range(n):

@@ -6,7 +6,7 @@
                          [--draw K [--seed S] [--vary NAME=DIST]...]
     mission sweep FILE --draws N [--controller NAME]... [--vary NAME=DIST]... [--criterion NAME=BOUND]...
                        [--path ideal|sitl] [--profile px4|ideal] [--seed S] [--out DIR]
-                       [--workers N | --scheduler tcp://HOST:PORT]
+                       [--jobs N | --workers N | --scheduler tcp://HOST:PORT]
     mission analyze [--sysid N] [--out FILE.json] [--until-mission-end] [--timeout S] [ZENOH]
     mission record --out FILE.mcap [--until-mission-end] [--timeout S] [ZENOH]
     mission dashboard [--host 127.0.0.1] [--port 8765] [--snapshot FILE.png] [--sysid N] [ZENOH]
@@ -142,7 +142,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"{s.name:18s} {s.primary_channel:5s} {s.timing.warmup_s:g}+{s.timing.duration_s:g} s  "
                       f"{s.description.splitlines()[0] if s.description else ''}")
             return 0
-        if getattr(args, "jobs", 1) < 1:
+        if args.jobs < 1:
             raise ScenarioError("--jobs must be >= 1")
         paths = ("sitl", "ideal") if args.path == "both" else (args.path,)
         if args.command == "paper":
@@ -202,6 +202,8 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     sw.add_argument("--profile", choices=PLANT_PROFILES, help="the plant's realism profile on the sitl path")
     sw.add_argument("--seed", type=int, metavar="S", help="sweep seed (default: [sweep] seed, else the scenario's)")
     sw.add_argument("--out", type=Path, default=Path("sweep"), help="output folder (default: sweep)")
+    sw.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                    help="without --workers/--scheduler: processes for the ideal path's batches (default: cores)")
     where = sw.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, metavar="N", help="run on a local Dask cluster of N worker processes "
                                                                  "(127.0.0.1, no dashboard)")
@@ -223,7 +225,7 @@ def _sweep_command(args: argparse.Namespace) -> int:
     scenario = find(args.file)
     spec = _sweep_spec(args, scenario, args.draws, args.controller, args.criterion)
     doc = sweep_run.run_sweep(scenario, spec, args.path, args.profile or scenario.plant_profile, args.out,
-                              args.workers, args.scheduler, sys.stderr)
+                              args.workers, args.scheduler, sys.stderr, args.jobs)
     path = sweep_run.write_outputs(doc, args.out, args.file, args.vary)
     for c in spec.controllers:
         s = doc["summary"][c]

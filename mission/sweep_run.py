@@ -4,8 +4,8 @@ The ideal path flies batches of draws with the compiled kernel of
 :mod:`mission.batch` (every controller on each batch); the sitl path flies each
 draw and controller through the full stack (:func:`mission.sitl.fly_sitl`). The
 work is a list of tasks, each a pure function of the scenario document, the sweep
-and the draw indices it covers, so it runs the same in this process, on a local
-Dask cluster (``workers``, on 127.0.0.1, dashboard off) or on any Dask scheduler
+and the draw indices it covers, so it runs the same here (in a pool of processes),
+on a local Dask cluster (``workers``, on 127.0.0.1, dashboard off) or on any Dask scheduler
 (``scheduler``): results are put in draw order and reduced in that order, and the
 same seed gives byte-identical sweep.json whichever ran it.
 """
@@ -15,9 +15,12 @@ from __future__ import annotations
 import json
 import logging
 import math
+import multiprocessing
+import os
 import shlex
 import time
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import IO, Any
 
@@ -36,10 +39,8 @@ REPORT_METRICS = ("ss_abs_max", "settling_time_s", "control_tv", "energy")
 WORST_SHOWN = 5
 
 
-def ideal_task(doc: dict[str, Any], source: str, spec: SweepSpec, indices: Sequence[int],
-               parallel: bool = False) -> list[tuple[int, dict]]:
-    """Fly draws ``indices`` of ``spec`` on the ideal path with every controller of the sweep
-    (``parallel``: on every core, see :func:`mission.batch.fly_ideal_batch`).
+def ideal_task(doc: dict[str, Any], source: str, spec: SweepSpec, indices: Sequence[int]) -> list[tuple[int, dict]]:
+    """Fly draws ``indices`` of ``spec`` on the ideal path with every controller of the sweep.
 
     Returns per draw ``(index, {controller: metrics document})``.
     """
@@ -47,7 +48,7 @@ def ideal_task(doc: dict[str, Any], source: str, spec: SweepSpec, indices: Seque
     drawn = [draw_scenario(base, spec, k) for k in indices]
     scenarios = [d[0] for d in drawn]
     latencies = [d[2] for d in drawn]
-    per_c = {c: fly_ideal_batch(scenarios, c, latencies, parallel) for c in spec.controllers}
+    per_c = {c: fly_ideal_batch(scenarios, c, latencies) for c in spec.controllers}
     return [(k, {c: {"metrics": metrics_document(per_c[c][i])} for c in spec.controllers})
             for i, k in enumerate(indices)]
 
@@ -102,24 +103,34 @@ class Progress:
               f"~{eta:.0f} s left", file=self.out, flush=True)
 
 
-def _tasks(scenario: Scenario, spec: SweepSpec, path: str, profile: str | None, run_root: Path,
-           parallel: bool) -> list[tuple[Callable[..., list[tuple[int, dict]]], tuple, int]]:
-    """(function, arguments, draws it completes) per task (``parallel``: ideal batches on every core)."""
+def _tasks(scenario: Scenario, spec: SweepSpec, path: str, profile: str | None,
+           run_root: Path) -> list[tuple[Callable[..., list[tuple[int, dict]]], tuple, int]]:
+    """(function, arguments, draws it completes) per task."""
     doc, src = scenario.doc, scenario.source
     if path == "ideal":
         idx = list(range(spec.draws))
-        return [(ideal_task, (doc, src, spec, idx[i:i + IDEAL_BATCH], parallel), len(idx[i:i + IDEAL_BATCH]))
+        return [(ideal_task, (doc, src, spec, idx[i:i + IDEAL_BATCH]), len(idx[i:i + IDEAL_BATCH]))
                 for i in range(0, len(idx), IDEAL_BATCH)]
     n_c = len(spec.controllers)
     return [(sitl_task, (doc, src, spec, k, c, profile, str(run_root)), 1 if j == n_c - 1 else 0)
             for k in range(spec.draws) for j, c in enumerate(spec.controllers)]
 
 
-def _run_local(tasks: Sequence[tuple], progress: Progress) -> Iterable[list[tuple[int, dict]]]:
-    for fn, args, n in tasks:
-        res = fn(*args)
-        progress.add(n)
-        yield res
+def _run_local(tasks: Sequence[tuple], progress: Progress, jobs: int) -> Iterable[list[tuple[int, dict]]]:
+    """The tasks in this process (``jobs`` 1 or a single task), else in ``jobs`` spawned processes."""
+    if jobs <= 1 or len(tasks) <= 1:
+        for fn, args, n in tasks:
+            res = fn(*args)
+            progress.add(n)
+            yield res
+        return
+    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=multiprocessing.get_context("spawn")) \
+            as pool:
+        futures = {pool.submit(fn, *args): n for fn, args, n in tasks}
+        for fut in as_completed(futures):
+            res = fut.result()
+            progress.add(futures[fut])
+            yield res
 
 
 def _run_dask(tasks: Sequence[tuple], progress: Progress, workers: int | None,
@@ -155,8 +166,12 @@ def _run_dask(tasks: Sequence[tuple], progress: Progress, workers: int | None,
 
 def run_sweep(scenario: Scenario, spec: SweepSpec, path: str = "ideal", profile: str | None = None,
               out_dir: Path = Path("sweep"), workers: int | None = None, scheduler: str | None = None,
-              progress_out: IO[str] | None = None) -> dict[str, Any]:
-    """Fly the sweep and return the sweep.json document (not written)."""
+              progress_out: IO[str] | None = None, jobs: int | None = None) -> dict[str, Any]:
+    """Fly the sweep and return the sweep.json document (not written).
+
+    Without ``workers`` or ``scheduler`` it runs here: the ideal path's batches in ``jobs``
+    processes (default: the cores), the sitl path's runs one after the other.
+    """
     if path not in ("ideal", "sitl"):
         raise SweepError(f"--path must be ideal or sitl, got {path!r}")
     if path == "sitl" and "control.latency_s" in spec.vary:
@@ -164,11 +179,14 @@ def run_sweep(scenario: Scenario, spec: SweepSpec, path: str = "ideal", profile:
     # Every draw must be valid before anything flies (errors name the draw and field).
     for k in range(spec.draws):
         draw_scenario(scenario, spec, k)
-    in_process = workers is None and scheduler is None
-    tasks = _tasks(scenario, spec, path, profile if path == "sitl" else None, (out_dir / "runs").resolve(), in_process)
+    tasks = _tasks(scenario, spec, path, profile if path == "sitl" else None, (out_dir / "runs").resolve())
     progress = Progress(spec.draws, progress_out or _NullOut(), f"sweep {scenario.name} ({path})")
     results: dict[int, dict[str, dict]] = {k: {} for k in range(spec.draws)}
-    stream = _run_local(tasks, progress) if in_process else _run_dask(tasks, progress, workers, scheduler)
+    if workers is None and scheduler is None:
+        local_jobs = (jobs or os.cpu_count() or 1) if path == "ideal" else 1
+        stream = _run_local(tasks, progress, local_jobs)
+    else:
+        stream = _run_dask(tasks, progress, workers, scheduler)
     for part in stream:
         for k, per_c in part:
             results[k].update(per_c)

@@ -1,4 +1,4 @@
-"""Sweeps on Dask distributed (loopback): the same sweep.json as in process."""
+"""Sweeps in a local process pool and on Dask distributed (loopback): the same sweep.json as in process."""
 
 from __future__ import annotations
 
@@ -23,10 +23,11 @@ DOC = {
 
 
 @pytest.mark.sitl
-def test_local_cluster_and_scheduler_give_the_in_process_sweep_json(tmp_path) -> None:
+def test_pool_local_cluster_and_scheduler_give_the_in_process_sweep_json(tmp_path) -> None:
     scenario = from_mapping(DOC, "short-z.toml")
     spec = sweep.spec_from(scenario, draws=sweep_run.IDEAL_BATCH + 3, seed=11, controllers=["itsmc3", "pid"])
-    local = sweep_run.dumps(sweep_run.run_sweep(scenario, spec, out_dir=tmp_path))
+    local = sweep_run.dumps(sweep_run.run_sweep(scenario, spec, out_dir=tmp_path, jobs=1))
+    assert sweep_run.dumps(sweep_run.run_sweep(scenario, spec, out_dir=tmp_path, jobs=2)) == local
     workers = sweep_run.dumps(sweep_run.run_sweep(scenario, spec, out_dir=tmp_path, workers=2))
     assert workers == local
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
