@@ -302,6 +302,24 @@ def _rk4(x, wr, prm, h, d0, dm, d1, k1, k2, k3, k4, tmp, c, out):  # noqa: ANN00
     out[9] /= n
 
 
+def _rotor_speeds(wr, kf, arm, km, out):  # noqa: ANN001
+    """sitl_plant.vehicle.Vehicle.step_wrench: the rotor speeds [rad/s] the wrench implies (inverse mixer)."""
+    a_ = wr[0] / kf
+    b_ = wr[1] / (arm * kf)
+    c_ = wr[2] / (arm * kf)
+    dd = wr[3] / km
+    s13 = 0.5 * (a_ + dd)
+    s24 = 0.5 * (a_ - dd)
+    v0 = 0.5 * (s13 - c_)
+    v1 = 0.5 * (s24 - b_)
+    v2 = 0.5 * (s13 + c_)
+    v3 = 0.5 * (s24 + b_)
+    out[0] = math.sqrt(v0) if v0 > 0.0 else 0.0
+    out[1] = math.sqrt(v1) if v1 > 0.0 else 0.0
+    out[2] = math.sqrt(v2) if v2 > 0.0 else 0.0
+    out[3] = math.sqrt(v3) if v3 > 0.0 else 0.0
+
+
 def _rest_on_ground(x):  # noqa: ANN001
     yaw = math.atan2(2.0 * (x[6] * x[9] + x[7] * x[8]), 1.0 - 2.0 * (x[8] * x[8] + x[9] * x[9]))
     x[2] = 0.0
@@ -459,6 +477,8 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
     powers = np.array([2.0 / 3.0, 0.5])
     u = np.zeros(4)
     applied = np.zeros(4)
+    omega_applied = np.zeros(4)
+    omega_u = np.zeros(4)
     wr = np.zeros(4)
     u_prev_set = False
     n_turb = 0
@@ -565,24 +585,13 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
         us[0, k] = u[0]
         us[1, k] = u[1]
         es[k] = x[17]
+        # step_wrench: the rotor speeds each wrench implies (the same every step it is held)
+        _rotor_speeds(u, kf, arm, km, omega_u)
         for j in range(n_sub):
+            late = j < n_late
             for i in range(4):
-                wr[i] = applied[i] if j < n_late else u[i]
-            # step_wrench: rotor speeds the wrench implies
-            a_ = wr[0] / kf
-            b_ = wr[1] / (arm * kf)
-            c_ = wr[2] / (arm * kf)
-            dd = wr[3] / km
-            s13 = 0.5 * (a_ + dd)
-            s24 = 0.5 * (a_ - dd)
-            v0 = 0.5 * (s13 - c_)
-            v1 = 0.5 * (s24 - b_)
-            v2 = 0.5 * (s13 + c_)
-            v3 = 0.5 * (s24 + b_)
-            x[13] = math.sqrt(v0) if v0 > 0.0 else 0.0
-            x[14] = math.sqrt(v1) if v1 > 0.0 else 0.0
-            x[15] = math.sqrt(v2) if v2 > 0.0 else 0.0
-            x[16] = math.sqrt(v3) if v3 > 0.0 else 0.0
+                wr[i] = applied[i] if late else u[i]
+                x[13 + i] = omega_applied[i] if late else omega_u[i]
             # wind at the start, middle and end of the step, then advance it
             for i in range(6):
                 d0[i] = 0.0
@@ -629,6 +638,7 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
             step_no += 1
         for i in range(4):
             applied[i] = u[i]
+            omega_applied[i] = omega_u[i]
     _metrics(tt, xs, rs, us, n_ctrl, es, x[17], warmup_s, total_s, out)
 
 
@@ -654,6 +664,7 @@ if njit is not None:
     _stage_constants = njit(cache=True, error_model="numpy")(_stage_constants)
     _derivative = njit(cache=True, error_model="numpy")(_derivative)
     _rk4 = njit(cache=True, error_model="numpy")(_rk4)
+    _rotor_speeds = njit(cache=True, error_model="numpy")(_rotor_speeds)
     _rest_on_ground = njit(cache=True, error_model="numpy")(_rest_on_ground)
     _wind_value = njit(cache=True, error_model="numpy")(_wind_value)
     _metrics = njit(cache=True, error_model="numpy")(_metrics)
