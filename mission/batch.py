@@ -16,8 +16,10 @@ true vehicle, wind, seed (turbulence), control rate and latency.
 Array layouts (float64 unless said):
 
 * ``prm`` (D, 12): true mass, Ixx, Iyy, Izz, arm, kf, km, Jr, drag x, y, z, g;
-* ``model`` (16): the belief: mass, Ixx, Iyy, Izz, arm, kf, km, Jr, drag z, g,
-  thrust min, thrust max, torque max roll, pitch, yaw, tilt max;
+* ``model`` (18): the belief: mass, Ixx, Iyy, Izz, arm, kf, km, Jr, drag z, g,
+  thrust min, thrust max, torque max roll, pitch, yaw, tilt max; then the exponents 2/3 and
+  1/2 of the twisting law, passed in so that the compiler cannot turn pow(xi, 0.5) into sqrt
+  (which rounds differently from the C library's pow, which Python calls);
 * ``gains`` (4, 8): per channel (z, roll, pitch, yaw) the fields of the
   controller's gains dataclass in declaration order (booleans as 0/1);
 * ``wkind`` (D, 6) int: per wind axis 0 calm, 1 constant, 2 sine, 3 gust,
@@ -142,9 +144,8 @@ def _terminal_power(e, alpha, eps, out):  # noqa: ANN001
 
 def _itsmc3(corrected, g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp, powers):  # noqa: ANN001
     """One 3-ITSMC channel step (companion.control.itsmc3); ``st``: integral, omega, phi_prev,
-    has phi_prev, ref_prev x, x_dot, x_ddot, has ref_prev; ``powers``: 2/3 and 1/2, read at run
-    time so that the compiler cannot turn pow(xi, 0.5) into sqrt (which rounds differently from the
-    C library's pow, which Python calls). Returns u."""
+    has phi_prev, ref_prev x, x_dot, x_ddot, has ref_prev; ``powers``: 2/3 and 1/2 (see ``model``
+    in the module docstring). Returns u."""
     c1, c2, alpha, k1, k2, k3, eps = g[0], g[1], g[2], g[3], g[4], g[5], g[6]
     e = x - rx
     e_dot = xd - rxd
@@ -474,7 +475,7 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
     st = np.zeros((4, 8))
     refv = np.zeros((4, 3))
     tp = np.zeros(2)
-    powers = np.array([2.0 / 3.0, 0.5])
+    powers = model[16:18]
     u = np.zeros(4)
     applied = np.zeros(4)
     omega_applied = np.zeros(4)
@@ -745,7 +746,8 @@ def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str,
     m = base.model
     model = np.array([m.mass_kg, m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2, m.arm_length_m, m.kf_n_s2, m.km_n_m_s2,
                       m.jr_kg_m2, m.drag_z_n_s_m, m.gravity_m_s2, m.thrust_min_n, m.thrust_max_n,
-                      m.torque_max_roll_n_m, m.torque_max_pitch_n_m, m.torque_max_yaw_n_m, m.tilt_max_rad])
+                      m.torque_max_roll_n_m, m.torque_max_pitch_n_m, m.torque_max_yaw_n_m, m.tilt_max_rad,
+                      2.0 / 3.0, 0.5])
     n = len(scenarios)
     prm = np.zeros((n, 12))
     timing = np.zeros((n, 3), dtype=np.int64)
