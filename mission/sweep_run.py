@@ -91,6 +91,7 @@ class Progress:
         self.done = 0
 
     def add(self, draws: int) -> None:
+        """``draws`` more draws have every controller's result."""
         self.done += draws
         now = time.monotonic()
         if now - self.last < 1.0 and self.done < self.total:
@@ -103,38 +104,32 @@ class Progress:
               f"~{eta:.0f} s left", file=self.out, flush=True)
 
 
-def _tasks(scenario: Scenario, spec: SweepSpec, path: str, profile: str | None,
-           run_root: Path) -> list[tuple[Callable[..., list[tuple[int, dict]]], tuple, int]]:
-    """(function, arguments, draws it completes) per task."""
+Task = tuple[Callable[..., list[tuple[int, dict]]], tuple]
+
+
+def _tasks(scenario: Scenario, spec: SweepSpec, path: str, profile: str | None, run_root: Path) -> list[Task]:
+    """(function, arguments) per task."""
     doc, src = scenario.doc, scenario.source
     if path == "ideal":
         idx = list(range(spec.draws))
-        return [(ideal_task, (doc, src, spec, idx[i:i + IDEAL_BATCH]), len(idx[i:i + IDEAL_BATCH]))
-                for i in range(0, len(idx), IDEAL_BATCH)]
-    n_c = len(spec.controllers)
-    return [(sitl_task, (doc, src, spec, k, c, profile, str(run_root)), 1 if j == n_c - 1 else 0)
-            for k in range(spec.draws) for j, c in enumerate(spec.controllers)]
+        return [(ideal_task, (doc, src, spec, idx[i:i + IDEAL_BATCH])) for i in range(0, len(idx), IDEAL_BATCH)]
+    return [(sitl_task, (doc, src, spec, k, c, profile, str(run_root))) for k in range(spec.draws)
+            for c in spec.controllers]
 
 
-def _run_local(tasks: Sequence[tuple], progress: Progress, jobs: int) -> Iterable[list[tuple[int, dict]]]:
+def _run_local(tasks: Sequence[Task], jobs: int) -> Iterable[list[tuple[int, dict]]]:
     """The tasks in this process (``jobs`` 1 or a single task), else in ``jobs`` spawned processes."""
     if jobs <= 1 or len(tasks) <= 1:
-        for fn, args, n in tasks:
-            res = fn(*args)
-            progress.add(n)
-            yield res
+        for fn, args in tasks:
+            yield fn(*args)
         return
     with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=multiprocessing.get_context("spawn")) \
             as pool:
-        futures = {pool.submit(fn, *args): n for fn, args, n in tasks}
-        for fut in as_completed(futures):
-            res = fut.result()
-            progress.add(futures[fut])
-            yield res
+        for fut in as_completed([pool.submit(fn, *args) for fn, args in tasks]):
+            yield fut.result()
 
 
-def _run_dask(tasks: Sequence[tuple], progress: Progress, workers: int | None,
-              scheduler: str | None) -> Iterable[list[tuple[int, dict]]]:
+def _run_dask(tasks: Sequence[Task], workers: int | None, scheduler: str | None) -> Iterable[list[tuple[int, dict]]]:
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
@@ -152,12 +147,8 @@ def _run_dask(tasks: Sequence[tuple], progress: Progress, workers: int | None,
     else:
         client = Client(scheduler)
     try:
-        futures = [client.submit(fn, *args, pure=False) for fn, args, _ in tasks]
-        draws = {f.key: n for f, (_, _, n) in zip(futures, tasks)}
-        for fut in as_completed(futures):
-            res = fut.result()
-            progress.add(draws[fut.key])
-            yield res
+        for fut in as_completed([client.submit(fn, *args, pure=False) for fn, args in tasks]):
+            yield fut.result()
     finally:
         client.close()
         if cluster is not None:
@@ -184,12 +175,17 @@ def run_sweep(scenario: Scenario, spec: SweepSpec, path: str = "ideal", profile:
     results: dict[int, dict[str, dict]] = {k: {} for k in range(spec.draws)}
     if workers is None and scheduler is None:
         local_jobs = (jobs or os.cpu_count() or 1) if path == "ideal" else 1
-        stream = _run_local(tasks, progress, local_jobs)
+        stream = _run_local(tasks, local_jobs)
     else:
-        stream = _run_dask(tasks, progress, workers, scheduler)
+        stream = _run_dask(tasks, workers, scheduler)
+    n_c = len(spec.controllers)
     for part in stream:
+        complete = 0
         for k, per_c in part:
+            before = len(results[k])
             results[k].update(per_c)
+            complete += before < n_c <= len(results[k])
+        progress.add(complete)
     draws = []
     for k in range(spec.draws):
         controllers = {}
