@@ -57,6 +57,9 @@ CRITICAL, WARNING, NOTICE, INFO = 2, 4, 5, 6
 # MAV_LANDED_STATE
 ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4
 FORCE_MAGIC = 21196
+TAKEOFF_TRIGGER_M = 0.2
+"""Flying on the estimate, a landed vehicle leaves idle only for a setpoint this far above it (as PX4's
+takeoff handling triggers a takeoff) [m]."""
 ARMING_DENIED_TEXT = "Arming denied: Resolve system health failures first"
 """PX4's STATUSTEXT for a refused arm (the reason itself travels as a MAVLink event)."""
 
@@ -146,6 +149,8 @@ class Autopilot:
         self._ground_since_s: float | None = -math.inf  # on the ground since forever
         self._landed_at_s: float | None = None
         self._took_off = False
+        self._estimate: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+        """The newest navigation estimate handed in (NED position [m], velocity [m/s]); None: the truth."""
         self.home_ned = self._pos_ned()
         self._hold = _Hold(self.home_ned, 0.0)
         self._rtl_descending = False
@@ -186,8 +191,28 @@ class Autopilot:
             vp.drag_y_n_s_m, vp.drag_z_n_s_m, vp.gravity_m_s2])
 
     # --- state read-outs ------------------------------------------------------
+    def navigation_estimate(self, position_ned_m: tuple[float, float, float],
+                            velocity_ned_m_s: tuple[float, float, float]) -> None:
+        """The estimator's newest local position (NED [m]) and velocity (NED [m/s]).
+
+        From the first call on, home, the position controller of the autopilot's own
+        modes (Hold, Takeoff, Land, Return, the descent in place) and Takeoff's end fly
+        on it, as PX4 flies on EKF2's estimate; without it they fly on the truth."""
+        first = self._estimate is None
+        self._estimate = (position_ned_m, velocity_ned_m_s)
+        if first and not self.armed:
+            self.home_ned = position_ned_m
+            self._hold = _Hold(position_ned_m, self._hold.yaw)
+
     def _pos_ned(self) -> tuple[float, float, float]:
+        if self._estimate is not None:
+            return self._estimate[0]
         return frames.flip_vector(self.vehicle.position_m)
+
+    def _vel_ned(self) -> tuple[float, float, float]:
+        if self._estimate is not None:
+            return self._estimate[1]
+        return frames.flip_vector(self.vehicle.velocity_m_s)
 
     @property
     def custom_mode(self) -> int:
@@ -587,9 +612,14 @@ class Autopilot:
         else:
             pos_sp, vel_ff = self._position_setpoint()
             pos = self._pos_ned()
-            vel = frames.flip_vector(v.velocity_m_s)
-            direction, thrust, self._pos_state = fc.position_control(
-                self._pg, self._pos_state, pos, vel, pos_sp, vel_ff, dt, v.params.gravity_m_s2)
+            vel = self._vel_ned()
+            if self._estimate is not None and self.landed and not pos_sp[2] < pos[2] - TAKEOFF_TRIGGER_M:
+                # On the estimate, as PX4's takeoff handling: landed, the vehicle stays at idle until
+                # a setpoint lies clearly above it (the estimate's drift on the ground is no climb order).
+                direction, thrust, self._pos_state = (0.0, 0.0, -1.0), 0.0, fc.PosState()
+            else:
+                direction, thrust, self._pos_state = fc.position_control(
+                    self._pg, self._pos_state, pos, vel, pos_sp, vel_ff, dt, v.params.gravity_m_s2)
             q_sp = fc.quaternion_from_thrust_and_yaw(direction, self._hold.yaw)
             rate_sp = fc.attitude_control(q_ned, q_sp, att_p, (0.0, 0.0, 0.0), limits)
         torque, self._rate_state = fc.rate_control(

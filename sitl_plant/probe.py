@@ -10,8 +10,12 @@ ground station (255/190).
 
 Durations are measured on the autopilot's clock (the newest ``time_boot_ms``
 heard on the API link), so the probe gives the same answers whether the
-autopilot runs in real time or faster; ACK latencies are wall time multiplied
-by ``time_scale`` (the autopilot's speed-up).
+autopilot runs in real time or faster, and however loaded the machine is. So are
+ACK latencies (see :meth:`Probe.command`): from the autopilot's TIMESYNC answer
+to a request sent in the command's datagram (when it read the command) to the
+newest ``time_boot_ms`` that came with the ACK (when it sent the answer); an
+autopilot that answers neither is timed on the wall clock, scaled by
+``time_scale`` (its speed-up).
 
 Use::
 
@@ -98,10 +102,14 @@ class _Link:
         self.next_heartbeat = 0.0
         self.log: list[tuple[float, Any]] = []
 
-    def send(self, msg: Any) -> None:
+    def send(self, *msgs: Any) -> None:
+        """Send ``msgs`` in one datagram (nothing before the autopilot has been heard)."""
         if self.peer is not None:
-            self.sock.sendto(msg.pack(self.tx), self.peer)
-            self.tx.seq = (self.tx.seq + 1) & 0xFF
+            frames = []
+            for msg in msgs:
+                frames.append(msg.pack(self.tx))
+                self.tx.seq = (self.tx.seq + 1) & 0xFF
+            self.sock.sendto(b"".join(frames), self.peer)
 
     def close(self) -> None:
         self.sock.close()
@@ -130,10 +138,12 @@ class Probe:
         self._stream_next_ms = 0.0
         self._listeners: list[Callable[[_Link, Any], None]] = []
         self.matched_at = 0.0
+        """Wall time at which :meth:`wait_for` last found its message."""
         self._rx_at = 0.0
+        self._rx_stamp_ms: float | None = None
+        self._timesync_marker = 0x5EED0000
         self._ap_origin: tuple[float, float] | None = None
         """(first time_boot_ms heard, the probe's time then [s])."""
-        """Wall time at which :meth:`wait_for` last found its message."""
 
     # -- time and input --------------------------------------------------------------
     def now_s(self) -> float:
@@ -169,8 +179,39 @@ class Probe:
                 return
             link.peer = peer
             self._rx_at = time.monotonic()
-            for msg in link.rx.parse_buffer(data) or []:
+            msgs = self._parse(link, data)
+            stamps = [s for m in msgs if (s := self._stamp_ms(m)) is not None]
+            self._rx_stamp_ms = max(stamps) if stamps else None
+            for msg in msgs:
                 self._dispatch(link, msg)
+
+    def _stamp_ms(self, m: Any) -> float | None:
+        """The autopilot's clock in one of its messages (``time_boot_ms``, or ``time_usec`` since
+        boot) [ms]; None for other senders' messages and messages without a stamp."""
+        if self.target is None or not self._ours(m) or m.get_type() in ("SYSTEM_TIME", "HOME_POSITION"):
+            return None  # SYSTEM_TIME's time_unix_usec is not since boot; HOME_POSITION's stamp is old
+        if hasattr(m, "time_boot_ms"):
+            return float(m.time_boot_ms)
+        if hasattr(m, "time_usec"):
+            return m.time_usec / 1000.0
+        return None
+
+    @staticmethod
+    def _parse(link: _Link, data: bytes) -> list[Any]:
+        """Every message of one datagram (pymavlink's ``parse_buffer`` stops at the first
+        position that yields no message, leaving the rest for the next datagram)."""
+        rx = link.rx
+        msgs = []
+        m = rx.parse_char(data)
+        while True:
+            if m is not None:
+                msgs.append(m)
+            left = rx.buf_len()
+            if left == 0:
+                return msgs
+            m = rx.parse_char(b"")
+            if m is None and rx.buf_len() == left:
+                return msgs  # an incomplete frame: it waits for more bytes
 
     def _dispatch(self, link: _Link, msg: Any) -> None:
         t = msg.get_type()
@@ -244,8 +285,15 @@ class Probe:
     def command(self, cmd: int, *params: float, use_int: bool = False, link: _Link | None = None) -> dict[str, Any]:
         """Send a command; its ACK as a record (result, target, latency ...; ``None`` fields if no ACK).
 
-        The latency runs from the send to the reception of the ACK's datagram, with the
-        probe's garbage collector off meanwhile (its pauses would count as latency).
+        The latency is measured on the autopilot's clock, so that neither the machine's
+        load nor the probe's own pauses enter it: a TIMESYNC request (tc1 0) goes in
+        the command's datagram, and the autopilot's answer (tc1: its clock when it read
+        the datagram [ns]) starts the latency; the newest stamp in the ACK's datagram
+        (or, when the ACK travelled alone, the first stamp after it) ends it. Stamps
+        are those of the samples sent, so the end is known to about one sample period
+        (4 ms on PX4 SITL). An autopilot that answers no TIMESYNC is timed on the wall
+        clock (send to the ACK's datagram, scaled by ``time_scale``, the garbage
+        collector off meanwhile).
         """
         link = link or self.api
         assert self.target is not None
@@ -255,22 +303,53 @@ class Probe:
                                                       p[3], int(p[4]), int(p[5]), p[6])
         else:
             msg = mavlink.MAVLink_command_long_message(self.target[0], self.target[1], cmd, 0, *p)
+        self._timesync_marker += 1
+        marker = self._timesync_marker
+        read_at: list[float] = []
+        acks: list[Any] = []
+        sent_at: list[float] = []
+        """The ACK's datagram's newest stamp, or the first stamp after the ACK [ms]."""
+
+        def listen(lk: _Link, m: Any) -> None:
+            if lk is not link or not self._ours(m):
+                return
+            if m.get_type() == "TIMESYNC" and m.tc1 != 0 and m.ts1 == marker:
+                read_at.append(m.tc1 / 1e6)
+            elif not acks:
+                if m.get_type() == "COMMAND_ACK" and m.command == cmd:
+                    acks.append(m)
+                    self.matched_at = self._rx_at
+                    if self._rx_stamp_ms is not None:
+                        sent_at.append(self._rx_stamp_ms)
+            elif not sent_at and (stamp := self._stamp_ms(m)) is not None:
+                sent_at.append(stamp)
+
+        self._listeners.append(listen)
         collecting = gc.isenabled()
         gc.disable()
         try:
             sent = time.monotonic()
-            link.send(msg)
-            ack = self.wait_for(link, lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd and self._ours(m),
-                                3.0)
+            link.send(mavlink.MAVLink_timesync_message(0, marker), msg)
+            start, wall_end = self.ap_ms, time.monotonic() + 3.0 / self.scale * 3.0 + 0.5
+            while not (acks and (sent_at or not read_at)) and time.monotonic() < wall_end:
+                self.pump(0.002)
+                if not acks and start >= 0 and self.ap_ms - start >= 3000.0:
+                    break
         finally:
+            self._listeners.remove(listen)
             if collecting:
                 gc.enable()
-        if ack is None:
+        if not acks:
             return {"result": None, "result_name": None, "latency_ms": None, "label": None}
+        ack = acks[0]
+        if read_at and sent_at:
+            latency = sent_at[0] - read_at[0]
+        else:
+            latency = (self.matched_at - sent) * 1000.0 * self.scale
         name = mavlink.enums["MAV_RESULT"][ack.result].name if ack.result in mavlink.enums["MAV_RESULT"] else None
         return {"result": ack.result, "result_name": name, "progress": ack.progress, "result_param2": ack.result_param2,
                 "target": [ack.target_system, ack.target_component], "ack_compid": ack.get_srcComponent(),
-                "latency_ms": round((self.matched_at - sent) * 1000.0 * self.scale, 1), "label": None}
+                "latency_ms": round(latency, 1), "label": None}
 
     def _with_reply(self, record: dict[str, Any], link: _Link, start: int, reply_type: str | None,
                     baseline: set[str], settle_s: float = 0.5) -> dict[str, Any]:
@@ -278,7 +357,9 @@ class Probe:
         after = [m for _, m in link.log[start:] if self._ours(m)]
         replies = [_fields(m) for m in after if m.get_type() == reply_type] if reply_type else []
         record["reply"] = (replies if reply_type == "AVAILABLE_MODES" else (replies[0] if replies else None))
-        record["other_msgs_after"] = sorted({m.get_type() for m in after} - baseline - {"COMMAND_ACK", "STATUSTEXT"})
+        # TIMESYNC answers the probe's own clock requests (see :meth:`command`).
+        record["other_msgs_after"] = sorted({m.get_type() for m in after} - baseline
+                                            - {"COMMAND_ACK", "STATUSTEXT", "TIMESYNC"})
         return record
 
     def request(self, msg_id: int, reply_type: str | None, baseline: set[str], use_int: bool = False,
@@ -585,8 +666,10 @@ def _pairing(msgs: Sequence[Any]) -> tuple[dict[str, Any], dict[str, int]]:
 IGNORED = ("t_start_wall", "first_hb_s.*", "ready.*", "statustext_all*", "acks_all*", "watch_all*", "*.label",
            "requests.TIMESYNC reply.tc1")
 """Paths that are logs or clocks, not answers."""
-LATENCY_MS = (0.5, 25.0)
-"""A COMMAND_ACK latency within this range [ms] counts as PX4's (the recording: 0.9 to 15.2 ms)."""
+LATENCY_MS = (-4.0, 30.0)
+"""A COMMAND_ACK latency within this range [ms] counts as PX4's (the recording: 0.9 to 15.2 ms on the
+wall clock). Measured on the autopilot's clock (:meth:`Probe.command`), the end is a sample stamp: up
+to one sample period (4 ms) before the ACK left, or, for an ACK that travelled alone, up to two after."""
 TOLERANCES: tuple[tuple[str, float, float], ...] = (
     # (path pattern, absolute tolerance, relative tolerance)
     ("heartbeat.*.rate_hz", 0.15, 0.0),
@@ -617,20 +700,21 @@ class Difference:
 _MISSING = "<missing>"
 
 
-def _flatten(doc: Any, prefix: str = "") -> dict[str, Any]:
+def flatten(doc: Any, prefix: str = "") -> dict[str, Any]:
+    """A probe (or any part of one) as {dotted path: value}, the paths :func:`compare` reports."""
     if isinstance(doc, Mapping):
         if not doc:
             return {prefix: {}}
         out: dict[str, Any] = {}
         for k, v in doc.items():
-            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+            out.update(flatten(v, f"{prefix}.{k}" if prefix else str(k)))
         return out
     if isinstance(doc, list):
         if not doc:
             return {prefix: []}
         out = {}
         for i, v in enumerate(doc):
-            out.update(_flatten(v, f"{prefix}.{i}"))
+            out.update(flatten(v, f"{prefix}.{i}"))
         return out
     return {prefix: doc}
 
@@ -661,7 +745,7 @@ def _same(path: str, a: Any, b: Any) -> bool:
 
 def compare(reference: Mapping[str, Any], candidate: Mapping[str, Any]) -> list[Difference]:
     """Every answer of ``candidate`` that differs from ``reference`` (both in ``probe.json``'s layout)."""
-    ra, ca = _flatten(reference), _flatten(candidate)
+    ra, ca = flatten(reference), flatten(candidate)
     out = []
     for path in sorted(set(ra) | set(ca)):
         if any(fnmatch.fnmatchcase(path, p) for p in IGNORED):
@@ -681,11 +765,11 @@ def undocumented(differences: Iterable[Difference], documented: Iterable[str]) -
 _ROW = re.compile(r"^\|\s*`([^`]+)`\s*\|")
 
 
-def documented_patterns(markdown: str) -> list[str]:
-    """The path patterns of the differences table between ``<!-- probe-differences -->`` markers."""
-    m = re.search(r"<!-- probe-differences:start -->(.*?)<!-- probe-differences:end -->", markdown, re.S)
+def documented_patterns(markdown: str, table: str = "probe-differences") -> list[str]:
+    """The path patterns of the differences table between ``<!-- {table}:start -->`` and ``:end -->``."""
+    m = re.search(rf"<!-- {re.escape(table)}:start -->(.*?)<!-- {re.escape(table)}:end -->", markdown, re.S)
     if m is None:
-        raise ValueError("no <!-- probe-differences:start --> ... :end --> table found")
+        raise ValueError(f"no <!-- {table}:start --> ... :end --> table found")
     return [row.group(1) for line in m.group(1).splitlines() if (row := _ROW.match(line.strip()))]
 
 

@@ -583,17 +583,22 @@ class Plant:
         now = float(self.time_ms)
         elapsed = now - self._services_ms
         self._services_ms = now
-        for link, msgs in self._deferred.due(now):
-            for m in msgs:
-                if isinstance(m, _RawFrame):
-                    link.queue_frame(link.encoder.pack_payload(m.msg_id, m.crc_extra, m.payload))
-                else:
-                    link.queue(m)
+        if not self.px4:
+            self._send_deferred(now)  # the px4 profile's go out in the MAVLink loop (_after_step_px4)
         names = self.params.names
         for link, peer in self._peers.items():
             for i in peer.params.take(elapsed, len(names)):
                 link.queue(self._param_value(names[i]))
             self.missions.step(link, now, link.queue, self._statustext)
+
+    def _send_deferred(self, now_ms: float) -> None:
+        """Queue the replies due at ``now_ms`` on their links."""
+        for link, msgs in self._deferred.due(now_ms):
+            for m in msgs:
+                if isinstance(m, _RawFrame):
+                    link.queue_frame(link.encoder.pack_payload(m.msg_id, m.crc_extra, m.payload))
+                else:
+                    link.queue(m)
 
     _handlers: dict[str, Callable[[Plant, _Link, MAVLinkMessage], None]] = {
         "SET_ATTITUDE_TARGET": _on_set_attitude_target,
@@ -693,6 +698,7 @@ class Plant:
             pos = est.position(now, frames.flip_vector(v.position_m), frames.flip_vector(v.velocity_m_s),
                                self.ap.landed)
             self._topics[px4timing.EKF].publish(now, pos)
+            self.ap.navigation_estimate(pos.position_m, pos.velocity_m_s)
         if self.truth_sink is not None:
             self._truth_at = {t: sample for t, sample in self._truth_at.items() if t >= now - px4timing.IMU_PERIOD_MS}
             self._truth_at[now] = self.truth()
@@ -718,6 +724,9 @@ class Plant:
         if now > self._px4_last_ms and (now - self._px4_origin_ms) % px4timing.IMU_PERIOD_MS == 0:
             self._px4_last_ms = now
             self._publish_samples(now)
+            # PX4's MAVLink loop sends the command answers due by now, before its streams:
+            # an answer leaves in the datagram of the first loop iteration at or after it is due.
+            self._send_deferred(float(now))
             f = self.factory
             for link in self.links:
                 assert link.scheduler is not None

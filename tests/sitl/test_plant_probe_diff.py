@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import subprocess
 import sys
@@ -20,12 +21,14 @@ REFERENCE = ROOT / "tests" / "data" / "px4-sih-probe.json"
 SPEEDUP = 2.0
 
 
-@pytest.fixture(scope="module")
-def plant_probe():
-    """The probe of a plant running twice as fast as real time (the probe times on the plant's clock)."""
+@pytest.fixture(scope="module", params=["px4", "ideal"])
+def plant_probe(request):
+    """The probe of a plant (each realism profile) running twice as fast as real time; the probe
+    times everything, ACK latencies too, on the plant's clock, so the machine's load does not enter."""
     api, gcs = free_udp_port(), free_udp_port()
     plant = subprocess.Popen([sys.executable, "-m", "sitl_plant", "--mavlink", f"udpout:127.0.0.1:{api}",
-                              "--mavlink", f"udpout:127.0.0.1:{gcs}", "--clock", f"speedup:{SPEEDUP:g}"],
+                              "--mavlink", f"udpout:127.0.0.1:{gcs}", "--clock", f"speedup:{SPEEDUP:g}",
+                              "--profile", request.param],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     p = px4_probe.Probe(api, gcs, time_scale=SPEEDUP)
     try:
@@ -40,11 +43,27 @@ def reference() -> dict:
     return json.loads(REFERENCE.read_text(encoding="utf-8"))
 
 
-def test_every_answer_is_px4s_or_a_documented_difference(plant_probe):
+def test_every_answer_is_px4s_or_a_documented_difference(plant_probe, request):
+    """px4 profile: the probe table's rows; ideal profile: those and the profile's own rows, each of them met."""
+    profile = request.node.callspec.params["plant_probe"]
     diffs = px4_probe.compare(reference(), plant_probe)
-    patterns = px4_probe.documented_patterns((ROOT / "docs" / "protocol.md").read_text(encoding="utf-8"))
+    doc = (ROOT / "docs" / "protocol.md").read_text(encoding="utf-8")
+    patterns = px4_probe.documented_patterns(doc)
+    if profile == "ideal":
+        ideal = px4_probe.documented_patterns(doc, "probe-differences-ideal")
+        unmet = [p for p in ideal if not any(fnmatch.fnmatchcase(d.path, p) for d in diffs)]
+        assert not unmet, f"documented ideal-profile differences the probe did not find: {unmet}"
+        patterns += ideal
     left = px4_probe.undocumented(diffs, patterns)
     assert not left, "differences from PX4 not listed in docs/protocol.md:\n" + "\n".join(map(str, left))
+
+
+def test_ack_latency_is_the_plants_simulated_delay(plant_probe):
+    """Measured on the plant's clock: within the 2-18 ms drawn plus the stamps' 4 ms, whatever the load."""
+    latencies = [v for k, v in px4_probe.flatten(plant_probe).items() if k.endswith(".latency_ms") and v is not None]
+    assert len(latencies) > 30
+    assert all(-4.0 <= x <= 30.0 for x in latencies), sorted(latencies)
+    assert 4.0 <= sorted(latencies)[len(latencies) // 2] <= 16.0, sorted(latencies)
 
 
 def test_the_protocol_answers_are_px4s_exactly(plant_probe):
