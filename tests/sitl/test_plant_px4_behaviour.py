@@ -166,7 +166,7 @@ def test_get_message_interval_and_protocol_version_are_answered_before_their_ack
             replies = [m for m in api.seen if m.get_type() == "MESSAGE_INTERVAL" and m.message_id == mid]
             assert replies, "MESSAGE_INTERVAL comes before the ACK"
             intervals[mid] = replies[-1].interval_us
-        assert intervals == {30: 10000, 24: 125000, 0: 1000000}  # GPS_RAW_INT: SIH's 8 Hz GNSS
+        assert intervals == {30: 10000, 24: 125000, 0: 1000000}  # PX4 streams GPS_RAW_INT at 8 Hz on the API link
         assert api.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 4000).result == 0
         assert api.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 30).result == 0
         assert [m.interval_us for m in api.seen if m.get_type() == "MESSAGE_INTERVAL"][-1] == 4000
