@@ -45,8 +45,18 @@ import numpy as np
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
-# 1/e time of (1 + x) exp(-x) in units of 1/a: the root of (1 + x) exp(-x) = exp(-1).
-_CASCADE_1E = 2.1461932206205825
+# 1/e time, in units of 1/a, of a cascade of identical first-order stages (the
+# autocorrelation of two stages is (1 + x) exp(-x), of three (1 + x + x^2/3) exp(-x),
+# x = a|t|): the root of that function = exp(-1).
+_CASCADE_1E = {2: 2.146193220620582, 3: 2.9046299750299145}
+# Stationary covariance of the stages (x1, .., xn) in units of the first stage's variance
+# s^2, as a Cholesky factor: x = s L n for standard normals n. The last stage has
+# variance s^2/2 (two stages) or 3 s^2/8 (three).
+_CASCADE_CHOL = {
+    2: ((1.0,), (0.5, 0.5)),
+    3: ((1.0,), (0.5, 0.5), (0.25, 0.5, 0.25)),
+}
+_CASCADE_LAST_VAR = {2: 0.5, 3: 0.375}
 
 
 @dataclass(frozen=True)
@@ -59,29 +69,42 @@ class ErrorModel:
     """Altitude bias in the air (estimate above truth) [m]."""
     bias_tau_s: float = 3.0
     """Time constant of the bias moving between its ground and flight values [s]."""
-    alt_drift_std_m: float = 0.27
-    """Standard deviation of the altitude drift [m]."""
-    alt_drift_corr_s: float = 3.3
+    alt_drift_std_m: float = 0.25
+    """Standard deviation of the altitude drift (third-order Gauss-Markov) [m]."""
+    alt_drift_corr_s: float = 3.6
     """Lag at which the altitude drift's autocorrelation falls to 1/e [s]."""
+    alt_wander_std_m: float = 0.0045
+    """Standard deviation of the altitude's fast wander (second-order Gauss-Markov) [m]:
+    small, but its derivative is what roughens the velocity error."""
+    alt_wander_corr_s: float = 0.5
+    """Lag at which the altitude wander's autocorrelation falls to 1/e [s]."""
     xy_drift_std_m: float = 0.05
+    """Standard deviation of the horizontal drift (third-order Gauss-Markov), per axis [m]."""
     xy_drift_corr_s: float = 3.0
-    tilt_std_rad: float = 0.015
-    """Standard deviation of the slow roll and pitch errors [rad]."""
-    tilt_corr_s: float = 3.5
+    tilt_std_rad: float = 0.016
+    """Standard deviation of the slow roll and pitch errors (second-order Gauss-Markov) [rad]."""
+    tilt_corr_s: float = 4.0
+    tilt_wander_std_rad: float = 0.007
+    """Standard deviation of the roll and pitch errors' first-order Gauss-Markov part [rad]."""
+    tilt_wander_corr_s: float = 2.0
+    """Time constant of that part [s]."""
     yaw_std_rad: float = 0.01
     yaw_corr_s: float = 10.0
-    attitude_white_rad: float = 3e-4
+    attitude_white_rad: float = 5e-5
+    """White noise on each reported Euler angle [rad]."""
     rate_white_rad_s: float = 2e-3
+    """White noise on each reported body rate [rad/s]."""
 
     def __post_init__(self) -> None:
         lo, hi = self.ground_offset_m
         if not lo <= hi:
             raise ValueError(f"ground_offset_m must be (low, high) with low <= high, got {self.ground_offset_m}")
-        for name in ("bias_tau_s", "alt_drift_corr_s", "xy_drift_corr_s", "tilt_corr_s", "yaw_corr_s"):
+        for name in ("bias_tau_s", "alt_drift_corr_s", "alt_wander_corr_s", "xy_drift_corr_s", "tilt_corr_s",
+                     "tilt_wander_corr_s", "yaw_corr_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("alt_drift_std_m", "xy_drift_std_m", "tilt_std_rad", "yaw_std_rad", "attitude_white_rad",
-                     "rate_white_rad_s"):
+        for name in ("alt_drift_std_m", "alt_wander_std_m", "xy_drift_std_m", "tilt_std_rad",
+                     "tilt_wander_std_rad", "yaw_std_rad", "attitude_white_rad", "rate_white_rad_s"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -110,35 +133,57 @@ class PositionEstimate:
 
 
 class _Cascade:
-    """A critically damped second-order Gauss-Markov process: value and derivative."""
+    """A Gauss-Markov process of order 2 or 3: ``order`` identical first-order stages in
+    cascade, the first driven by white noise; the value is the last stage.
 
-    __slots__ = ("a", "s1", "x1", "x2")
+    Of order 2 the value has a derivative that is itself rough (the slope of the
+    non-differentiable first stage's follower); of order 3 the derivative is
+    differentiable too, so its step-to-step change shrinks with the step."""
 
-    def __init__(self, std: float, corr_s: float) -> None:
-        self.a = _CASCADE_1E / corr_s
-        self.s1 = math.sqrt(2.0) * std  # the cascade halves the first stage's variance
-        self.x1 = 0.0
-        self.x2 = 0.0
+    __slots__ = ("a", "s1", "x")
 
-    def start(self, n1: float, n2: float) -> None:
-        """Draw the stationary state (two standard normals)."""
-        self.x1 = self.s1 * n1
-        # x2 given x1: mean x1/2, variance s1^2/4 (stationary cross-covariance s1^2/2).
-        self.x2 = 0.5 * self.x1 + 0.5 * self.s1 * n2
+    def __init__(self, std: float, corr_s: float, order: int) -> None:
+        if order not in _CASCADE_1E:
+            raise ValueError(f"cascade order must be one of {sorted(_CASCADE_1E)}, got {order}")
+        self.a = _CASCADE_1E[order] / corr_s
+        self.s1 = std / math.sqrt(_CASCADE_LAST_VAR[order])  # first stage's std
+        self.x = [0.0] * order
+
+    def start(self, n: "np.ndarray") -> None:
+        """Draw the stationary state from ``order`` standard normals."""
+        self.x = [self.s1 * sum(c * ni for c, ni in zip(row, n)) for row in _CASCADE_CHOL[len(self.x)]]
 
     def step(self, h_s: float, n: float) -> None:
-        """Advance by ``h_s``: the first stage draws its new value, the second follows it
-        over the step, so the rate after the step is the slope over it."""
+        """Advance by ``h_s``: the first stage draws its new value and is held over the
+        step; the later stages follow it exactly, so each stays continuous and the rate
+        after the step is the exact derivative of the value."""
         phi = math.exp(-self.a * h_s)
-        self.x1 = x1 = phi * self.x1 + self.s1 * math.sqrt(1.0 - phi * phi) * n
-        self.x2 = x1 + (self.x2 - x1) * phi
+        x = self.x
+        x1 = phi * x[0] + self.s1 * math.sqrt(1.0 - phi * phi) * n
+        ah = self.a * h_s
+        # x_k(h) - x1 = phi * sum_{j=2..k} (x_j(0) - x1) (a h)^(k-j) / (k-j)!
+        new = [x1]
+        for k in range(1, len(x)):
+            acc, term = 0.0, 1.0
+            for j in range(k, 0, -1):
+                acc += (x[j] - x1) * term
+                term *= ah / (k - j + 1)
+            new.append(x1 + phi * acc)
+        self.x = new
+
+    @property
+    def value(self) -> float:
+        return self.x[-1]
 
     @property
     def rate(self) -> float:
-        return self.a * (self.x1 - self.x2)
+        """Derivative of the value [unit/s]."""
+        return self.a * (self.x[-2] - self.x[-1])
 
 
 class _GaussMarkov:
+    """A first-order Gauss-Markov process: stationary std ``std``, time constant ``corr_s``."""
+
     __slots__ = ("tau", "std", "x")
 
     def __init__(self, std: float, corr_s: float) -> None:
@@ -174,18 +219,24 @@ class Estimator:
         lo, hi = model.ground_offset_m
         self.ground_offset_m = float(rng.uniform(lo, hi)) if hi > lo else lo
         self.bias_m = self.ground_offset_m
-        self._alt = _Cascade(model.alt_drift_std_m, model.alt_drift_corr_s)
-        self._xy = (_Cascade(model.xy_drift_std_m, model.xy_drift_corr_s),
-                    _Cascade(model.xy_drift_std_m, model.xy_drift_corr_s))
-        n = rng.standard_normal(6)
-        self._alt.start(n[0], n[1])
-        self._xy[0].start(n[2], n[3])
-        self._xy[1].start(n[4], n[5])
-        self._att = (_GaussMarkov(model.tilt_std_rad, model.tilt_corr_s),
-                     _GaussMarkov(model.tilt_std_rad, model.tilt_corr_s),
-                     _GaussMarkov(model.yaw_std_rad, model.yaw_corr_s))
-        n = rng.standard_normal(3)
-        for gm, ni in zip(self._att, n):
+        self._alt = _Cascade(model.alt_drift_std_m, model.alt_drift_corr_s, 3)
+        self._alt_wander = _Cascade(model.alt_wander_std_m, model.alt_wander_corr_s, 2)
+        self._xy = (_Cascade(model.xy_drift_std_m, model.xy_drift_corr_s, 3),
+                    _Cascade(model.xy_drift_std_m, model.xy_drift_corr_s, 3))
+        n = rng.standard_normal(11)
+        self._alt.start(n[0:3])
+        self._alt_wander.start(n[3:5])
+        self._xy[0].start(n[5:8])
+        self._xy[1].start(n[8:11])
+        self._tilt = (_Cascade(model.tilt_std_rad, model.tilt_corr_s, 2),
+                      _Cascade(model.tilt_std_rad, model.tilt_corr_s, 2))
+        self._tilt_wander = (_GaussMarkov(model.tilt_wander_std_rad, model.tilt_wander_corr_s),
+                             _GaussMarkov(model.tilt_wander_std_rad, model.tilt_wander_corr_s))
+        self._yaw = _GaussMarkov(model.yaw_std_rad, model.yaw_corr_s)
+        n = rng.standard_normal(7)
+        self._tilt[0].start(n[0:2])
+        self._tilt[1].start(n[2:4])
+        for gm, ni in zip((*self._tilt_wander, self._yaw), n[4:7]):
             gm.x = gm.std * ni
         self._t_att_ms: int | None = None
         self._t_pos_ms: int | None = None
@@ -194,11 +245,12 @@ class Estimator:
     @property
     def altitude_error_m(self) -> float:
         """Estimate minus truth of the altitude (up) [m], as of the last position sample."""
-        return self.bias_m + self._alt.x2
+        return self.bias_m + self._alt.value + self._alt_wander.value
 
     def attitude_error_rad(self) -> Vec3:
-        """Slow part of the roll, pitch, yaw errors [rad], as of the last attitude sample."""
-        return self._att[0].x, self._att[1].x, self._att[2].x
+        """Roll, pitch, yaw errors without their white noise [rad], as of the last attitude sample."""
+        return (self._tilt[0].value + self._tilt_wander[0].x, self._tilt[1].value + self._tilt_wander[1].x,
+                self._yaw.x)
 
     @staticmethod
     def _dt(last_ms: int | None, t_ms: int, what: str) -> float:
@@ -214,16 +266,17 @@ class Estimator:
         h = self._dt(self._t_att_ms, t_ms, "attitude")
         self._t_att_ms = t_ms
         m = self.model
-        n = self._rng.standard_normal(9)
+        n = self._rng.standard_normal(11)
         if h > 0.0:
-            for gm, ni in zip(self._att, n[:3]):
-                gm.step(h, ni)
+            for proc, ni in zip((*self._tilt, *self._tilt_wander, self._yaw), n[:5]):
+                proc.step(h, ni)
+        e_roll, e_pitch, e_yaw = self.attitude_error_rad()
         w = m.attitude_white_rad
-        roll = euler_rad[0] + self._att[0].x + w * n[3]
-        pitch = euler_rad[1] + self._att[1].x + w * n[4]
-        yaw = _wrap(euler_rad[2] + self._att[2].x + w * n[5])
+        roll = euler_rad[0] + e_roll + w * n[5]
+        pitch = euler_rad[1] + e_pitch + w * n[6]
+        yaw = _wrap(euler_rad[2] + e_yaw + w * n[7])
         r = m.rate_white_rad_s
-        rates = (rates_rad_s[0] + r * n[6], rates_rad_s[1] + r * n[7], rates_rad_s[2] + r * n[8])
+        rates = (rates_rad_s[0] + r * n[8], rates_rad_s[1] + r * n[9], rates_rad_s[2] + r * n[10])
         return AttitudeEstimate(t_ms, (roll, pitch, yaw), euler_to_quaternion(roll, pitch, yaw), rates)
 
     def position(self, t_ms: int, position_m: Vec3, velocity_m_s: Vec3, landed: bool) -> PositionEstimate:
@@ -237,16 +290,17 @@ class Estimator:
         target = self.ground_offset_m if landed else m.flight_bias_m
         bias_rate = 0.0
         if h > 0.0:
-            n = self._rng.standard_normal(3)
+            n = self._rng.standard_normal(4)
             phi = math.exp(-h / m.bias_tau_s)
             self.bias_m = target + (self.bias_m - target) * phi
             bias_rate = (target - self.bias_m) / m.bias_tau_s
             self._alt.step(h, n[0])
             self._xy[0].step(h, n[1])
             self._xy[1].step(h, n[2])
-        up_err = self.bias_m + self._alt.x2
-        up_rate = bias_rate + self._alt.rate
+            self._alt_wander.step(h, n[3])
+        up_err = self.altitude_error_m
+        up_rate = bias_rate + self._alt.rate + self._alt_wander.rate
         ex, ey = self._xy
-        pos = (position_m[0] + ex.x2, position_m[1] + ey.x2, position_m[2] - up_err)
+        pos = (position_m[0] + ex.value, position_m[1] + ey.value, position_m[2] - up_err)
         vel = (velocity_m_s[0] + ex.rate, velocity_m_s[1] + ey.rate, velocity_m_s[2] - up_rate)
         return PositionEstimate(t_ms, pos, vel)

@@ -173,3 +173,64 @@ def recorded_roll_error(names: Sequence[str] = ("paper-z-step", "paper-roll-step
         stats.append(error_stats(d["roll_estimate_rad"] - d["roll_truth_rad"],
                                  float(np.median(np.diff(d["t_boot_s"])))))
     return ErrorStats(*(float(np.mean([getattr(s, f) for s in stats])) for f in ("mean", "std", "corr_s")))
+
+
+SF_ALT_LAGS_S = (0.008, 0.08, 1.0)
+"""Lags of the altitude error's structure function compared with the recordings [s]."""
+SF_ROLL_LAGS_S = (0.008, 0.04, 0.08, 0.2, 1.0)
+"""Lags of the roll error's structure function compared with the recordings [s]."""
+
+
+@dataclass(frozen=True)
+class Roughness:
+    """High-frequency statistics of the estimate's error (what the vehicle is made to follow)."""
+
+    alt_sf_m: dict[float, float]
+    """Altitude error's structure function: std of e(t + lag) - e(t) [m], per lag [s]."""
+    vz_diff_std_m_s: float
+    """Std of the vertical velocity error's step-to-step change [m/s]."""
+    roll_sf_rad: dict[float, float]
+    """Roll error's structure function [rad], per lag [s]."""
+
+
+def structure_function(err: Sequence[float], dt_s: float, lags_s: Sequence[float]) -> dict[float, float]:
+    """Std of ``err[i + k] - err[i]`` for each lag (``k`` = lag / dt, rounded, at least 1)
+    of an evenly sampled error; the record must be longer than the longest lag."""
+    x = np.asarray(err, dtype=float)
+    out = {}
+    for lag in lags_s:
+        k = max(1, round(lag / dt_s))
+        if k >= len(x) - 1:
+            raise ValueError(f"lag {lag} s is not shorter than the record ({len(x)} samples of {dt_s} s)")
+        out[lag] = float(np.std(x[k:] - x[:-k]))
+    return out
+
+
+def roughness(alt_err_m: Sequence[float], vz_err_m_s: Sequence[float], roll_err_rad: Sequence[float],
+              dt_s: float) -> Roughness:
+    """:class:`Roughness` of evenly sampled altitude, vertical velocity and roll errors."""
+    return Roughness(structure_function(alt_err_m, dt_s, SF_ALT_LAGS_S),
+                     float(np.std(np.diff(np.asarray(vz_err_m_s, dtype=float)))),
+                     structure_function(roll_err_rad, dt_s, SF_ROLL_LAGS_S))
+
+
+def recorded_roughness(names: Sequence[str] = ("paper-z-step", "paper-roll-step",
+                                               "px4-own-hold-and-attitude-step"),
+                       min_alt_m: float = 0.3) -> Roughness:
+    """:func:`roughness` of the estimate-vs-truth files, each statistic averaged over the
+    files. Altitude and vertical velocity from the first to the last sample in flight
+    (truth above ``min_alt_m``); the true vertical velocity is the truth's central
+    difference (SIH's truth is smooth at 8 ms)."""
+    per_file = []
+    for name in names:
+        d = np.genfromtxt(PX4_SIH / f"{name}-estimate-vs-truth.csv", delimiter=",", names=True)
+        t = d["t_boot_s"]
+        air = np.nonzero(d["z_up_truth_m"] > min_alt_m)[0]
+        fl = slice(air[0], air[-1] + 1)
+        alt = d["z_up_estimate_m"] - d["z_up_truth_m"]
+        vz = -d["vz_ned_estimate_m_s"] - np.gradient(d["z_up_truth_m"], t)
+        per_file.append(roughness(alt[fl], vz[fl], d["roll_estimate_rad"] - d["roll_truth_rad"],
+                                  float(np.median(np.diff(t)))))
+    return Roughness({lag: float(np.mean([r.alt_sf_m[lag] for r in per_file])) for lag in SF_ALT_LAGS_S},
+                     float(np.mean([r.vz_diff_std_m_s for r in per_file])),
+                     {lag: float(np.mean([r.roll_sf_rad[lag] for r in per_file])) for lag in SF_ROLL_LAGS_S})

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sitl_plant.estimator import PX4_SIH, ErrorModel, Estimator
-from tests.reference_stats import PX4_SIH as REFERENCE, error_stats, recorded_altitude_error, recorded_roll_error
+from tests.reference_stats import (PX4_SIH as REFERENCE, error_stats, recorded_altitude_error, recorded_roll_error,
+                                   recorded_roughness, roughness)
 
 needs_recordings = pytest.mark.skipif(not REFERENCE.is_dir(), reason="reference recordings not available")
 EKF_DT_MS = 8
@@ -98,3 +99,20 @@ def test_samples_out_of_order_and_bad_models_are_refused():
         ErrorModel(alt_drift_corr_s=0.0)
     with pytest.raises(ValueError, match="ground_offset_m"):
         ErrorModel(ground_offset_m=(0.5, 0.1))
+
+
+@needs_recordings
+def test_error_is_no_rougher_and_no_smoother_than_the_recording():
+    """What the vehicle is made to follow: the structure functions of the altitude and
+    roll errors and the vertical velocity error's step-to-step change, each within x1.3
+    of the recordings' (a long flight: over 300 s spans the 1 s lag still varies by
+    about +-15 % from seed to seed)."""
+    ref = recorded_roughness()
+    alt, vel, roll = fly(seed=1, seconds=900.0)
+    settled = int(20_000 / EKF_DT_MS)
+    got = roughness(alt[settled:], vel[settled:], roll[settled:], EKF_DT_MS / 1000)
+    for lag, value in ref.alt_sf_m.items():
+        assert within(got.alt_sf_m[lag], value, 1.3), ("altitude", lag, got.alt_sf_m[lag], value)
+    assert within(got.vz_diff_std_m_s, ref.vz_diff_std_m_s, 1.3), (got.vz_diff_std_m_s, ref.vz_diff_std_m_s)
+    for lag, value in ref.roll_sf_rad.items():
+        assert within(got.roll_sf_rad[lag], value, 1.3), ("roll", lag, got.roll_sf_rad[lag], value)
