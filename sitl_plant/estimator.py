@@ -17,22 +17,43 @@ px4-own-hold-and-attitude-step  0.237       0.161      3.19
 
 Averaged over the three files: mean 0.171 m, std 0.269 m, 1/e time 3.29 s. On the
 ground the estimate reads 0.2-0.45 m high. The roll error has std 0.009-0.026 rad
-(0.0195 averaged), 1/e time 3.2-4.2 s (3.85 averaged), mean within 0.012 rad of zero;
-step-to-step noise is below 1 mm / 0.5 mrad. The model (:data:`PX4_SIH`; its
-altitude parameters are the averages rounded, its roll error a little below the
-average, which the manoeuvring roll-step and Hold flights raise):
+(0.0195 averaged), 1/e time 3.2-4.2 s (3.85 averaged), mean within 0.012 rad of zero.
 
-* altitude error = bias + drift. The bias relaxes (first order, ``bias_tau_s``)
-  towards ``ground_offset_m`` (drawn once per run from a uniform range) while
-  landed and towards ``flight_bias_m`` in the air. The drift is a critically
-  damped second-order Gauss-Markov process (two identical first-order stages in
-  cascade) whose autocorrelation ``(1 + a|t|) exp(-a|t|)`` falls to 1/e at
-  ``drift_corr_s``. A second-order process has a derivative, so the reported
-  velocity error is the derivative of the position error (bias rate plus drift
-  rate): velocity and position stay consistent, as an estimator's do.
-* horizontal position: the same second-order drift (no bias), per axis.
-* attitude: first-order Gauss-Markov errors on roll, pitch and yaw plus a small
-  white noise; body rates carry a small white noise (the filtered gyro).
+At high frequency the error is smooth, and the vehicle, which follows the estimate,
+inherits that smoothness (structure function: std of e(t + lag) - e(t); averaged
+over the files, the altitude ones in flight):
+
+===========================================  =====================================
+altitude error, lag 8 / 80 / 1000 ms         0.94e-3 / 9.1e-3 / 0.096 m
+vz error, step-to-step change (8 ms)         0.0070 m/s
+vz error RMS, 1-3 / 3-10 / 10-30 / 30-62 Hz  0.014 / 0.0095 / 0.0051 / 0.0026 m/s
+roll error, lag 8 / 40 / 80 / 200 / 1000 ms  0.62 / 1.61 / 2.36 / 3.81 / 10.0 mrad
+===========================================  =====================================
+
+So the velocity error is differentiable at the slow scale and rough only at a few
+mm/s, and the roll error's structure function grows about as sqrt(lag) with a
+small slope (a process rough at 8 ms but of small increments) under a slower part.
+The model (:data:`PX4_SIH`; its altitude parameters near the averages, its roll
+error a little below the average, which the manoeuvring roll-step and Hold flights
+raise; all the statistics above within x1.3 of the recording's, checked by
+tests/unit/test_estimator.py):
+
+* altitude error = bias + drift + wander. The bias relaxes (first order,
+  ``bias_tau_s``) towards ``ground_offset_m`` (drawn once per run from a uniform
+  range) while landed and towards ``flight_bias_m`` in the air. The drift is a
+  third-order Gauss-Markov process (three identical first-order stages in cascade)
+  whose autocorrelation ``(1 + x + x^2/3) exp(-x)``, ``x = a|t|``, falls to 1/e at
+  ``alt_drift_corr_s``: its derivative is differentiable, so the drift's velocity
+  is smooth. The wander is a small, fast second-order process (``(1 + x)
+  exp(-x)``) whose derivative is rough: it gives the velocity error its
+  high-frequency part at the recorded size. The reported velocity error is the
+  exact derivative of the position error (bias rate plus drift and wander rates):
+  velocity and position stay consistent, as an estimator's do.
+* horizontal position: the third-order drift alone (no bias, no wander), per axis.
+* roll and pitch: a second-order Gauss-Markov process (the slow part) plus a
+  first-order one (the small rough part), plus a little white noise; yaw: first
+  order plus the white noise. Body rates carry a small white noise (the filtered
+  gyro).
 """
 
 from __future__ import annotations
@@ -149,7 +170,7 @@ class _Cascade:
         self.s1 = std / math.sqrt(_CASCADE_LAST_VAR[order])  # first stage's std
         self.x = [0.0] * order
 
-    def start(self, n: "np.ndarray") -> None:
+    def start(self, n: np.ndarray) -> None:
         """Draw the stationary state from ``order`` standard normals."""
         self.x = [self.s1 * sum(c * ni for c, ni in zip(row, n)) for row in _CASCADE_CHOL[len(self.x)]]
 

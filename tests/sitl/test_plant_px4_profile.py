@@ -13,7 +13,8 @@ import pytest
 from sitl_plant.estimator import Estimator
 from sitl_plant.server import px4_seed_sequences
 from tests.reference_stats import PX4_SIH, STEPS_MS, error_stats, position_ages, recorded_altitude_error, \
-    recorded_position_ages, recorded_timing, stamp_ms, step_shares, stream_timing, tlog_sequence
+    recorded_position_ages, recorded_roughness, recorded_timing, roughness, stamp_ms, step_shares, stream_timing, \
+    tlog_sequence
 from tests.sitl.inprocess_plant import InProcessPlant, mavlink
 
 pytestmark = pytest.mark.sitl
@@ -161,14 +162,22 @@ def test_the_reported_state_is_an_estimate_with_the_recorded_error():
     assert np.std(list(wire.values())) > 0.05 and np.std(list(roll_wire.values())) > 0.002  # not the truth
 
     if PX4_SIH.is_dir():
-        err = []
+        err, vz_err, roll_err = [], [], []
         for t in range(end_ms, end_ms + 900_000, 4):
-            est.attitude(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+            roll = est.attitude(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).euler_rad[0]
             if t % 8 == 0:
-                err.append(-est.position(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False).position_m[2])
+                pos = est.position(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), False)
+                err.append(-pos.position_m[2])
+                vz_err.append(-pos.velocity_m_s[2])
+                roll_err.append(roll)
         got, ref = error_stats(err, 0.008), recorded_altitude_error()
         for f in ("mean", "std", "corr_s"):
             assert getattr(ref, f) / 1.5 <= getattr(got, f) <= getattr(ref, f) * 1.5, (f, got, ref)
+        rough, ref_rough = roughness(err, vz_err, roll_err, 0.008), recorded_roughness()
+        pairs = [*zip(rough.alt_sf_m.values(), ref_rough.alt_sf_m.values()),
+                 (rough.vz_diff_std_m_s, ref_rough.vz_diff_std_m_s),
+                 *zip(rough.roll_sf_rad.values(), ref_rough.roll_sf_rad.values())]
+        assert all(r / 1.3 <= g <= r * 1.3 for g, r in pairs), (rough, ref_rough)
 
 
 def test_the_ideal_profile_reports_the_truth_on_an_exact_grid():
