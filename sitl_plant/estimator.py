@@ -38,7 +38,7 @@ error a little below the average, which the manoeuvring roll-step and Hold fligh
 raise; all the statistics above within x1.3 of the recording's, checked by
 tests/unit/test_estimator.py):
 
-* altitude error = bias + drift + wander. The bias relaxes (first order,
+* altitude error = bias + drift + wander + position noise. The bias relaxes (first order,
   ``bias_tau_s``) towards ``ground_offset_m`` (drawn once per run from a uniform
   range) while landed and towards ``flight_bias_m`` in the air. The drift is a
   third-order Gauss-Markov process (three identical first-order stages in cascade)
@@ -47,8 +47,11 @@ tests/unit/test_estimator.py):
   is smooth. The wander is a small, fast second-order process (``(1 + x)
   exp(-x)``) whose derivative is rough: it gives the velocity error its
   high-frequency part at the recorded size. The reported velocity error is the
-  exact derivative of the position error (bias rate plus drift and wander rates):
-  velocity and position stay consistent, as an estimator's do.
+  exact derivative of the bias, drift and wander: velocity and position stay
+  consistent, as an estimator's do, but for the position noise, a small fast
+  second-order process of the position alone. EKF2's altitude has one too: its
+  8 ms second difference (0.14-0.20 mm) is 3x what its vertical velocity implies,
+  and its 2.8-3.0 mm RMS in 1-5 Hz is about 1 mm from the velocity.
 * horizontal position: the third-order drift alone (no bias, no wander), per axis.
 * roll and pitch: a second-order Gauss-Markov process (the slow part) plus a
   first-order one (the small rough part), plus a little white noise; yaw: first
@@ -99,6 +102,11 @@ class ErrorModel:
     small, but its derivative is what roughens the velocity error."""
     alt_wander_corr_s: float = 0.5
     """Lag at which the altitude wander's autocorrelation falls to 1/e [s]."""
+    alt_position_noise_std_m: float = 0.003
+    """Standard deviation of an altitude error of the position alone (second-order
+    Gauss-Markov; the velocity does not carry it, as EKF2's does not) [m]."""
+    alt_position_noise_corr_s: float = 0.2
+    """Lag at which that error's autocorrelation falls to 1/e [s]."""
     xy_drift_std_m: float = 0.05
     """Standard deviation of the horizontal drift (third-order Gauss-Markov), per axis [m]."""
     xy_drift_corr_s: float = 3.0
@@ -120,11 +128,12 @@ class ErrorModel:
         lo, hi = self.ground_offset_m
         if not lo <= hi:
             raise ValueError(f"ground_offset_m must be (low, high) with low <= high, got {self.ground_offset_m}")
-        for name in ("bias_tau_s", "alt_drift_corr_s", "alt_wander_corr_s", "xy_drift_corr_s", "tilt_corr_s",
+        for name in ("bias_tau_s", "alt_drift_corr_s", "alt_wander_corr_s", "alt_position_noise_corr_s",
+                     "xy_drift_corr_s", "tilt_corr_s",
                      "tilt_wander_corr_s", "yaw_corr_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("alt_drift_std_m", "alt_wander_std_m", "xy_drift_std_m", "tilt_std_rad",
+        for name in ("alt_drift_std_m", "alt_wander_std_m", "alt_position_noise_std_m", "xy_drift_std_m", "tilt_std_rad",
                      "tilt_wander_std_rad", "yaw_std_rad", "attitude_white_rad", "rate_white_rad_s"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -244,11 +253,13 @@ class Estimator:
         self._alt_wander = _Cascade(model.alt_wander_std_m, model.alt_wander_corr_s, 2)
         self._xy = (_Cascade(model.xy_drift_std_m, model.xy_drift_corr_s, 3),
                     _Cascade(model.xy_drift_std_m, model.xy_drift_corr_s, 3))
-        n = rng.standard_normal(11)
+        self._alt_noise = _Cascade(model.alt_position_noise_std_m, model.alt_position_noise_corr_s, 2)
+        n = rng.standard_normal(13)
         self._alt.start(n[0:3])
         self._alt_wander.start(n[3:5])
         self._xy[0].start(n[5:8])
         self._xy[1].start(n[8:11])
+        self._alt_noise.start(n[11:13])
         self._tilt = (_Cascade(model.tilt_std_rad, model.tilt_corr_s, 2),
                       _Cascade(model.tilt_std_rad, model.tilt_corr_s, 2))
         self._tilt_wander = (_GaussMarkov(model.tilt_wander_std_rad, model.tilt_wander_corr_s),
@@ -266,7 +277,7 @@ class Estimator:
     @property
     def altitude_error_m(self) -> float:
         """Estimate minus truth of the altitude (up) [m], as of the last position sample."""
-        return self.bias_m + self._alt.value + self._alt_wander.value
+        return self.bias_m + self._alt.value + self._alt_wander.value + self._alt_noise.value
 
     def attitude_error_rad(self) -> Vec3:
         """Roll, pitch, yaw errors without their white noise [rad], as of the last attitude sample."""
@@ -311,7 +322,7 @@ class Estimator:
         target = self.ground_offset_m if landed else m.flight_bias_m
         bias_rate = 0.0
         if h > 0.0:
-            n = self._rng.standard_normal(4)
+            n = self._rng.standard_normal(5)
             phi = math.exp(-h / m.bias_tau_s)
             self.bias_m = target + (self.bias_m - target) * phi
             bias_rate = (target - self.bias_m) / m.bias_tau_s
@@ -319,6 +330,7 @@ class Estimator:
             self._xy[0].step(h, n[1])
             self._xy[1].step(h, n[2])
             self._alt_wander.step(h, n[3])
+            self._alt_noise.step(h, n[4])
         up_err = self.altitude_error_m
         up_rate = bias_rate + self._alt.rate + self._alt_wander.rate
         ex, ey = self._xy

@@ -56,11 +56,18 @@ def test_roll_error_has_the_recorded_spread_and_correlation_time():
     assert within(got.corr_s, ref.corr_s), (got, ref)
 
 
-def test_velocity_error_is_the_derivative_of_the_position_error():
+def test_velocity_error_is_the_derivative_of_the_position_error_but_for_a_few_millimetres():
     alt, vel, _ = fly(seed=3, seconds=60.0)
-    slope = np.diff(alt) / (EKF_DT_MS / 1000)  # over each update, to the velocity it reports
-    assert np.max(np.abs(slope - vel[1:])) < 0.005  # m/s, against errors of ~0.2 m/s
+    dt = EKF_DT_MS / 1000
+    integral = np.concatenate(([0.0], np.cumsum(0.5 * (vel[1:] + vel[:-1]) * dt)))
+    # The position alone carries a small fast error (std 3 mm), as EKF2's does.
+    assert np.max(np.abs(alt - alt[0] - integral)) < 0.02  # m, against errors of ~0.25 m
     assert np.std(vel) > 0.05  # and it is not zero
+    no_position_noise = ErrorModel(alt_position_noise_std_m=0.0)
+    est = Estimator(np.random.default_rng(3), no_position_noise)
+    pos = [est.position(t, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), False) for t in range(0, 60_000, EKF_DT_MS)]
+    slope = np.diff([p.position_m[2] for p in pos]) / dt
+    assert np.max(np.abs(slope - np.array([p.velocity_m_s[2] for p in pos[1:]]))) < 0.005  # m/s: exact then
 
 
 def test_on_the_ground_the_estimate_sits_at_its_ground_offset():
