@@ -112,8 +112,8 @@ def test_samples_out_of_order_and_bad_models_are_refused():
 def test_error_is_no_rougher_and_no_smoother_than_the_recording():
     """What the vehicle is made to follow: the structure functions of the altitude and
     roll errors and the vertical velocity error's step-to-step change, each within x1.3
-    of the recordings' (a long flight: over 300 s spans the 1 s lag still varies by
-    about +-15 % from seed to seed)."""
+    of the recordings' (a long flight: over 60 s the 1 s altitude lag varies by +-28 %
+    from seed to seed, over 300 s or more by +-5 %)."""
     ref = recorded_roughness()
     alt, vel, roll = fly(seed=1, seconds=900.0)
     settled = int(20_000 / EKF_DT_MS)
