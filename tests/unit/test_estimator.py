@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sitl_plant.estimator import PX4_SIH, ErrorModel, Estimator
-from tests.reference_stats import PX4_SIH as REFERENCE, error_stats, recorded_altitude_error, recorded_roll_error
+from tests.reference_stats import (PX4_SIH as REFERENCE, error_stats, recorded_altitude_error, recorded_roll_error,
+                                   recorded_roughness, roughness)
 
 needs_recordings = pytest.mark.skipif(not REFERENCE.is_dir(), reason="reference recordings not available")
 EKF_DT_MS = 8
@@ -55,11 +56,18 @@ def test_roll_error_has_the_recorded_spread_and_correlation_time():
     assert within(got.corr_s, ref.corr_s), (got, ref)
 
 
-def test_velocity_error_is_the_derivative_of_the_position_error():
+def test_velocity_error_is_the_derivative_of_the_position_error_but_for_a_few_millimetres():
     alt, vel, _ = fly(seed=3, seconds=60.0)
-    slope = np.diff(alt) / (EKF_DT_MS / 1000)  # over each update, to the velocity it reports
-    assert np.max(np.abs(slope - vel[1:])) < 0.005  # m/s, against errors of ~0.2 m/s
+    dt = EKF_DT_MS / 1000
+    integral = np.concatenate(([0.0], np.cumsum(0.5 * (vel[1:] + vel[:-1]) * dt)))
+    # The position alone carries a small fast error (std 3 mm), as EKF2's does.
+    assert np.max(np.abs(alt - alt[0] - integral)) < 0.02  # m, against errors of ~0.25 m
     assert np.std(vel) > 0.05  # and it is not zero
+    no_position_noise = ErrorModel(alt_position_noise_std_m=0.0)
+    est = Estimator(np.random.default_rng(3), no_position_noise)
+    pos = [est.position(t, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0), False) for t in range(0, 60_000, EKF_DT_MS)]
+    slope = np.diff([p.position_m[2] for p in pos]) / dt
+    assert np.max(np.abs(slope - np.array([p.velocity_m_s[2] for p in pos[1:]]))) < 0.005  # m/s: exact then
 
 
 def test_on_the_ground_the_estimate_sits_at_its_ground_offset():
@@ -98,3 +106,20 @@ def test_samples_out_of_order_and_bad_models_are_refused():
         ErrorModel(alt_drift_corr_s=0.0)
     with pytest.raises(ValueError, match="ground_offset_m"):
         ErrorModel(ground_offset_m=(0.5, 0.1))
+
+
+@needs_recordings
+def test_error_is_no_rougher_and_no_smoother_than_the_recording():
+    """What the vehicle is made to follow: the structure functions of the altitude and
+    roll errors and the vertical velocity error's step-to-step change, each within x1.3
+    of the recordings' (a long flight: over 60 s the 1 s altitude lag varies by +-28 %
+    from seed to seed, over 300 s or more by +-5 %)."""
+    ref = recorded_roughness()
+    alt, vel, roll = fly(seed=1, seconds=900.0)
+    settled = int(20_000 / EKF_DT_MS)
+    got = roughness(alt[settled:], vel[settled:], roll[settled:], EKF_DT_MS / 1000)
+    for lag, value in ref.alt_sf_m.items():
+        assert within(got.alt_sf_m[lag], value, 1.3), ("altitude", lag, got.alt_sf_m[lag], value)
+    assert within(got.vz_diff_std_m_s, ref.vz_diff_std_m_s, 1.3), (got.vz_diff_std_m_s, ref.vz_diff_std_m_s)
+    for lag, value in ref.roll_sf_rad.items():
+        assert within(got.roll_sf_rad[lag], value, 1.3), ("roll", lag, got.roll_sf_rad[lag], value)
