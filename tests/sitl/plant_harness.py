@@ -40,6 +40,8 @@ class MavClient:
         """The plant runs in lockstep: while waiting for an ACK, answer each tick with the last setpoint
         (as the companion does), since the ACK leaves only after simulated time moves on."""
         self._last_setpoint: tuple | None = None
+        self.answered_ms = -1
+        """The newest time_boot_ms a setpoint was sent for."""
 
     def recv(self, timeout: float) -> list:
         """Messages of one datagram (empty on timeout)."""
@@ -118,9 +120,17 @@ class MavClient:
             self.setpoint(self.last_attitude_ms, *self._last_setpoint)
         return ack
 
+    def next_tick(self, timeout: float = 10.0) -> int:
+        """time_boot_ms of the first ATTITUDE not answered yet (in lockstep: the one the plant waits on)."""
+        if self.last_attitude_ms > self.answered_ms:
+            return self.last_attitude_ms
+        return self.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms > self.answered_ms,
+                         timeout).time_boot_ms
+
     def setpoint(self, time_boot_ms: int, thrust: float, rates=(0.0, 0.0, 0.0), mask: int = 128,
                  q=(1.0, 0.0, 0.0, 0.0), target: tuple[int, int] = (1, 1)) -> None:
         self._last_setpoint = (thrust, rates, mask, q, target)
+        self.answered_ms = max(self.answered_ms, time_boot_ms)
         self.send(mavlink.MAVLink_set_attitude_target_message(
             time_boot_ms, target[0], target[1], mask, list(q), rates[0], rates[1], rates[2], thrust))
 
@@ -192,10 +202,32 @@ class PlantProcess:
         state seen when arming was acknowledged (in lockstep: the tick at which the plant armed)."""
         api = self.api
         api.wait("ATTITUDE")
-        api.setpoint(api.last_attitude_ms, thrust)
-        assert api.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == 0
-        assert api.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
-        return api.last_attitude_ms
+        if not api.lockstep:
+            api.setpoint(api.last_attitude_ms, thrust)
+            assert api.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == 0
+            assert api.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+            return api.last_attitude_ms
+        # Lockstep, as a companion does it: each command goes out just before the answer to a tick,
+        # so the plant handles it at that tick; every tick received is answered. The run is then the
+        # same whatever the wall-clock timing (which datagram an ACK shares with which tick).
+        tick = api.next_tick()
+        for cmd, params in ((mavlink.MAV_CMD_DO_SET_MODE, (1, 6, 0)), (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,))):
+            p = list(params) + [0.0] * (7 - len(params))
+            api.send(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+            api.setpoint(tick, thrust)
+            sent_at, ack = tick, None
+            while True:
+                msgs = api.recv(5.0)
+                assert msgs, "the plant went silent"
+                ack = ack or next((m for m in msgs if m.get_type() == "COMMAND_ACK" and m.command == cmd), None)
+                ticks = [m.time_boot_ms for m in msgs if m.get_type() == "ATTITUDE"]
+                if ticks:
+                    tick = ticks[-1]
+                    api.setpoint(tick, thrust)
+                    if ack is not None:
+                        break
+            assert ack.result == 0, f"command {cmd}: result {ack.result}"
+        return sent_at
 
     def fly(self, seconds_sim: float, thrust: float, rates=(0.0, 0.0, 0.0)) -> object:
         """Answer every ATTITUDE with a setpoint for ``seconds_sim`` of simulated time; returns the last ATTITUDE."""

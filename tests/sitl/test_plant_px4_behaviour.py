@@ -141,7 +141,9 @@ def test_system_status_is_uninit_while_an_arming_check_fails():
 
 
 def test_nav_takeoff_is_accepted_disarmed_and_the_climb_starts_when_armed():
-    with PlantProcess("--clock", "speedup:3") as plant:
+    # The ideal profile reports the true altitude, so the climb is judged on it (the px4 profile's
+    # estimate wanders by ~0.25 m).
+    with PlantProcess("--clock", "speedup:3", "--profile", "ideal") as plant:
         api, gcs = plant.api, plant.gcs
         assert api.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"),
                            float("nan")).result == 0
@@ -223,7 +225,8 @@ def ack_latencies_in_lockstep(n: int = 12) -> list[int]:
     with PlantProcess("--clock", "lockstep", "--seed", "5") as plant:
         api = plant.api
         plant.stream_attitude(250.0)
-        tick = plant.offboard_and_arm(thrust=0.0)  # the plant waits for the answer to this tick
+        plant.offboard_and_arm(thrust=0.0)
+        tick = api.next_tick()  # the plant waits for the answer to this tick
         out = []
         for i in range(n):
             cmd = mavlink.MAV_CMD_DO_SET_MODE if i % 2 else mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
@@ -232,14 +235,17 @@ def ack_latencies_in_lockstep(n: int = 12) -> list[int]:
             api.send(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p7))  # handled at this tick
             api.setpoint(tick, 0.0)
             sent_at = tick
+            acked = False
             while True:
                 msgs = api.recv(5.0)
                 assert msgs, "the plant went silent"
                 ticks = [m.time_boot_ms for m in msgs if m.get_type() == "ATTITUDE"]
-                acked = any(m.get_type() == "COMMAND_ACK" and m.command == cmd for m in msgs)
+                acked = acked or any(m.get_type() == "COMMAND_ACK" and m.command == cmd for m in msgs)
                 if ticks:
                     tick = ticks[-1]
-                if acked:
+                # The ACK travels with its step's tick, unless something the plant forwards (a GCS
+                # HEARTBEAT, at wall-clock times) flushed it ahead: then it is the next tick's.
+                if acked and ticks:
                     out.append(tick - sent_at)
                     break
                 if ticks:
