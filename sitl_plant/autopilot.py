@@ -41,6 +41,7 @@ autopilot computes is NED / FRD, converted once at its input by
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -81,6 +82,14 @@ _AUTO_SUBS_ACCEPTED = {2, 3, 4, 5, 6, 8, 9} | set(range(11, 19))
 OFFBOARD_LOSS_MODES = {0: "POSCTL", 1: "ALTCTL", 2: "STABILIZED", 3: "AUTO_RTL", 4: "AUTO_LAND", 5: "AUTO_LOITER"}
 _DESCEND_IN_PLACE = {"POSCTL", "ALTCTL", "STABILIZED"}
 """Manual modes a failsafe can put the vehicle in: without sticks PX4 runs its Descend task in them."""
+
+
+def _f32(x: float) -> float:
+    """``x`` rounded to the nearest float32 (MAVLink's float)."""
+    return _F32.unpack(_F32.pack(x))[0]
+
+
+_F32 = struct.Struct("<f")
 
 
 class AttitudeTarget(NamedTuple):
@@ -233,17 +242,26 @@ class Autopilot:
         return t is not None and now_s - t < self.params["COM_OF_LOSS_T"]
 
     def attitude_target(self, msg: AttitudeTarget, now_s: float) -> bool:
-        """Take a SET_ATTITUDE_TARGET; returns False (and counts it) if it is invalid."""
+        """Take a SET_ATTITUDE_TARGET; returns False (and counts it) if it is invalid.
+
+        As PX4's mavlink_receiver: the attitude is used when bit 128 is clear (rates
+        given with it are not flown), the body rates only when the attitude is ignored
+        and roll and pitch rates are given. Only the fields in use are checked, so a
+        NaN in an ignored field does no harm. Rates are compared with their limits in
+        float32, the wire's precision: a setpoint at exactly MC_*RATE_MAX passes.
+        """
         m = msg.type_mask
         use_att = not (m & 128)
-        use_rates = not (m & 1) and not (m & 2)
+        use_rates = not use_att and not (m & 1) and not (m & 2)
         if not (use_att or use_rates):
             self.counters.bad_setpoints += 1
             return False
-        vals = list(msg.rates) + [msg.thrust]
+        vals = [r for i, r in enumerate(msg.rates) if not m & (1 << i)]
+        if not m & 64:
+            vals.append(msg.thrust)
         if use_att:
             vals += list(msg.q)
-        if not all(math.isfinite(v) for v in vals if v is not None):
+        if not all(v is not None and math.isfinite(v) for v in vals):
             self.counters.bad_setpoints += 1
             return False
         q = msg.q
@@ -257,7 +275,7 @@ class Autopilot:
         rates = []
         for i, r in enumerate(msg.rates):
             ignored = bool(m & (1 << i))
-            if not ignored and abs(r) > limits[i]:
+            if not ignored and _f32(abs(r)) > _f32(limits[i]):
                 self.counters.bad_setpoints += 1
                 return False
             rates.append(math.nan if ignored else r)
@@ -268,7 +286,7 @@ class Autopilot:
         self.counters.setpoints += 1
         self.last_setpoint_s = now_s
         # Stored in any mode (it refreshes the offboard signal); it acts only in OFFBOARD.
-        self.sp = Setpoint(use_att and not use_rates, use_rates, q, (rates[0], rates[1], rates[2]), thrust, m)
+        self.sp = Setpoint(use_att, use_rates, q, (rates[0], rates[1], rates[2]), thrust, m)
         return True
 
     def _rate_limits(self) -> tuple[float, float, float]:

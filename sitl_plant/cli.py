@@ -16,6 +16,7 @@ from sitl_plant.link import EndpointError, parse_endpoint
 from sitl_plant.parameters import load_param_file, parse_assignment
 from sitl_plant.params import ParameterError
 from sitl_plant.server import PROFILES, Plant, PlantConfig
+from sitl_plant.signing import load_key
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +65,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to listen on; repeatable")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="sign every frame with the MAVLink 2 key in FILE (32 raw bytes or 64 hex digits) and refuse "
+                        "unsigned frames other than HEARTBEAT and RADIO_STATUS, forged and replayed ones "
+                        "(docs/protocol.md, Signing). Off by default: then anyone who can reach a link may command")
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     return p
 
@@ -114,6 +119,7 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
         wind_axes=wind_axes,
         seed=args.seed,
         profile=args.profile,
+        signing_key=load_key(args.signing_key) if args.signing_key else None,
     )
 
 

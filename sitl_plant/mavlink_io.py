@@ -11,11 +11,19 @@ with the next datagram. What cannot be used is dropped and counted by class:
 ``unknown_id``     message ids the dialect does not know
 ``wrong_target``   commands, setpoints or parameter requests for another system
 ``invalid``        well-formed messages with unusable fields (NaN, out of range)
+``unsigned``       signing on: unsigned frames other than HEARTBEAT / RADIO_STATUS
+``bad_signature``  signing on: a signature not made with the key (forged, re-signed)
+``replayed``       signing on: a timestamp not newer than its stream's last
 =================  =====================================================
+
+With a :class:`~sitl_plant.signing.Signer`, the encoder signs every frame and the
+decoder passes only frames the signer accepts (see :mod:`sitl_plant.signing`).
 """
 
 from __future__ import annotations
 
+import logging
+import math
 import os
 import struct
 from dataclasses import dataclass, fields
@@ -24,7 +32,10 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402  (MAVLINK20 must be set first)
 
+from sitl_plant.signing import IFLAG_SIGNED, SIGNATURE_LEN, UNSIGNED_ALLOWED, Signer, Verdict  # noqa: E402
+
 MAVLinkMessage = mavlink.MAVLink_message
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -35,6 +46,9 @@ class InputStats:
     unknown_id: int = 0
     wrong_target: int = 0
     invalid: int = 0
+    unsigned: int = 0
+    bad_signature: int = 0
+    replayed: int = 0
     accepted: int = 0
 
     @property
@@ -48,8 +62,9 @@ class InputStats:
 class DatagramDecoder:
     """Decodes whole datagrams into messages, counting what it drops in ``stats``."""
 
-    def __init__(self, stats: InputStats) -> None:
+    def __init__(self, stats: InputStats, signer: Signer | None = None) -> None:
         self.stats = stats
+        self.signer = signer
         self._mav = mavlink.MAVLink(None)
         self._mav.robust_parsing = True
 
@@ -66,13 +81,25 @@ class DatagramDecoder:
                 self.stats.unknown_id += 1
             elif m.get_msgbuf()[0] != mavlink.PROTOCOL_MARKER_V2:
                 self.stats.mavlink1 += 1
-            else:
+            elif self.signer is None or self._signature_ok(m):
                 out.append(m)
         return out
 
+    def _signature_ok(self, m: MAVLinkMessage) -> bool:
+        assert self.signer is not None
+        verdict = self.signer.verify(bytes(m.get_msgbuf()))
+        if verdict is Verdict.OK or (verdict is Verdict.UNSIGNED and m.get_msgId() in UNSIGNED_ALLOWED):
+            return True
+        count = getattr(self.stats, verdict.value) + 1
+        setattr(self.stats, verdict.value, count)
+        if count & (count - 1) == 0:  # the 1st, 2nd, 4th, 8th...: a flood does not flood the log
+            log.warning("refused %s frame (%s) from %d/%d (%d so far)", verdict.value.replace("_", " "), m.get_type(),
+                        m.get_srcSystem(), m.get_srcComponent(), count)
+        return False
+
 
     def _split_v2(self, data: bytes) -> list[MAVLinkMessage] | None:
-        """Fast path: a datagram of whole, unsigned MAVLink 2 frames, decoded frame by frame.
+        """Fast path: a datagram of whole MAVLink 2 frames, decoded frame by frame.
 
         Returns None when the datagram is anything else (then the full parser,
         which classifies the damage, takes it).
@@ -80,9 +107,9 @@ class DatagramDecoder:
         frames = []
         i, n = 0, len(data)
         while i < n:
-            if n - i < 12 or data[i] != mavlink.PROTOCOL_MARKER_V2 or data[i + 2] & 0x01:
+            if n - i < 12 or data[i] != mavlink.PROTOCOL_MARKER_V2 or data[i + 2] & ~IFLAG_SIGNED:
                 return None
-            end = i + 12 + data[i + 1]
+            end = i + 12 + data[i + 1] + (SIGNATURE_LEN if data[i + 2] & IFLAG_SIGNED else 0)
             if end > n:
                 return None
             frames.append(data[i:end])
@@ -110,51 +137,105 @@ class DatagramDecoder:
         return msgs
 
 
+_INT_RANGES: dict[str, tuple[int, int]] = {
+    f"{u}int{b}_t": ((0, (1 << b) - 1) if u else (-(1 << (b - 1)), (1 << (b - 1)) - 1))
+    for u in ("", "u") for b in (8, 16, 32, 64)
+}
+_PACK_ERRORS = (struct.error, TypeError, ValueError, OverflowError)
+
+
+def clamp_int(value: object, ftype: str) -> object:
+    """``value`` rounded and clamped to the range of MAVLink type ``ftype`` (NaN gives 0);
+    non-integer types are returned unchanged."""
+    lo_hi = _INT_RANGES.get(ftype)
+    if lo_hi is None or not isinstance(value, (int, float)):
+        return value
+    if not math.isfinite(value):
+        return 0
+    return max(lo_hi[0], min(lo_hi[1], round(value)))
+
+
+def clamp_int_fields(msg: MAVLinkMessage) -> None:
+    """Clamp every integer field (and integer array) of ``msg`` to its wire type, in place.
+
+    The plant never fails to send a message because a value left its field's range
+    (a vertical speed above 327 m/s in GLOBAL_POSITION_INT's int16 cm/s, say): the
+    field saturates, as PX4's own conversions do.
+    """
+    for name, ftype in zip(msg.fieldnames, msg.fieldtypes):
+        if ftype not in _INT_RANGES:
+            continue
+        v = getattr(msg, name)
+        if isinstance(v, (list, tuple)):
+            setattr(msg, name, [clamp_int(x, ftype) for x in v])
+        else:
+            setattr(msg, name, clamp_int(v, ftype))
+
+
+def _wire_types(cls: type) -> list[str]:
+    by_name = dict(zip(cls.fieldnames, cls.fieldtypes))
+    return [by_name[n] for n in cls.ordered_fieldnames]
+
+
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 
 
 class Encoder:
-    """Packs messages from one system/component with its own sequence numbers."""
+    """Packs messages from one system/component with its own sequence numbers.
 
-    def __init__(self, sysid: int, compid: int) -> None:
+    With a ``signer``, every frame is signed for ``link_id`` (the link's index).
+    """
+
+    def __init__(self, sysid: int, compid: int, signer: Signer | None = None, link_id: int = 0) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.signer = signer
+        self.link_id = link_id
 
     def pack(self, msg: MAVLinkMessage) -> bytes:
-        buf = msg.pack(self.mav)
+        """``msg`` as a frame; integer fields out of their type's range are clamped (:func:`clamp_int_fields`)."""
+        try:
+            buf = msg.pack(self.mav)
+        except _PACK_ERRORS:
+            clamp_int_fields(msg)
+            buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
-        return buf
+        if self.signer is None:
+            return buf
+        head = bytearray(buf[:-2])
+        head[2] |= IFLAG_SIGNED
+        return self._finish(bytes(head[:10]), bytes(head[10:]), msg.crc_extra)
 
     def pack_scalars(self, cls: type, *values: float) -> bytes:
         """The frame ``cls(*values).pack()`` would give, for a message of scalar fields only.
 
         ``values`` in wire order (``cls.ordered_fieldnames``). The same bytes as
-        pymavlink's packer (MAVLink 2, trailing zeros trimmed, unsigned), without
-        building the message object: the streams sent every control tick use it.
+        pymavlink's packer (MAVLink 2, trailing zeros trimmed), without building the
+        message object: the streams sent every control tick use it.
         """
-        mav = self.mav
-        payload = cls.unpacker.pack(*values)
-        n = len(payload)
-        while n > 1 and payload[n - 1] == 0:
-            n -= 1
-        payload = payload[:n]
-        msg_id = cls.id
-        head = _HEADER_V2.pack(mavlink.PROTOCOL_MARKER_V2, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                               msg_id & 0xFFFF, msg_id >> 16)
-        crc = mavlink.x25crc(head[1:] + payload + bytes((cls.crc_extra,))).crc
-        mav.seq = (mav.seq + 1) & 0xFF
-        return head + payload + _CRC.pack(crc)
+        try:
+            payload = cls.unpacker.pack(*values)
+        except _PACK_ERRORS:
+            payload = cls.unpacker.pack(*(clamp_int(v, t) for v, t in zip(values, _wire_types(cls))))
+        return self.pack_payload(cls.id, cls.crc_extra, payload)
 
     def pack_payload(self, msg_id: int, crc_extra: int, payload: bytes) -> bytes:
-        """A MAVLink 2 frame of an already packed payload, for messages the dialect lacks
-        (e.g. PROTOCOL_VERSION, not in pymavlink 2.4.50's ``common``)."""
+        """A MAVLink 2 frame of an already packed payload (also for messages the dialect lacks,
+        e.g. PROTOCOL_VERSION, not in pymavlink 2.4.50's ``common``)."""
         mav = self.mav
         n = len(payload)
         while n > 1 and payload[n - 1] == 0:
             n -= 1
         payload = payload[:n]
-        head = _HEADER_V2.pack(mavlink.PROTOCOL_MARKER_V2, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+        flags = IFLAG_SIGNED if self.signer is not None else 0
+        head = _HEADER_V2.pack(mavlink.PROTOCOL_MARKER_V2, n, flags, 0, mav.seq, mav.srcSystem, mav.srcComponent,
                                msg_id & 0xFFFF, msg_id >> 16)
-        crc = mavlink.x25crc(head[1:] + payload + bytes((crc_extra,))).crc
         mav.seq = (mav.seq + 1) & 0xFF
-        return head + payload + _CRC.pack(crc)
+        return self._finish(head, payload, crc_extra)
+
+    def _finish(self, head: bytes, payload: bytes, crc_extra: int) -> bytes:
+        crc = mavlink.x25crc(head[1:] + payload + bytes((crc_extra,))).crc
+        frame = head + payload + _CRC.pack(crc)
+        if self.signer is not None:
+            frame = self.signer.append_signature(frame, self.link_id)
+        return frame

@@ -38,6 +38,7 @@ from sitl_plant.parameters import INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, Param
 from sitl_plant.telemetry import truth_from_vehicle
 from sitl_plant.params import ParameterError
 from sitl_plant.protocol import Deferred, MissionManager, PeerState
+from sitl_plant.signing import KEY_LEN, Signer
 from sitl_plant.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
@@ -88,17 +89,19 @@ class PlantConfig:
     seed: int = 0
     profile: str = "px4"
     """Realism profile, one of :data:`PROFILES`."""
+    signing_key: bytes | None = None
+    """MAVLink 2 signing key (32 bytes); None: signing off (anyone may command, as PX4 without a key)."""
 
 
 class _Link:
     """A link and its per-link protocol state (mode, stream rates, codec)."""
 
     def __init__(self, endpoint: Endpoint, mode: str, sysid: int, stats: InputStats,
-                 default_rates_hz: Mapping[int, float]) -> None:
+                 default_rates_hz: Mapping[int, float], signer: Signer | None = None, link_id: int = 0) -> None:
         self.io = UdpLink(endpoint)
         self.mode = mode
-        self.decoder = DatagramDecoder(stats)
-        self.encoder = Encoder(sysid, COMPID)
+        self.decoder = DatagramDecoder(stats, signer)
+        self.encoder = Encoder(sysid, COMPID, signer, link_id)
         self.rates_hz: dict[int, float] = dict(default_rates_hz)
         self.scheduler: px4timing.LinkScheduler | None = None
         """px4 profile: this link's MAVLink main loop."""
@@ -159,8 +162,9 @@ class Plant:
         self.px4 = config.profile == "px4"
         rates = DEFAULT_RATES_HZ if self.px4 else IDEAL_RATES_HZ
         modes = ["onboard" if i == 0 else "normal" for i in range(len(config.endpoints))]
-        self.links = [_Link(ep, mode, config.sysid, self.stats, rates[mode])
-                      for ep, mode in zip(config.endpoints, modes)]
+        self.signer = Signer(config.signing_key, time.time) if config.signing_key is not None else None
+        self.links = [_Link(ep, mode, config.sysid, self.stats, rates[mode], self.signer, link_id)
+                      for link_id, (ep, mode) in enumerate(zip(config.endpoints, modes))]
         self.api = self.links[0]
         self.factory = MessageFactory(self.ap, config.sysid, self._error_counts)
         self.truth_sink = truth_sink
@@ -540,8 +544,15 @@ class Plant:
         if spec is None:
             log.warning("unknown param: %s", name)
             return
+        if msg.param_type != spec.kind:
+            # As PX4's mavlink_parameters: a type other than the parameter's is refused, nothing echoed.
+            self.stats.invalid += 1
+            log.warning("PARAM_SET refused: %s is %s, the request says type %d", name,
+                        "INT32 (6)" if spec.kind == INT32 else "REAL32 (9)", msg.param_type)
+            self._statustext(apm.CRITICAL, f"[pm] param types mismatch param: {name}")
+            return
         value = msg.param_value
-        if spec.kind == INT32 and msg.param_type == INT32:
+        if spec.kind == INT32:
             value = float(struct.unpack("<i", struct.pack("<f", value))[0])
         try:
             self.params.set(name, value)
@@ -553,6 +564,35 @@ class Plant:
             self._param_changed(name)
         # Echo the value now in force (the old one if refused), as PX4 does.
         self.links_send_all(self._param_value(name))
+
+    def _on_setup_signing(self, link: _Link, msg: MAVLinkMessage) -> None:
+        """SETUP_SIGNING, accepted only from the API link, and, once a key is set, only signed
+        with it (the decoder has already refused anything else). An all-zero key with
+        initial_timestamp 0 turns signing off. See docs/protocol.md, "Signing"."""
+        if not self._target_ok(msg, allow_broadcast=False):
+            return
+        if link is not self.api:
+            self.stats.invalid += 1
+            log.warning("SETUP_SIGNING refused: only accepted on the API link (%s), came on %s",
+                        self.api.io.endpoint, link.io.endpoint)
+            return
+        key = bytes(msg.secret_key)
+        if len(key) != KEY_LEN:
+            key = key.ljust(KEY_LEN, b"\x00")[:KEY_LEN]
+        if not any(key) and msg.initial_timestamp == 0:
+            self._set_signer(None)
+            log.warning("signing turned off by SETUP_SIGNING from %d/%d", msg.get_srcSystem(), msg.get_srcComponent())
+            return
+        signer = Signer(key, time.time)
+        signer.timestamp = max(signer.timestamp, msg.initial_timestamp)
+        self._set_signer(signer)
+        log.info("signing key set by SETUP_SIGNING from %d/%d", msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _set_signer(self, signer: Signer | None) -> None:
+        self.signer = signer
+        for lk in self.links:
+            lk.decoder.signer = signer
+            lk.encoder.signer = signer
 
     def links_send_all(self, msg: MAVLinkMessage) -> None:
         for link in self.links:
@@ -611,6 +651,7 @@ class Plant:
         "MISSION_ITEM_INT": _on_mission,
         "MISSION_ITEM": _on_mission,
         "MISSION_CLEAR_ALL": _on_mission,
+        "SETUP_SIGNING": _on_setup_signing,
     }
 
     # --- output -------------------------------------------------------------------------
@@ -630,7 +671,8 @@ class Plant:
 
     def _error_counts(self) -> tuple[int, int, int, int, int]:
         s = self.stats
-        return s.dropped, s.bad_frames + s.truncated, s.mavlink1 + s.unknown_id, s.wrong_target, s.invalid
+        return (s.dropped, s.bad_frames + s.truncated + s.unsigned + s.bad_signature + s.replayed,
+                s.mavlink1 + s.unknown_id, s.wrong_target, s.invalid)
 
     def _after_step(self) -> None:
         """Send what is due at this step. In lockstep, messages due between ticks are
