@@ -12,6 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from sitl_plant.disturbance import DisturbanceError, parse_wind_spec
+from sitl_plant.faults import parse_fault
 from sitl_plant.link import EndpointError, parse_endpoint
 from sitl_plant.parameters import load_param_file, parse_assignment
 from sitl_plant.params import ParameterError
@@ -65,6 +66,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to listen on; repeatable")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault (repeatable): link=api|gcs|all|N[,dir=in|out|both][,loss=P][,dup=P]"
+                        "[,reorder=P][,delay_ms=D][,jitter_ms=J][,outage=START_S:DURATION_S][,seed=N] or "
+                        "sensor=position[,mode=frozen|bias|noise][,start_s=S][,duration_s=S][,bias_m=X:Y:Z]"
+                        "[,sigma_m=S][,seed=N]; simulated time, seeded by --seed (docs/protocol.md, Faults)")
     p.add_argument("--signing-key", metavar="FILE",
                    help="sign every frame with the MAVLink 2 key in FILE (32 raw bytes or 64 hex digits) and refuse "
                         "unsigned frames other than HEARTBEAT and RADIO_STATUS, forged and replayed ones "
@@ -119,6 +125,7 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
         wind_axes=wind_axes,
         seed=args.seed,
         profile=args.profile,
+        faults=[parse_fault(f) for f in args.fault],
         signing_key=load_key(args.signing_key) if args.signing_key else None,
     )
 

@@ -30,6 +30,7 @@ import numpy as np
 from sitl_plant import autopilot as apm, frames, kernel, protocol, px4timing
 from sitl_plant.autopilot import AttitudeTarget, Autopilot, CommandResult
 from sitl_plant.disturbance import AxisModel, Sine, Turbulence, Wind, AXES
+from sitl_plant.faults import LinkFault, LinkFaults, SensorFault, SensorFaults, faults_of_link
 from sitl_plant.estimator import AttitudeEstimate, Estimator, PositionEstimate
 from sitl_plant.link import Endpoint, UdpLink
 from sitl_plant.mavlink_io import DatagramDecoder, Encoder, InputStats, MAVLinkMessage, mavlink
@@ -89,6 +90,8 @@ class PlantConfig:
     seed: int = 0
     profile: str = "px4"
     """Realism profile, one of :data:`PROFILES`."""
+    faults: Sequence[LinkFault | SensorFault] = ()
+    """Injected faults (:mod:`sitl_plant.faults`); none by default."""
     signing_key: bytes | None = None
     """MAVLink 2 signing key (32 bytes); None: signing off (anyone may command, as PX4 without a key)."""
 
@@ -113,6 +116,36 @@ class _Link:
 
         self._outbox: list[bytes] = []
         self._outbox_bytes = 0
+        self.faults: LinkFaults | None = None
+        """Injected faults of this link (None: none)."""
+        self.clock_ms: Callable[[], float] = lambda: 0.0
+        """The simulated time [ms] the faults run on."""
+
+    def receive(self) -> list[bytes]:
+        """The datagrams that have arrived (after this link's injected faults)."""
+        data = self.io.receive()
+        if self.faults is None:
+            return data
+        now = self.clock_ms()
+        out = self.faults.release_inbound(now)
+        for d in data:
+            out += self.faults.inbound(d, now)
+        return out
+
+    def _send(self, data: bytes) -> None:
+        if self.faults is None:
+            self.io.send(data)
+        else:
+            for d in self.faults.outbound(data, self.clock_ms()):
+                self.io.send(d)
+
+    def release_held(self) -> list[bytes]:
+        """Faults: send the held outgoing datagrams now due; the held incoming ones now due."""
+        assert self.faults is not None
+        now = self.clock_ms()
+        for d in self.faults.release_outbound(now):
+            self.io.send(d)
+        return self.faults.release_inbound(now)
 
     def send(self, *msgs: MAVLinkMessage) -> None:
         """Send now, in one datagram (after whatever is queued)."""
@@ -135,7 +168,7 @@ class _Link:
 
     def flush(self) -> None:
         if self._outbox:
-            self.io.send(b"".join(self._outbox))
+            self._send(b"".join(self._outbox))
             self._outbox.clear()
             self._outbox_bytes = 0
 
@@ -166,6 +199,23 @@ class Plant:
         self.links = [_Link(ep, mode, config.sysid, self.stats, rates[mode], self.signer, link_id)
                       for link_id, (ep, mode) in enumerate(zip(config.endpoints, modes))]
         self.api = self.links[0]
+        link_faults = [f for f in config.faults if isinstance(f, LinkFault)]
+        for i, link in enumerate(self.links):
+            mine = faults_of_link(link_faults, i)
+            if mine:
+                if config.clock == "lockstep" and i == 0 and any(
+                        f.dir != "out" and (f.delay_ms or f.jitter_ms or f.reorder) for f in mine):
+                    raise ValueError("fault: delay, jitter or reordering of the API link's input cannot run in "
+                                     "lockstep (simulated time waits for that input); use dir=out")
+                link.faults = LinkFaults(mine, config.seed, i)
+                link.clock_ms = lambda: self.vehicle.t_s * 1000.0
+        unknown = [f.link for f in link_faults if f.link.isdigit() and int(f.link) >= len(self.links)]
+        if unknown:
+            raise ValueError(f"fault: no link {unknown[0]} (links 0..{len(self.links) - 1})")
+        sensor_faults = [f for f in config.faults if isinstance(f, SensorFault)]
+        if sensor_faults and config.profile != "px4":
+            raise ValueError("sensor faults act on the estimate, which only the px4 profile sends")
+        self.sensor_faults = SensorFaults(sensor_faults, config.seed) if sensor_faults else None
         self.factory = MessageFactory(self.ap, config.sysid, self._error_counts)
         self.truth_sink = truth_sink
         self.estimator: Estimator | None = None
@@ -247,7 +297,7 @@ class Plant:
             while self._api_echo_ms < self._gate_ms and time.perf_counter() < spin_until:
                 # Poll the API link without sleeping: the answer usually comes within
                 # tens of microseconds, and a sleeping process costs a wake-up each tick.
-                for data in api.io.receive():
+                for data in api.receive():
                     for msg in api.decoder.decode(data):
                         self._handle(api, msg)
                 if self._api_echo_ms < self._gate_ms:
@@ -307,7 +357,7 @@ class Plant:
     def _poll(self, timeout: float) -> None:
         for key, _ in self._sel.select(timeout):
             link: _Link = key.data
-            for data in link.io.receive():
+            for data in link.receive():
                 for msg in link.decoder.decode(data):
                     self._handle(link, msg)
 
@@ -629,6 +679,11 @@ class Plant:
                     link.queue_frame(link.encoder.pack_payload(m.msg_id, m.crc_extra, m.payload))
                 else:
                     link.queue(m)
+        for link in self.links:
+            if link.faults is not None:
+                for data in link.release_held():
+                    for msg in link.decoder.decode(data):
+                        self._handle(link, msg)
         names = self.params.names
         for link, peer in self._peers.items():
             for i in peer.params.take(elapsed, len(names)):
@@ -734,6 +789,8 @@ class Plant:
         if step % px4timing.EKF_IMU_SAMPLES == 0:
             pos = est.position(now, frames.flip_vector(v.position_m), frames.flip_vector(v.velocity_m_s),
                                self.ap.landed)
+            if self.sensor_faults is not None:
+                pos = self.sensor_faults.apply(pos)
             self._topics[px4timing.EKF].publish(now, pos)
         if self.truth_sink is not None:
             self._truth_at = {t: sample for t, sample in self._truth_at.items() if t >= now - px4timing.IMU_PERIOD_MS}
