@@ -144,9 +144,16 @@ _INT_RANGES: dict[str, tuple[int, int]] = {
 _PACK_ERRORS = (struct.error, TypeError, ValueError, OverflowError)
 
 
+_FLT_MAX = 3.4028234663852886e38
+
+
 def clamp_int(value: object, ftype: str) -> object:
-    """``value`` rounded and clamped to the range of MAVLink type ``ftype`` (NaN gives 0);
-    non-integer types are returned unchanged."""
+    """``value`` rounded and clamped to the range of MAVLink integer type ``ftype`` (NaN gives 0);
+    a ``float`` beyond float32's range becomes +-inf (as a C cast makes it); other types unchanged."""
+    if ftype == "float":
+        if isinstance(value, (int, float)) and math.isfinite(value) and abs(value) > _FLT_MAX:
+            return math.copysign(math.inf, value)
+        return value
     lo_hi = _INT_RANGES.get(ftype)
     if lo_hi is None or not isinstance(value, (int, float)):
         return value
@@ -156,14 +163,15 @@ def clamp_int(value: object, ftype: str) -> object:
 
 
 def clamp_int_fields(msg: MAVLinkMessage) -> None:
-    """Clamp every integer field (and integer array) of ``msg`` to its wire type, in place.
+    """Clamp every integer field (and integer array) of ``msg`` to its wire type, in place
+    (and floats beyond float32's range to +-inf).
 
     The plant never fails to send a message because a value left its field's range
     (a vertical speed above 327 m/s in GLOBAL_POSITION_INT's int16 cm/s, say): the
     field saturates, as PX4's own conversions do.
     """
     for name, ftype in zip(msg.fieldnames, msg.fieldtypes):
-        if ftype not in _INT_RANGES:
+        if ftype not in _INT_RANGES and ftype != "float":
             continue
         v = getattr(msg, name)
         if isinstance(v, (list, tuple)):

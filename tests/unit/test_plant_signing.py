@@ -106,3 +106,12 @@ def test_out_of_range_integers_are_clamped_when_packed() -> None:
     assert (out.vx, out.vy, out.vz, out.hdg) == (32767, -32768, 0, 65535)
     frame = enc.pack_scalars(mavlink.MAVLink_local_position_ned_message, -5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     assert DatagramDecoder(InputStats()).decode(frame)[0].time_boot_ms == 0
+
+
+def test_floats_beyond_float32_become_infinite_when_packed() -> None:
+    enc = Encoder(1, 1)
+    frame = enc.pack_scalars(mavlink.MAVLink_local_position_ned_message, 1, -1e51, 3e50, 0.0, 0.0, 0.0, 0.0)
+    out = DatagramDecoder(InputStats()).decode(frame)[0]
+    assert out.x == float("-inf") and out.y == float("inf")
+    msg = mavlink.MAVLink_vfr_hud_message(1e300, 0.0, 0, 0, 0.0, 0.0)
+    assert DatagramDecoder(InputStats()).decode(enc.pack(msg))[0].airspeed == float("inf")
