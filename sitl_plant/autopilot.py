@@ -192,7 +192,7 @@ class Autopilot:
         self._kernel_prm = np.array([
             vp.mass_kg, vp.ixx_kg_m2, vp.iyy_kg_m2, vp.izz_kg_m2, vp.arm_length_m, vp.kf_n_s2, vp.km_n_m_s2,
             vp.jr_kg_m2, vp.omega_max_rad_s, vp.omega_min_rad_s, vp.motor_tau_s, vp.drag_x_n_s_m,
-            vp.drag_y_n_s_m, vp.drag_z_n_s_m, vp.gravity_m_s2])
+            vp.drag_y_n_s_m, vp.drag_z_n_s_m, vp.gravity_m_s2, *self.vehicle.rotor_efficiency])
 
     # --- state read-outs ------------------------------------------------------
     def _pos_ned(self) -> tuple[float, float, float]:

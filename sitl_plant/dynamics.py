@@ -90,14 +90,21 @@ def rotor_commands(u: Sequence[float], p: QuadParams) -> tuple[tuple[float, floa
     return (out[0], out[1], out[2], out[3]), saturated
 
 
+FULL_EFFICIENCY = (1.0, 1.0, 1.0, 1.0)
+
+
 def derivative(
     x: Sequence[float],
     omega_cmd: Sequence[float],
     p: QuadParams,
     dist: Vec6 = NO_DISTURBANCE,
     wrench: Sequence[float] | None = None,
+    efficiency: Sequence[float] = FULL_EFFICIENCY,
 ) -> list[float]:
     """Time derivative of the state ``x`` for rotor commands ``omega_cmd`` [rad/s].
+
+    ``efficiency`` scales each rotor's thrust and drag torque (1: nominal; 0.7: a rotor
+    that lost 30 %, a damaged propeller, say); it does not act on a directly applied wrench.
 
     ``dist`` holds disturbance accelerations (world x, y, z in m/s^2; body roll,
     pitch, yaw in rad/s^2), held constant by the caller over a stage.
@@ -115,7 +122,8 @@ def derivative(
     m = p.mass_kg
     lkf = p.arm_length_m * kf
     if wrench is None:
-        u1, u2, u3, u4 = kf * (w1 + w2 + w3 + w4), lkf * (w4 - w2), lkf * (w3 - w1), p.km_n_m_s2 * (w1 - w2 + w3 - w4)
+        e1, e2, e3, e4 = w1 * efficiency[0], w2 * efficiency[1], w3 * efficiency[2], w4 * efficiency[3]
+        u1, u2, u3, u4 = kf * (e1 + e2 + e3 + e4), lkf * (e4 - e2), lkf * (e3 - e1), p.km_n_m_s2 * (e1 - e2 + e3 - e4)
         inv_tau = 1.0 / p.motor_tau_s
         dw = ((omega_cmd[0] - o1) * inv_tau, (omega_cmd[1] - o2) * inv_tau,
               (omega_cmd[2] - o3) * inv_tau, (omega_cmd[3] - o4) * inv_tau)
@@ -168,6 +176,7 @@ def rk4_step(
     dist_mid: Vec6 = NO_DISTURBANCE,
     dist_end: Vec6 = NO_DISTURBANCE,
     wrench: Sequence[float] | None = None,
+    efficiency: Sequence[float] = (1.0, 1.0, 1.0, 1.0),
 ) -> list[float]:
     """One classical Runge-Kutta step of length ``h`` [s], quaternion renormalised.
 
@@ -176,10 +185,10 @@ def rk4_step(
     caller at the start, middle and end of the step.
     """
     h2 = 0.5 * h
-    k1 = derivative(x, omega_cmd, p, dist_start, wrench)
-    k2 = derivative([a + h2 * b for a, b in zip(x, k1)], omega_cmd, p, dist_mid, wrench)
-    k3 = derivative([a + h2 * b for a, b in zip(x, k2)], omega_cmd, p, dist_mid, wrench)
-    k4 = derivative([a + h * b for a, b in zip(x, k3)], omega_cmd, p, dist_end, wrench)
+    k1 = derivative(x, omega_cmd, p, dist_start, wrench, efficiency)
+    k2 = derivative([a + h2 * b for a, b in zip(x, k1)], omega_cmd, p, dist_mid, wrench, efficiency)
+    k3 = derivative([a + h2 * b for a, b in zip(x, k2)], omega_cmd, p, dist_mid, wrench, efficiency)
+    k4 = derivative([a + h * b for a, b in zip(x, k3)], omega_cmd, p, dist_end, wrench, efficiency)
     h6 = h / 6.0
     out = [a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
     n = math.sqrt(out[QW] * out[QW] + out[QX] * out[QX] + out[QY] * out[QY] + out[QZ] * out[QZ])

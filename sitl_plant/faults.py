@@ -10,6 +10,7 @@ Grammar of a fault (``sitl-plant --fault SPEC``, repeatable; docs/protocol.md, "
     link=api|gcs|all|N[,dir=in|out|both][,loss=P][,dup=P][,reorder=P][,delay_ms=D][,jitter_ms=J]
         [,outage=START_S:DURATION_S][,seed=N]
     sensor=position[,mode=frozen|bias|noise][,start_s=S][,duration_s=S][,bias_m=X:Y:Z][,sigma_m=S][,seed=N]
+    rotor=1|2|3|4,efficiency=E[,start_s=S]
 
 Probabilities are in [0, 1]; delays in simulated milliseconds (a datagram is held until
 the simulated clock reaches its due time); ``reorder`` holds a datagram until the next
@@ -18,6 +19,8 @@ its window of simulated time. Sensor faults act on the position estimate the pla
 reports (LOCAL_POSITION_NED, GLOBAL_POSITION_INT, ODOMETRY, ALTITUDE, VFR_HUD): ``frozen``
 repeats the last sample before ``start_s`` (with fresh timestamps), ``bias`` adds
 ``bias_m`` (NED) to the position, ``noise`` adds white noise of ``sigma_m`` per axis.
+A rotor fault scales that rotor's thrust and drag torque by ``efficiency`` (in [0, 1])
+from ``start_s`` on (rotor numbering: :mod:`sitl_plant.dynamics`).
 """
 
 from __future__ import annotations
@@ -69,6 +72,16 @@ class SensorFault:
         return self.start_s <= t_s < self.start_s + self.duration_s
 
 
+@dataclass(frozen=True)
+class RotorFault:
+    """Rotor ``rotor`` (1..4) gives ``efficiency`` of its nominal thrust and torque from ``start_s``."""
+
+    rotor: int
+    efficiency: float
+    start_s: float = 0.0
+
+
+_ROTOR_KEYS = {"efficiency", "start_s"}
 _LINK_KEYS = {"dir", "loss", "dup", "reorder", "delay_ms", "jitter_ms", "outage", "seed"}
 _SENSOR_KEYS = {"mode", "start_s", "duration_s", "bias_m", "sigma_m", "seed"}
 
@@ -89,7 +102,7 @@ def _seed(spec: str, text: str) -> int:
     return int(text)
 
 
-def parse_fault(spec: str) -> LinkFault | SensorFault:
+def parse_fault(spec: str) -> LinkFault | SensorFault | RotorFault:
     """One fault from its text (see the module docstring); raises :class:`FaultError` naming what is wrong."""
     items = [p.strip() for p in spec.split(",") if p.strip()]
     pairs = []
@@ -98,10 +111,10 @@ def parse_fault(spec: str) -> LinkFault | SensorFault:
         if not sep or not value:
             raise FaultError(f"fault {spec!r}: expected KEY=VALUE, got {item!r}")
         pairs.append((key.strip(), value.strip()))
-    if not pairs or pairs[0][0] not in ("link", "sensor"):
-        raise FaultError(f"fault {spec!r}: must start with link=api|gcs|all|N or sensor=position")
+    if not pairs or pairs[0][0] not in ("link", "sensor", "rotor"):
+        raise FaultError(f"fault {spec!r}: must start with link=api|gcs|all|N, sensor=position or rotor=1..4")
     head, target = pairs[0]
-    keys = _LINK_KEYS if head == "link" else _SENSOR_KEYS
+    keys = {"link": _LINK_KEYS, "sensor": _SENSOR_KEYS, "rotor": _ROTOR_KEYS}[head]
     seen = set()
     for key, _ in pairs[1:]:
         if key not in keys:
@@ -130,6 +143,13 @@ def parse_fault(spec: str) -> LinkFault | SensorFault:
             delay_ms=_number(spec, "delay_ms", kv.get("delay_ms", "0"), 0.0, 60_000.0),
             jitter_ms=_number(spec, "jitter_ms", kv.get("jitter_ms", "0"), 0.0, 60_000.0),
             outage_s=outage, seed=_seed(spec, kv["seed"]) if "seed" in kv else None)
+    if head == "rotor":
+        if target not in ("1", "2", "3", "4"):
+            raise FaultError(f"fault {spec!r}: rotor must be 1, 2, 3 or 4, got {target!r}")
+        if "efficiency" not in kv:
+            raise FaultError(f"fault {spec!r}: a rotor fault needs efficiency=E (0..1)")
+        return RotorFault(int(target), _number(spec, "efficiency", kv["efficiency"], 0.0, 1.0),
+                          _number(spec, "start_s", kv.get("start_s", "0")))
     if target != "position":
         raise FaultError(f"fault {spec!r}: the only sensor is position (the reported position estimate), "
                          f"got {target!r}")

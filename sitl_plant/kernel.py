@@ -14,7 +14,8 @@ reference operation for operation, so both give the same floating-point results
 Array layouts (float64):
 
 * ``x``: the vehicle state of :mod:`sitl_plant.dynamics` (18), updated in place;
-* ``prm``: mass, Ixx, Iyy, Izz, arm, kf, km, Jr, omega_max, omega_min, tau, Kdx, Kdy, Kdz, g (15);
+* ``prm``: mass, Ixx, Iyy, Izz, arm, kf, km, Jr, omega_max, omega_min, tau, Kdx, Kdy, Kdz, g, and the
+  four rotors' efficiencies (19);
 * ``gains``: P(3), I(3), D(3), FF(3), K(3), INT_LIM(3), yaw low-pass alpha (0: off) (19);
 * ``ctl``: integral(3), previous rate(3), has previous rate, yaw low-pass state,
   saturation positive(3), saturation negative(3), thrust shifted, rate setpoint
@@ -48,10 +49,11 @@ def _derivative(x, cmd, prm, d, out):  # noqa: ANN001 - compiled
     m = prm[0]
     kf = prm[5]
     lkf = prm[4] * kf
-    u1 = kf * (w1 + w2 + w3 + w4)
-    u2 = lkf * (w4 - w2)
-    u3 = lkf * (w3 - w1)
-    u4 = prm[6] * (w1 - w2 + w3 - w4)
+    e1, e2, e3, e4 = w1 * prm[15], w2 * prm[16], w3 * prm[17], w4 * prm[18]
+    u1 = kf * (e1 + e2 + e3 + e4)
+    u2 = lkf * (e4 - e2)
+    u3 = lkf * (e3 - e1)
+    u4 = prm[6] * (e1 - e2 + e3 - e4)
     inv_tau = 1.0 / prm[10]
     thrust_acc = u1 / m
     bzx = 2.0 * (qx * qz + qw * qy)
@@ -218,7 +220,7 @@ def warm_up() -> None:
     x = np.zeros(18)
     x[2] = 10.0
     x[6] = 1.0
-    prm = np.array([0.65, 7.5e-3, 7.5e-3, 1.3e-2, 0.23, 3.13e-5, 7.5e-7, 6e-5, 400.0, 0.0, 0.02, 0.01, 0.01, 0.01, 9.81])
+    prm = np.array([0.65, 7.5e-3, 7.5e-3, 1.3e-2, 0.23, 3.13e-5, 7.5e-7, 6e-5, 400.0, 0.0, 0.02, 0.01, 0.01, 0.01, 9.81, 1.0, 1.0, 1.0, 1.0])
     offboard_rate_steps(x, 1, 1e-3, np.zeros(3), 0.3, prm, np.zeros(19), np.zeros(CTL_SIZE), np.zeros((1, 3, 6)))
 
 

@@ -30,7 +30,7 @@ import numpy as np
 from sitl_plant import autopilot as apm, frames, kernel, protocol, px4timing
 from sitl_plant.autopilot import AttitudeTarget, Autopilot, CommandResult
 from sitl_plant.disturbance import AxisModel, Sine, Turbulence, Wind, AXES
-from sitl_plant.faults import LinkFault, LinkFaults, SensorFault, SensorFaults, faults_of_link
+from sitl_plant.faults import LinkFault, LinkFaults, RotorFault, SensorFault, SensorFaults, faults_of_link
 from sitl_plant.estimator import AttitudeEstimate, Estimator, PositionEstimate
 from sitl_plant.link import Endpoint, UdpLink
 from sitl_plant.mavlink_io import DatagramDecoder, Encoder, InputStats, MAVLinkMessage, mavlink
@@ -90,7 +90,7 @@ class PlantConfig:
     seed: int = 0
     profile: str = "px4"
     """Realism profile, one of :data:`PROFILES`."""
-    faults: Sequence[LinkFault | SensorFault] = ()
+    faults: Sequence[LinkFault | SensorFault | RotorFault] = ()
     """Injected faults (:mod:`sitl_plant.faults`); none by default."""
     signing_key: bytes | None = None
     """MAVLink 2 signing key (32 bytes); None: signing off (anyone may command, as PX4 without a key)."""
@@ -216,6 +216,8 @@ class Plant:
         if sensor_faults and config.profile != "px4":
             raise ValueError("sensor faults act on the estimate, which only the px4 profile sends")
         self.sensor_faults = SensorFaults(sensor_faults, config.seed) if sensor_faults else None
+        self._rotor_faults = sorted((f for f in config.faults if isinstance(f, RotorFault)), key=lambda f: f.start_s)
+        """Rotor faults still to come, by start time."""
         self.factory = MessageFactory(self.ap, config.sysid, self._error_counts)
         self.truth_sink = truth_sink
         self.estimator: Estimator | None = None
@@ -679,6 +681,14 @@ class Plant:
                     link.queue_frame(link.encoder.pack_payload(m.msg_id, m.crc_extra, m.payload))
                 else:
                     link.queue(m)
+        while self._rotor_faults and self.vehicle.t_s >= self._rotor_faults[0].start_s - 1e-9:
+            f = self._rotor_faults.pop(0)
+            eff = list(self.vehicle.rotor_efficiency)
+            eff[f.rotor - 1] = f.efficiency
+            self.vehicle.rotor_efficiency = (eff[0], eff[1], eff[2], eff[3])
+            self.ap.params_changed()  # the compiled path reads the efficiencies with the parameters
+            log.warning("fault: rotor %d at %.0f %% efficiency from t=%.3f s", f.rotor, 100 * f.efficiency,
+                        self.vehicle.t_s)
         for link in self.links:
             if link.faults is not None:
                 for data in link.release_held():

@@ -67,6 +67,8 @@ class Vehicle:
         self.x = list(state) if state is not None else dyn.initial_state()
         if len(self.x) != dyn.STATE_SIZE:
             raise ValueError(f"state must have {dyn.STATE_SIZE} entries, got {len(self.x)}")
+        self.rotor_efficiency: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+        """Per-rotor thrust and torque factor in [0, 1] (a fault; 1: nominal)."""
         self.accel_m_s2 = (0.0, 0.0, 0.0)
         """World acceleration over the last step [m/s^2] (finite difference of velocity)."""
         self.on_ground = self.x[dyn.Z] <= 0.0 and self.x[dyn.VZ] <= 0.0
@@ -106,7 +108,7 @@ class Vehicle:
         x = self.x
         thrust = None if wrench is None else wrench[0]
         held = self.on_ground and dyn.vertical_acceleration(x, self.params, d0[2], thrust) <= 0.0
-        xn = dyn.rk4_step(x, omega_cmd, self.params, h, d0, dm, d1, wrench)
+        xn = dyn.rk4_step(x, omega_cmd, self.params, h, d0, dm, d1, wrench, self.rotor_efficiency)
         if held:
             # The ground carries the vehicle: only the rotors (and their energy) evolve.
             xn[: dyn.W1] = x[: dyn.W1]

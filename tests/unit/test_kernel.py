@@ -13,12 +13,13 @@ from sitl_plant.vehicle import Vehicle
 pytestmark = pytest.mark.skipif(not kernel.AVAILABLE, reason="numba is not importable")
 
 
-def fly(compiled: bool, monkeypatch) -> tuple[list[float], list[tuple]]:
+def fly(compiled: bool, monkeypatch, efficiency=(1.0, 1.0, 1.0, 1.0)) -> tuple[list[float], list[tuple]]:
     import numpy as np
 
     monkeypatch.setattr(kernel, "AVAILABLE", compiled)
     params = ParamTable({"SIM_WIND_AMP": 0.5, "SIM_TURB_SIG": 0.2, "SIM_TURB_AXES": 63})
     vehicle = Vehicle(params.vehicle(), wind_from_params(params, {}, np.random.default_rng(3)), wind_start_s=None)
+    vehicle.rotor_efficiency = efficiency
     ap = Autopilot(params, vehicle)
     trail = []
     for k in range(1250):  # 5 s at a 250 Hz control rate, 4 physics steps per tick
@@ -35,9 +36,10 @@ def fly(compiled: bool, monkeypatch) -> tuple[list[float], list[tuple]]:
     return vehicle.x, trail
 
 
-def test_compiled_and_reference_paths_agree(monkeypatch):
-    x_ref, trail_ref = fly(False, monkeypatch)
-    x_fast, trail_fast = fly(True, monkeypatch)
+@pytest.mark.parametrize("efficiency", [(1.0, 1.0, 1.0, 1.0), (0.85, 1.0, 1.0, 1.0)])
+def test_compiled_and_reference_paths_agree(monkeypatch, efficiency):
+    x_ref, trail_ref = fly(False, monkeypatch, efficiency)
+    x_fast, trail_fast = fly(True, monkeypatch, efficiency)
     assert x_ref[2] > 1.0  # it flew, in the air, through the compiled path
     worst = max(abs(a - b) for a, b in zip(x_ref, x_fast))
     assert worst <= 1e-12, f"states differ by {worst}"

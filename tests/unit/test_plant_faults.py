@@ -7,7 +7,8 @@ import math
 import pytest
 
 from sitl_plant.estimator import PositionEstimate
-from sitl_plant.faults import FaultError, LinkFault, LinkFaults, SensorFault, SensorFaults, faults_of_link, parse_fault
+from sitl_plant.faults import (FaultError, LinkFault, LinkFaults, RotorFault, SensorFault, SensorFaults, faults_of_link,
+                               parse_fault)
 
 
 def test_grammar() -> None:
@@ -88,3 +89,32 @@ def test_sensor_faults() -> None:
     noisy = SensorFaults([SensorFault("noise", sigma_m=0.5)], 3)
     vals = [noisy.apply(PositionEstimate(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))).position_m[0] for t in range(2000)]
     assert 0.45 < (sum(v * v for v in vals) / len(vals)) ** 0.5 < 0.55
+
+
+def test_rotor_fault_grammar() -> None:
+    assert parse_fault("rotor=2,efficiency=0.7,start_s=5") == RotorFault(2, 0.7, 5.0)
+    with pytest.raises(FaultError, match="rotor must be 1, 2, 3 or 4"):
+        parse_fault("rotor=5,efficiency=0.5")
+    with pytest.raises(FaultError, match="needs efficiency"):
+        parse_fault("rotor=1")
+
+
+def test_a_weak_rotor_tilts_and_weakens_the_vehicle() -> None:
+    from sitl_plant.params import QuadParams
+    from sitl_plant.vehicle import Vehicle
+    from sitl_plant import dynamics as dyn
+
+    def hover(eff):
+        p = QuadParams()
+        v = Vehicle(p, state=dyn.initial_state(position_m=(0.0, 0.0, 10.0)), wind_start_s=None)
+        v.rotor_efficiency = eff
+        w = (p.mass_kg * p.gravity_m_s2 / (4 * p.kf_n_s2)) ** 0.5
+        for i in range(4):
+            v.x[dyn.W1 + i] = w
+        for _ in range(200):
+            v.step((w, w, w, w))
+        return v
+
+    nominal, weak = hover((1.0, 1.0, 1.0, 1.0)), hover((0.7, 1.0, 1.0, 1.0))
+    assert abs(nominal.position_m[2] - 10.0) < 1e-6 and max(map(abs, nominal.rates_rad_s)) < 1e-9
+    assert weak.position_m[2] < 10.0 - 0.01 and max(map(abs, weak.rates_rad_s)) > 0.1
