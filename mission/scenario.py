@@ -29,6 +29,9 @@ A scenario file holds (all tables but ``reference`` optional)::
                                        # estimator, the default) or "ideal" (exact streams,
                                        # truth as the estimate)
 
+    [faults]                           # the full-stack path only: faults the plant injects,
+    plant = ["link=api,dir=out,loss=0.1"]  # each in sitl-plant's --fault grammar (sitl_plant.faults)
+
     [controller]
     name = "itsmc3"                    # default when the runner is not told otherwise
     [controller.gains.itsmc3.z]        # per controller and channel gain overrides
@@ -57,6 +60,7 @@ from companion.mission_file import Mission, MissionFileError
 from companion.references import ChannelReference
 from sitl_plant.allocation import torque_scale_n_m
 from sitl_plant.disturbance import DisturbanceError, Wind, wind_from_mapping
+from sitl_plant.faults import FaultError, LinkFault, SensorFault, parse_fault
 from sitl_plant.params import ParameterError, QuadParams
 from sitl_plant.vehicle import check_step
 
@@ -109,6 +113,8 @@ class Scenario:
     companion_doc: dict[str, Any] = field(repr=False, compare=False)
     plant_profile: str = PLANT_PROFILES[0]
     """The realism profile the full-stack path flies (``sitl-plant --profile``)."""
+    plant_faults: tuple[str, ...] = ()
+    """``sitl-plant --fault`` specifications of the full-stack path ([faults] plant)."""
 
     @property
     def true_vehicle(self) -> QuadParams:
@@ -205,9 +211,10 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
         raise ScenarioError(f"{where}: {exc}") from None
 
     profile = _plant_profile(_table(doc, "plant", where), where)
+    plant_faults = _plant_faults(_table(doc, "faults", where), profile, where)
 
     # The companion's part, with the belief derived from the nominal vehicle made explicit.
-    companion_doc = {k: v for k, v in doc.items() if k != "plant"}
+    companion_doc = {k: v for k, v in doc.items() if k not in ("plant", "faults")}
     companion_doc["model"] = _model_values(vehicle, _table(doc, "model", where))
     actuation = _table(doc, "actuation", where)
     actuation.setdefault("torque_scale_n_m", list(torque_scale_n_m(vehicle)))
@@ -246,7 +253,31 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
         mission=mission,
         companion_doc=companion_doc,
         plant_profile=profile,
+        plant_faults=plant_faults,
     )
+
+
+def _plant_faults(faults: dict[str, Any], profile: str, where: str) -> tuple[str, ...]:
+    """[faults] plant: a list of ``sitl-plant --fault`` strings, each checked as the plant will
+    (the full-stack path runs in lockstep, so the API link's input cannot be delayed)."""
+    unknown = set(faults) - {"plant"}
+    if unknown:
+        raise ScenarioError(f"{where}: faults: unknown key(s) {', '.join(sorted(unknown))} (known: plant)")
+    specs = faults.get("plant", [])
+    if not isinstance(specs, list) or not all(isinstance(f, str) for f in specs):
+        raise ScenarioError(f"{where}: faults.plant must be a list of strings, got {specs!r}")
+    for spec in specs:
+        try:
+            f = parse_fault(spec)
+        except FaultError as exc:
+            raise ScenarioError(f"{where}: faults.plant: {exc}") from None
+        if isinstance(f, LinkFault) and f.link in ("api", "all", "0") and f.dir != "out" \
+                and (f.delay_ms or f.jitter_ms or f.reorder):
+            raise ScenarioError(f"{where}: faults.plant: {spec!r}: the API link's input cannot be delayed or "
+                                "reordered in lockstep; use dir=out")
+        if isinstance(f, SensorFault) and profile != "px4":
+            raise ScenarioError(f"{where}: faults.plant: {spec!r}: sensor faults need plant.profile 'px4'")
+    return tuple(specs)
 
 
 def _plant_profile(plant: dict[str, Any], where: str) -> str:

@@ -114,7 +114,8 @@ def plant_command(scenario: Scenario, api_port: int, profile: str, zenoh: list[s
         raise SitlError(f"plant profile must be one of {', '.join(PLANT_PROFILES)}, got {profile!r}")
     return [sys.executable, "-m", "sitl_plant", "--clock", "lockstep", "--profile", profile,
             "--mavlink", f"udpout:127.0.0.1:{api_port}", "--seed", str(scenario.seed),
-            "--wind", wind_cli_spec(scenario.wind_spec), *plant_params(scenario), "--zenoh-truth", *zenoh]
+            "--wind", wind_cli_spec(scenario.wind_spec), *plant_params(scenario),
+            *(a for f in scenario.plant_faults for a in ("--fault", f)), "--zenoh-truth", *zenoh]
 
 
 def _channel_metrics(path: Path, doc: dict[str, Any] | None, what: str) -> dict[str, Metrics]:

@@ -85,3 +85,18 @@ def test_the_plant_profile_defaults_to_px4_and_stays_out_of_the_companions_missi
     s = load(path)
     assert s.plant_profile == "ideal"
     assert "plant" not in s.companion_doc  # the companion's mission file has no such table
+
+
+def test_faults_are_validated_and_stay_out_of_the_companions_mission(tmp_path):
+    path = tmp_path / "faulty.toml"
+    path.write_text(VALID + '[faults]\nplant = ["link=api,dir=out,loss=0.1", "rotor=2,efficiency=0.8,start_s=3"]\n')
+    s = load(path)
+    assert s.plant_faults == ("link=api,dir=out,loss=0.1", "rotor=2,efficiency=0.8,start_s=3")
+    assert "faults" not in s.companion_doc
+    for bad, message in (('plant = ["link=api,loss=2"]', r"loss must be in \[0, 1\]"),
+                         ('plant = ["link=api,delay_ms=20"]', "cannot be delayed or reordered in lockstep"),
+                         ('plant = "link=api"', "must be a list of strings"),
+                         ('links = []', "unknown key")):
+        path.write_text(VALID + f"[faults]\n{bad}\n")
+        with pytest.raises(ScenarioError, match=message):
+            load(path)

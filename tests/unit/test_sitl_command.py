@@ -66,3 +66,10 @@ def test_an_unknown_profile_is_refused(jobs, capsys):
         cli.main(["paper", "--profile", "sih"])
     assert info.value.code == 2 and "--profile: invalid choice: 'sih'" in capsys.readouterr().err
     assert not jobs
+
+
+def test_the_scenarios_faults_reach_the_plant_command():
+    s = from_mapping({**DOC, "faults": {"plant": ["link=api,dir=out,loss=0.1", "rotor=1,efficiency=0.9"]}})
+    ns = plant_cli._parser().parse_args(plant_command(s, 14600, "px4", [])[3:])
+    assert ns.fault == ["link=api,dir=out,loss=0.1", "rotor=1,efficiency=0.9"]
+    assert plant_cli.build_config(ns).faults
