@@ -245,6 +245,16 @@ class LinkFaults:
 
         self.inbound_side = side("in", 0)
         self.outbound_side = side("out", 1)
+        self._fixed = len(self.outbound_side.faults)
+        self._runtime_rng = _rng(None, plant_seed, link_index, 2)
+
+    def set_runtime(self, fault: LinkFault | None) -> None:
+        """Replace the outgoing fault set at run time (SIM_FLT_* parameters); held datagrams stay held."""
+        side = self.outbound_side
+        del side.faults[self._fixed:], side.rngs[self._fixed:]
+        if fault is not None:
+            side.faults.append(fault)
+            side.rngs.append(self._runtime_rng)
 
     def inbound(self, data: bytes, now_ms: float) -> list[bytes]:
         """A datagram received at ``now_ms``; returns what is due now."""

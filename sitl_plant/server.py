@@ -35,7 +35,7 @@ from sitl_plant.estimator import AttitudeEstimate, Estimator, PositionEstimate
 from sitl_plant.link import Endpoint, UdpLink
 from sitl_plant.mavlink_io import DatagramDecoder, Encoder, InputStats, MAVLinkMessage, mavlink
 from sitl_plant.messages import DEFAULT_RATES_HZ, IDEAL_RATES_HZ, REQUEST_ONLY, STREAMS, MessageFactory
-from sitl_plant.parameters import INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, ParamTable
+from sitl_plant.parameters import FAULT_PARAMS, INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, ParamTable
 from sitl_plant.telemetry import truth_from_vehicle
 from sitl_plant.params import ParameterError
 from sitl_plant.protocol import Deferred, MissionManager, PeerState
@@ -202,19 +202,20 @@ class Plant:
         link_faults = [f for f in config.faults if isinstance(f, LinkFault)]
         for i, link in enumerate(self.links):
             mine = faults_of_link(link_faults, i)
+            link.clock_ms = lambda: self.vehicle.t_s * 1000.0
             if mine:
                 if config.clock == "lockstep" and i == 0 and any(
                         f.dir != "out" and (f.delay_ms or f.jitter_ms or f.reorder) for f in mine):
                     raise ValueError("fault: delay, jitter or reordering of the API link's input cannot run in "
                                      "lockstep (simulated time waits for that input); use dir=out")
                 link.faults = LinkFaults(mine, config.seed, i)
-                link.clock_ms = lambda: self.vehicle.t_s * 1000.0
         unknown = [f.link for f in link_faults if f.link.isdigit() and int(f.link) >= len(self.links)]
         if unknown:
             raise ValueError(f"fault: no link {unknown[0]} (links 0..{len(self.links) - 1})")
         sensor_faults = [f for f in config.faults if isinstance(f, SensorFault)]
         if sensor_faults and config.profile != "px4":
             raise ValueError("sensor faults act on the estimate, which only the px4 profile sends")
+        self._sensor_fault_specs = sensor_faults
         self.sensor_faults = SensorFaults(sensor_faults, config.seed) if sensor_faults else None
         self._rotor_faults = sorted((f for f in config.faults if isinstance(f, RotorFault)), key=lambda f: f.start_s)
         """Rotor faults still to come, by start time."""
@@ -655,8 +656,37 @@ class Plant:
             self.vehicle.params = self.params.vehicle()
         if name in WIND_PARAMS:
             self.vehicle.wind = self._wind()
+        if name in FAULT_PARAMS:
+            self._runtime_faults(name)
         self.ap.params_changed()
         log.info("param %s = %g", name, self.params[name])
+
+    def _runtime_faults(self, name: str) -> None:
+        """Apply the SIM_FLT_* parameters (docs/protocol.md, Faults)."""
+        p = self.params
+        if name in ("SIM_FLT_LOSS", "SIM_FLT_DELAY"):
+            loss, delay = p["SIM_FLT_LOSS"], p["SIM_FLT_DELAY"]
+            fault = LinkFault("all", "out", loss=loss, delay_ms=delay) if loss > 0.0 or delay > 0.0 else None
+            for i, link in enumerate(self.links):
+                if link.faults is None:
+                    if fault is None:
+                        continue
+                    link.faults = LinkFaults([], self.config.seed, i)
+                link.faults.set_runtime(fault)
+        elif name in ("SIM_FLT_ROTOR", "SIM_FLT_ROT_EFF"):
+            rotor = int(p["SIM_FLT_ROTOR"])
+            eff = [1.0, 1.0, 1.0, 1.0]
+            if rotor:
+                eff[rotor - 1] = p["SIM_FLT_ROT_EFF"]
+            self.vehicle.rotor_efficiency = (eff[0], eff[1], eff[2], eff[3])
+        elif name == "SIM_FLT_POS_B":
+            if not self.px4:
+                log.warning("SIM_FLT_POS_B acts on the estimate, which the ideal profile does not send")
+            bias = p["SIM_FLT_POS_B"]
+            specs = list(self._sensor_fault_specs)
+            if bias != 0.0:
+                specs.append(SensorFault("bias", self.vehicle.t_s, bias_m=(bias, 0.0, 0.0)))
+            self.sensor_faults = SensorFaults(specs, self.config.seed) if specs else None
 
     def _wind(self) -> Wind:
         """The wind of the command line plus the sine and turbulence of the SIM_WIND/TURB parameters."""

@@ -154,3 +154,19 @@ def test_param_set_of_the_wrong_type_is_refused(name: str, good: int, bad: int, 
     feed(plant, Sender()(mavlink.MAVLink_param_set_message(1, 1, name.encode(), value, good)))
     assert plant.params[name] == 3.0
     plant.close()
+
+
+def test_faults_set_at_run_time_by_param_set() -> None:
+    plant = make_plant()
+    sender = Sender()
+    feed(plant, sender(mavlink.MAVLink_param_set_message(1, 1, b"SIM_FLT_LOSS", 1.0, REAL32)))
+    lk = plant.links[0]
+    assert lk.faults is not None and lk.faults.outbound(b"x", 0.0) == []
+    feed(plant, sender(mavlink.MAVLink_param_set_message(1, 1, b"SIM_FLT_LOSS", 0.0, REAL32)))
+    assert lk.faults.outbound(b"x", 0.0) == [b"x"]
+    rotor = float(np.frombuffer(np.int32(3).tobytes(), np.float32)[0])
+    feed(plant, sender(mavlink.MAVLink_param_set_message(1, 1, b"SIM_FLT_ROT_EFF", 0.6, REAL32)))
+    feed(plant, sender(mavlink.MAVLink_param_set_message(1, 1, b"SIM_FLT_ROTOR", rotor, INT32)))
+    assert plant.vehicle.rotor_efficiency == pytest.approx((1.0, 1.0, 0.6, 1.0))
+    assert plant.ap._kernel_prm[15:19] == pytest.approx([1.0, 1.0, 0.6, 1.0])
+    plant.close()
