@@ -259,7 +259,7 @@ def from_mapping(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario
 
 def _plant_faults(faults: dict[str, Any], profile: str, where: str) -> tuple[str, ...]:
     """[faults] plant: a list of ``sitl-plant --fault`` strings, each checked as the plant will
-    (the full-stack path runs in lockstep, so the API link's input cannot be delayed)."""
+    (the full-stack path runs in lockstep, so the API link cannot be delayed)."""
     unknown = set(faults) - {"plant"}
     if unknown:
         raise ScenarioError(f"{where}: faults: unknown key(s) {', '.join(sorted(unknown))} (known: plant)")
@@ -271,10 +271,9 @@ def _plant_faults(faults: dict[str, Any], profile: str, where: str) -> tuple[str
             f = parse_fault(spec)
         except FaultError as exc:
             raise ScenarioError(f"{where}: faults.plant: {exc}") from None
-        if isinstance(f, LinkFault) and f.link in ("api", "all", "0") and f.dir != "out" \
-                and (f.delay_ms or f.jitter_ms or f.reorder):
-            raise ScenarioError(f"{where}: faults.plant: {spec!r}: the API link's input cannot be delayed or "
-                                "reordered in lockstep; use dir=out")
+        if isinstance(f, LinkFault) and f.link in ("api", "all", "0") and (f.delay_ms or f.jitter_ms or f.reorder):
+            raise ScenarioError(f"{where}: faults.plant: {spec!r}: the API link cannot be delayed, jittered or "
+                                "reordered in lockstep (loss, duplication and outages can)")
         if isinstance(f, SensorFault) and profile != "px4":
             raise ScenarioError(f"{where}: faults.plant: {spec!r}: sensor faults need plant.profile 'px4'")
     return tuple(specs)

@@ -192,6 +192,8 @@ class _Direction:
     dropped: int = 0
     duplicated: int = 0
     reordered: int = 0
+    lost: list[bytes] = field(default_factory=list)
+    """Datagrams dropped since the owner last cleared this (lockstep reads the answers among them)."""
 
     def offer(self, data: bytes, now_ms: float) -> None:
         copies = [data]
@@ -200,11 +202,10 @@ class _Direction:
             # A fixed number of draws per fault and datagram, whatever the outcome, so one
             # fault's settings never shift another's draws.
             u_loss, u_dup, u_reorder, u_jitter = rng.random(4)
-            if f.outage_s is not None and f.outage_s[0] * 1e3 <= now_ms < (f.outage_s[0] + f.outage_s[1]) * 1e3:
+            if (f.outage_s is not None and f.outage_s[0] * 1e3 <= now_ms < (f.outage_s[0] + f.outage_s[1]) * 1e3) \
+                    or u_loss < f.loss:
                 self.dropped += 1
-                return
-            if u_loss < f.loss:
-                self.dropped += 1
+                self.lost.append(data)
                 return
             if u_dup < f.dup:
                 copies.append(data)

@@ -118,6 +118,8 @@ class _Link:
         self._outbox_bytes = 0
         self.faults: LinkFaults | None = None
         """Injected faults of this link (None: none)."""
+        self.last_sent = True
+        """Whether the last flushed datagram went out (not dropped or held by a fault)."""
         self.clock_ms: Callable[[], float] = lambda: 0.0
         """The simulated time [ms] the faults run on."""
 
@@ -132,12 +134,23 @@ class _Link:
             out += self.faults.inbound(d, now)
         return out
 
+    def take_lost_inbound(self) -> list[bytes]:
+        """Datagrams that arrived and were dropped by an injected fault since the last call."""
+        if self.faults is None or not self.faults.inbound_side.lost:
+            return []
+        lost, self.faults.inbound_side.lost = self.faults.inbound_side.lost, []
+        return lost
+
     def _send(self, data: bytes) -> None:
         if self.faults is None:
             self.io.send(data)
-        else:
-            for d in self.faults.outbound(data, self.clock_ms()):
-                self.io.send(d)
+            self.last_sent = True
+            return
+        due = self.faults.outbound(data, self.clock_ms())
+        self.faults.outbound_side.lost.clear()
+        self.last_sent = any(d is data for d in due)
+        for d in due:
+            self.io.send(d)
 
     def release_held(self) -> list[bytes]:
         """Faults: send the held outgoing datagrams now due; the held incoming ones now due."""
@@ -204,10 +217,10 @@ class Plant:
             mine = faults_of_link(link_faults, i)
             link.clock_ms = lambda: self.vehicle.t_s * 1000.0
             if mine:
-                if config.clock == "lockstep" and i == 0 and any(
-                        f.dir != "out" and (f.delay_ms or f.jitter_ms or f.reorder) for f in mine):
-                    raise ValueError("fault: delay, jitter or reordering of the API link's input cannot run in "
-                                     "lockstep (simulated time waits for that input); use dir=out")
+                if config.clock == "lockstep" and i == 0 and any(f.delay_ms or f.jitter_ms or f.reorder for f in mine):
+                    raise ValueError("fault: the API link cannot be delayed, jittered or reordered in lockstep "
+                                     "(simulated time waits for its ticks and their answers); loss, duplication "
+                                     "and outages can")
                 link.faults = LinkFaults(mine, config.seed, i)
         unknown = [f.link for f in link_faults if f.link.isdigit() and int(f.link) >= len(self.links)]
         if unknown:
@@ -303,6 +316,7 @@ class Plant:
                 for data in api.receive():
                     for msg in api.decoder.decode(data):
                         self._handle(api, msg)
+                self._lost_answers()
                 if self._api_echo_ms < self._gate_ms:
                     os.sched_yield()
             while self._api_echo_ms < self._gate_ms and not self._stop:
@@ -363,6 +377,8 @@ class Plant:
             for data in link.receive():
                 for msg in link.decoder.decode(data):
                     self._handle(link, msg)
+            if link is self.api and self._lockstep:
+                self._lost_answers()
 
     def _handle(self, link: _Link, msg: MAVLinkMessage) -> None:
         if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == COMPID:
@@ -815,8 +831,24 @@ class Plant:
         if tick and self._lockstep:
             self._gate_ms = now
         if tick or not self._lockstep:
-            for link in self.links:
-                link.flush()
+            self._flush_all()
+
+    def _flush_all(self) -> None:
+        """Send every link's datagram. Lockstep: when an injected fault lost the API link's
+        tick, nobody will answer it, so simulated time goes on without waiting (as many
+        steps as a companion that saw it would have waited: none of wall time)."""
+        for link in self.links:
+            link.flush()
+        if self._gate_ms is not None and self.api.faults is not None and not self.api.last_sent:
+            self._gate_ms = None
+
+    def _lost_answers(self) -> None:
+        """Lockstep: a setpoint that arrived but was lost to an injected fault still answered
+        its tick (the companion sent it): the gate opens, the setpoint is not applied."""
+        for data in self.api.take_lost_inbound():
+            for m in _SCRATCH.decode(data):
+                if m.get_type() == "SET_ATTITUDE_TARGET":
+                    self._api_echo_ms = max(self._api_echo_ms, m.time_boot_ms)
 
     def _publish_samples(self, now: int) -> None:
         """This SIH step's samples: the IMU's attitude estimate, every EKF2 update's position."""
@@ -887,8 +919,7 @@ class Plant:
         if tick and self._lockstep:
             self._gate_ms = tick_ms
         if tick or not self._lockstep:
-            for link in self.links:
-                link.flush()
+            self._flush_all()
 
     def truth(self) -> dict[str, Any]:
         """The true state for analysis (paper frame), one sample (schema: :mod:`sitl_plant.telemetry`)."""
@@ -900,6 +931,10 @@ def px4_seed_sequences(seed: int, n_links: int) -> list[np.random.SeedSequence]:
     one per link (its MAVLink loop's race). Children of ``SeedSequence(seed)``, so the wind,
     which draws from the seed itself, is the same in both profiles."""
     return np.random.SeedSequence(seed).spawn(1 + n_links)
+
+
+_SCRATCH = DatagramDecoder(InputStats())
+"""Reads lost datagrams for the lockstep gate only (nothing it decodes is acted on)."""
 
 
 def _param_name(raw: object) -> str:

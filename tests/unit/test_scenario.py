@@ -94,7 +94,7 @@ def test_faults_are_validated_and_stay_out_of_the_companions_mission(tmp_path):
     assert s.plant_faults == ("link=api,dir=out,loss=0.1", "rotor=2,efficiency=0.8,start_s=3")
     assert "faults" not in s.companion_doc
     for bad, message in (('plant = ["link=api,loss=2"]', r"loss must be in \[0, 1\]"),
-                         ('plant = ["link=api,delay_ms=20"]', "cannot be delayed or reordered in lockstep"),
+                         ('plant = ["link=api,delay_ms=20"]', "cannot be delayed, jittered or reordered in lockstep"),
                          ('plant = "link=api"', "must be a list of strings"),
                          ('links = []', "unknown key")):
         path.write_text(VALID + f"[faults]\n{bad}\n")
