@@ -240,6 +240,8 @@ class LinkFaults:
     :meth:`outbound` and come out of the ``release_*`` methods when due."""
 
     def __init__(self, faults: Sequence[LinkFault], plant_seed: int, link_index: int) -> None:
+        self._args = (plant_seed, link_index)
+
         def side(direction: str, word: int) -> _Direction:
             fs = [f for f in faults if f.dir in (direction, "both")]
             return _Direction(fs, [_rng(f.seed, plant_seed, link_index, word, i) for i, f in enumerate(fs)])
@@ -248,6 +250,16 @@ class LinkFaults:
         self.outbound_side = side("out", 1)
         self._fixed = len(self.outbound_side.faults)
         self._runtime_rng = _rng(None, plant_seed, link_index, 2)
+
+    def restart(self) -> None:
+        """Draw afresh from the seeds (lockstep engaging: what follows depends on the seed alone)."""
+        seed, index = self._args
+        for word, side in ((0, self.inbound_side), (1, self.outbound_side)):
+            n = self._fixed if side is self.outbound_side else len(side.faults)
+            side.rngs[:n] = [_rng(f.seed, seed, index, word, i) for i, f in enumerate(side.faults[:n])]
+        self._runtime_rng = _rng(None, seed, index, 2)
+        if len(self.outbound_side.rngs) > self._fixed:
+            self.outbound_side.rngs[self._fixed] = self._runtime_rng
 
     def set_runtime(self, fault: LinkFault | None) -> None:
         """Replace the outgoing fault set at run time (SIM_FLT_* parameters); held datagrams stay held."""

@@ -453,6 +453,9 @@ class Plant:
             link.next_due_ms = {mid: now for mid, rate in link.rates_hz.items() if rate > 0.0}
             link.next_any_ms = now
         self._next_heartbeat_ms = self.time_ms
+        for link in self.links:
+            if link.faults is not None:
+                link.faults.restart()
         if self.px4:
             self._px4_start(self.time_ms)
 

@@ -117,3 +117,31 @@ def test_lockstep_waits_for_the_answer_then_falls_back_to_realtime():
         assert later.time_boot_ms > nxt.time_boot_ms
         plant.stop()
         assert "running in realtime" in plant.log()
+
+
+def lossy_flight(seconds_sim: float = 2.0) -> tuple[list[int], str]:
+    """Lockstep with 20 % of the outgoing datagrams lost (SIM_FLT_LOSS set once armed): the
+    ATTITUDE stamps that arrived, counted from arming, and the plant's log."""
+    with PlantProcess("--clock", "lockstep", "--profile", "ideal", "--seed", "5") as plant:
+        api = plant.api
+        plant.stream_attitude(250.0)
+        armed_at = plant.offboard_and_arm(thrust=0.0)
+        api.send(mavlink.MAVLink_param_set_message(1, 1, b"SIM_FLT_LOSS", 0.2, mavlink.MAV_PARAM_TYPE_REAL32))
+        api.setpoint(armed_at, 0.4)
+        stamps = []
+        while not stamps or stamps[-1] < seconds_sim * 1000:
+            for m in api.recv(10.0):
+                if m.get_type() == "ATTITUDE" and m.time_boot_ms > armed_at:
+                    stamps.append(m.time_boot_ms - armed_at)
+                    api.setpoint(m.time_boot_ms, 0.4)
+        plant.stop()
+        return stamps, plant.log()
+
+
+def test_lockstep_with_injected_loss_never_waits_for_a_lost_tick_and_repeats():
+    first, log = lossy_flight()
+    after = log.split("param SIM_FLT_LOSS = 0.2", 1)[1]  # (arming itself may meet the harness's one timeout)
+    assert "lockstep: no setpoint" not in after
+    assert 0.1 < 1 - len(first) / 500 < 0.3  # 250 Hz for 2 s, a fifth lost
+    second, _ = lossy_flight()
+    assert first == second
