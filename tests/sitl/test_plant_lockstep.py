@@ -145,3 +145,35 @@ def test_lockstep_with_injected_loss_never_waits_for_a_lost_tick_and_repeats():
     assert 0.1 < 1 - len(first) / 500 < 0.3  # 250 Hz for 2 s, a fifth lost
     second, _ = lossy_flight()
     assert first == second
+
+
+def test_lockstep_with_answers_lost_on_the_way_in_does_not_wait_for_them():
+    with PlantProcess("--clock", "lockstep", "--profile", "ideal", "--fault", "link=api,dir=in,loss=0.3,seed=2") as plant:
+        api = plant.api
+        api.wait("ATTITUDE")
+
+        def command(*args: float) -> None:
+            for _ in range(20):  # the command itself may be lost: ask again
+                try:
+                    assert api.command(*args, timeout=1.0).result == 0
+                    return
+                except AssertionError as exc:
+                    if "no message matching" not in str(exc):
+                        raise
+            raise AssertionError(f"command {args} never acknowledged")
+
+        for mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+            command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 4000)
+        api.setpoint(api.last_attitude_ms, 0.0)
+        command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+        command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        start = api.last_attitude_ms
+        mark = len(plant.log())
+        wall0 = time.monotonic()
+        last = plant.fly(2.0, thrust=0.4)
+        wall = time.monotonic() - wall0
+        assert last.time_boot_ms - start >= 2000
+        plant.stop()
+        after = plant.log()[mark:]
+    assert "lockstep: no setpoint" not in after, after
+    assert wall < 30.0  # ~150 lost answers, each would have cost the 2 s timeout
