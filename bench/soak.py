@@ -63,7 +63,20 @@ def main() -> int:
     gcs.bind(("127.0.0.1", 0))
     gcs.setblocking(False)
     zenoh_args: list[str] = []
-    seqs: list[int] = []
+    truth = {"received": 0, "next": 0, "missing": 0, "late": 0}
+    """Truth seq accounting in constant memory: gaps ahead of the next expected seq are missing
+    (until they turn up late)."""
+
+    def on_truth(sample) -> None:
+        seq = json.loads(sample.payload.to_bytes())["seq"]
+        truth["received"] += 1
+        if seq >= truth["next"]:
+            truth["missing"] += seq - truth["next"]
+            truth["next"] = seq + 1
+        else:
+            truth["late"] += 1
+            truth["missing"] -= 1
+
     session = None
     if args.zenoh:
         import zenoh
@@ -76,7 +89,7 @@ def main() -> int:
         conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{zport}"]))
         conf.insert_json5("scouting/multicast/enabled", "false")
         session = zenoh.open(conf)
-        session.declare_subscriber(TRUTH_KEY, lambda s: seqs.append(json.loads(s.payload.to_bytes())["seq"]))
+        session.declare_subscriber(TRUTH_KEY, on_truth)
         zenoh_args = ["--zenoh-truth", "--zenoh-connect", f"tcp/127.0.0.1:{zport}"]
     log = tempfile.TemporaryFile(mode="w+")
     cmd = [sys.executable, "-m", "sitl_plant", "--clock", "lockstep", "--seed", str(args.seed),
@@ -182,10 +195,9 @@ def main() -> int:
                   f"growth {growth:+.1f} % (target <= 10 %)")
             ok = ok and growth <= 10.0
     if args.zenoh:
-        missing = (max(seqs) + 1 - len(set(seqs))) if seqs else None
-        print(f"  truth samples received {len(seqs)}, seq 0..{max(seqs) if seqs else '-'}, missing {missing}, "
-              f"duplicates {len(seqs) - len(set(seqs))}")
-        ok = ok and missing == 0
+        print(f"  truth samples received {truth['received']}, seq 0..{truth['next'] - 1}, missing {truth['missing']}, "
+              f"out of order {truth['late']}")
+        ok = ok and truth["received"] > 0 and truth["missing"] == 0
     errors = [line for line in text.splitlines() if "Traceback" in line or " ERROR " in line]
     if errors:
         print("  plant errors:", *errors[:5], sep="\n    ")
