@@ -162,6 +162,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             truth.close()
     log.info("plant stopped at t=%.3f s; input %s; lockstep timeouts %d, superseded setpoints %d",
              plant.vehicle.t_s, plant.stats.as_dict(), plant.lockstep_timeouts, plant.lockstep_superseded)
+    if plant.fault_counts():
+        log.info("injected faults: %s", plant.fault_counts())
     return 0
 
 

@@ -300,6 +300,10 @@ class Plant:
                 pass
             link.io.close()
 
+    def fault_counts(self) -> dict[str, dict[str, int]]:
+        """Datagrams each faulty link's injected faults dropped, duplicated and reordered, by link endpoint."""
+        return {str(lk.io.endpoint): lk.faults.counts() for lk in self.links if lk.faults is not None}
+
     @property
     def time_ms(self) -> int:
         return round(self.vehicle.t_s * 1000.0)

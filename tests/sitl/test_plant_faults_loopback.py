@@ -41,3 +41,10 @@ def test_position_bias_reaches_the_wire() -> None:
     before = [x for t, x in xs if t < 1000]
     after = [x for t, x in xs if t >= 1100]
     assert before and after and max(map(abs, before)) < 1.0 and min(after) > 4.0
+
+
+def test_fault_counts_are_reported_per_link() -> None:
+    p = InProcessPlant(profile="ideal", faults=[LinkFault("api", dir="out", loss=0.5, dup=0.2)])
+    p.run(1.0)
+    (counts,) = p.plant.fault_counts().values()
+    assert counts["out_dropped"] > 10 and counts["out_duplicated"] > 3 and counts["in_dropped"] == 0
