@@ -6,7 +6,7 @@ arm, then every ATTITUDE answered at once with a setpoint from a small altitude
 hold on LOCAL_POSITION_NED). Samples the RSS of the plant and of this process over
 simulated time and reports, at the end: simulated time flown, real-time factor,
 lockstep timeouts, each process's RSS after the first minute and at the end
-(growth, target <= 10 %), the plant's exit status and, with ``--zenoh``, whether
+(growth; target <= 10 % for the plant, the responder's own is shown), the plant's exit status and, with ``--zenoh``, whether
 every truth sample's ``seq`` arrived (the plant publishes them on a Zenoh peer
 session this script subscribes to).
 
@@ -187,13 +187,14 @@ def main() -> int:
     ok = crashed is None and code == 0
     after = [x for x in samples if x[0] >= 60.0]
     if len(after) >= 2:
-        for i, name in ((1, "plant"), (2, "soak responder")):
+        for i, name in ((1, "plant"), (2, "this responder")):
             base = after[0][i]
             peak = max(x[i] for x in after)
             growth = (peak - base) / base * 100.0
+            target = "(target <= 10 %)" if i == 1 else "(the measuring process, with its Zenoh session: not judged)"
             print(f"  {name}: RSS {base} kB at 60 s, peak after {peak} kB, end {after[-1][i]} kB: "
-                  f"growth {growth:+.1f} % (target <= 10 %)")
-            ok = ok and growth <= 10.0
+                  f"growth {growth:+.1f} % {target}")
+            ok = ok and (growth <= 10.0 or i == 2)
     if args.zenoh:
         print(f"  truth samples received {truth['received']}, seq 0..{truth['next'] - 1}, missing {truth['missing']}, "
               f"out of order {truth['late']}")
