@@ -12,10 +12,12 @@ from collections.abc import Sequence
 import numpy as np
 
 from sitl_plant.disturbance import DisturbanceError, parse_wind_spec
+from sitl_plant.faults import parse_fault
 from sitl_plant.link import EndpointError, parse_endpoint
 from sitl_plant.parameters import load_param_file, parse_assignment
 from sitl_plant.params import ParameterError
 from sitl_plant.server import PROFILES, Plant, PlantConfig
+from sitl_plant.signing import load_key
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +66,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to listen on; repeatable")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 configuration file")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault (repeatable): link=api|gcs|all|N[,dir=in|out|both][,loss=P][,dup=P]"
+                        "[,reorder=P][,delay_ms=D][,jitter_ms=J][,outage=START_S:DURATION_S][,seed=N] or "
+                        "sensor=position[,mode=frozen|bias|noise][,start_s=S][,duration_s=S][,bias_m=X:Y:Z]"
+                        "[,sigma_m=S][,seed=N]; simulated time, seeded by --seed (docs/protocol.md, Faults)")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="sign every frame with the MAVLink 2 key in FILE (32 raw bytes or 64 hex digits) and refuse "
+                        "unsigned frames other than HEARTBEAT and RADIO_STATUS, forged and replayed ones "
+                        "(docs/protocol.md, Signing). Off by default: then anyone who can reach a link may command")
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     return p
 
@@ -114,6 +125,8 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
         wind_axes=wind_axes,
         seed=args.seed,
         profile=args.profile,
+        faults=[parse_fault(f) for f in args.fault],
+        signing_key=load_key(args.signing_key) if args.signing_key else None,
     )
 
 
@@ -149,6 +162,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             truth.close()
     log.info("plant stopped at t=%.3f s; input %s; lockstep timeouts %d, superseded setpoints %d",
              plant.vehicle.t_s, plant.stats.as_dict(), plant.lockstep_timeouts, plant.lockstep_superseded)
+    if plant.fault_counts():
+        log.info("injected faults: %s", plant.fault_counts())
     return 0
 
 

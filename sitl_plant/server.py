@@ -30,14 +30,16 @@ import numpy as np
 from sitl_plant import autopilot as apm, frames, kernel, protocol, px4timing
 from sitl_plant.autopilot import AttitudeTarget, Autopilot, CommandResult
 from sitl_plant.disturbance import AxisModel, Sine, Turbulence, Wind, AXES
+from sitl_plant.faults import LinkFault, LinkFaults, RotorFault, SensorFault, SensorFaults, faults_of_link
 from sitl_plant.estimator import AttitudeEstimate, Estimator, PositionEstimate
 from sitl_plant.link import Endpoint, UdpLink
 from sitl_plant.mavlink_io import DatagramDecoder, Encoder, InputStats, MAVLinkMessage, mavlink
 from sitl_plant.messages import DEFAULT_RATES_HZ, IDEAL_RATES_HZ, REQUEST_ONLY, STREAMS, MessageFactory
-from sitl_plant.parameters import INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, ParamTable
+from sitl_plant.parameters import FAULT_PARAMS, INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, ParamTable
 from sitl_plant.telemetry import truth_from_vehicle
 from sitl_plant.params import ParameterError
 from sitl_plant.protocol import Deferred, MissionManager, PeerState
+from sitl_plant.signing import KEY_LEN, Signer
 from sitl_plant.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
@@ -88,17 +90,21 @@ class PlantConfig:
     seed: int = 0
     profile: str = "px4"
     """Realism profile, one of :data:`PROFILES`."""
+    faults: Sequence[LinkFault | SensorFault | RotorFault] = ()
+    """Injected faults (:mod:`sitl_plant.faults`); none by default."""
+    signing_key: bytes | None = None
+    """MAVLink 2 signing key (32 bytes); None: signing off (anyone may command, as PX4 without a key)."""
 
 
 class _Link:
     """A link and its per-link protocol state (mode, stream rates, codec)."""
 
     def __init__(self, endpoint: Endpoint, mode: str, sysid: int, stats: InputStats,
-                 default_rates_hz: Mapping[int, float]) -> None:
+                 default_rates_hz: Mapping[int, float], signer: Signer | None = None, link_id: int = 0) -> None:
         self.io = UdpLink(endpoint)
         self.mode = mode
-        self.decoder = DatagramDecoder(stats)
-        self.encoder = Encoder(sysid, COMPID)
+        self.decoder = DatagramDecoder(stats, signer)
+        self.encoder = Encoder(sysid, COMPID, signer, link_id)
         self.rates_hz: dict[int, float] = dict(default_rates_hz)
         self.scheduler: px4timing.LinkScheduler | None = None
         """px4 profile: this link's MAVLink main loop."""
@@ -110,6 +116,49 @@ class _Link:
 
         self._outbox: list[bytes] = []
         self._outbox_bytes = 0
+        self.faults: LinkFaults | None = None
+        """Injected faults of this link (None: none)."""
+        self.last_sent = True
+        """Whether the last flushed datagram went out (not dropped or held by a fault)."""
+        self.clock_ms: Callable[[], float] = lambda: 0.0
+        """The simulated time [ms] the faults run on."""
+
+    def receive(self) -> list[bytes]:
+        """The datagrams that have arrived (after this link's injected faults)."""
+        data = self.io.receive()
+        if self.faults is None:
+            return data
+        now = self.clock_ms()
+        out = self.faults.release_inbound(now)
+        for d in data:
+            out += self.faults.inbound(d, now)
+        return out
+
+    def take_lost_inbound(self) -> list[bytes]:
+        """Datagrams that arrived and were dropped by an injected fault since the last call."""
+        if self.faults is None or not self.faults.inbound_side.lost:
+            return []
+        lost, self.faults.inbound_side.lost = self.faults.inbound_side.lost, []
+        return lost
+
+    def _send(self, data: bytes) -> None:
+        if self.faults is None:
+            self.io.send(data)
+            self.last_sent = True
+            return
+        due = self.faults.outbound(data, self.clock_ms())
+        self.faults.outbound_side.lost.clear()
+        self.last_sent = any(d is data for d in due)
+        for d in due:
+            self.io.send(d)
+
+    def release_held(self) -> list[bytes]:
+        """Faults: send the held outgoing datagrams now due; the held incoming ones now due."""
+        assert self.faults is not None
+        now = self.clock_ms()
+        for d in self.faults.release_outbound(now):
+            self.io.send(d)
+        return self.faults.release_inbound(now)
 
     def send(self, *msgs: MAVLinkMessage) -> None:
         """Send now, in one datagram (after whatever is queued)."""
@@ -132,7 +181,7 @@ class _Link:
 
     def flush(self) -> None:
         if self._outbox:
-            self.io.send(b"".join(self._outbox))
+            self._send(b"".join(self._outbox))
             self._outbox.clear()
             self._outbox_bytes = 0
 
@@ -159,9 +208,30 @@ class Plant:
         self.px4 = config.profile == "px4"
         rates = DEFAULT_RATES_HZ if self.px4 else IDEAL_RATES_HZ
         modes = ["onboard" if i == 0 else "normal" for i in range(len(config.endpoints))]
-        self.links = [_Link(ep, mode, config.sysid, self.stats, rates[mode])
-                      for ep, mode in zip(config.endpoints, modes)]
+        self.signer = Signer(config.signing_key, time.time) if config.signing_key is not None else None
+        self.links = [_Link(ep, mode, config.sysid, self.stats, rates[mode], self.signer, link_id)
+                      for link_id, (ep, mode) in enumerate(zip(config.endpoints, modes))]
         self.api = self.links[0]
+        link_faults = [f for f in config.faults if isinstance(f, LinkFault)]
+        for i, link in enumerate(self.links):
+            mine = faults_of_link(link_faults, i)
+            link.clock_ms = lambda: self.vehicle.t_s * 1000.0
+            if mine:
+                if config.clock == "lockstep" and i == 0 and any(f.delay_ms or f.jitter_ms or f.reorder for f in mine):
+                    raise ValueError("fault: the API link cannot be delayed, jittered or reordered in lockstep "
+                                     "(simulated time waits for its ticks and their answers); loss, duplication "
+                                     "and outages can")
+                link.faults = LinkFaults(mine, config.seed, i)
+        unknown = [f.link for f in link_faults if f.link.isdigit() and int(f.link) >= len(self.links)]
+        if unknown:
+            raise ValueError(f"fault: no link {unknown[0]} (links 0..{len(self.links) - 1})")
+        sensor_faults = [f for f in config.faults if isinstance(f, SensorFault)]
+        if sensor_faults and config.profile != "px4":
+            raise ValueError("sensor faults act on the estimate, which only the px4 profile sends")
+        self._sensor_fault_specs = sensor_faults
+        self.sensor_faults = SensorFaults(sensor_faults, config.seed) if sensor_faults else None
+        self._rotor_faults = sorted((f for f in config.faults if isinstance(f, RotorFault)), key=lambda f: f.start_s)
+        """Rotor faults still to come, by start time."""
         self.factory = MessageFactory(self.ap, config.sysid, self._error_counts)
         self.truth_sink = truth_sink
         self.estimator: Estimator | None = None
@@ -230,6 +300,10 @@ class Plant:
                 pass
             link.io.close()
 
+    def fault_counts(self) -> dict[str, dict[str, int]]:
+        """Datagrams each faulty link's injected faults dropped, duplicated and reordered, by link endpoint."""
+        return {str(lk.io.endpoint): lk.faults.counts() for lk in self.links if lk.faults is not None}
+
     @property
     def time_ms(self) -> int:
         return round(self.vehicle.t_s * 1000.0)
@@ -243,9 +317,10 @@ class Plant:
             while self._api_echo_ms < self._gate_ms and time.perf_counter() < spin_until:
                 # Poll the API link without sleeping: the answer usually comes within
                 # tens of microseconds, and a sleeping process costs a wake-up each tick.
-                for data in api.io.receive():
+                for data in api.receive():
                     for msg in api.decoder.decode(data):
                         self._handle(api, msg)
+                self._lost_answers()
                 if self._api_echo_ms < self._gate_ms:
                     os.sched_yield()
             while self._api_echo_ms < self._gate_ms and not self._stop:
@@ -303,9 +378,11 @@ class Plant:
     def _poll(self, timeout: float) -> None:
         for key, _ in self._sel.select(timeout):
             link: _Link = key.data
-            for data in link.io.receive():
+            for data in link.receive():
                 for msg in link.decoder.decode(data):
                     self._handle(link, msg)
+            if link is self.api and self._lockstep:
+                self._lost_answers()
 
     def _handle(self, link: _Link, msg: MAVLinkMessage) -> None:
         if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == COMPID:
@@ -380,6 +457,9 @@ class Plant:
             link.next_due_ms = {mid: now for mid, rate in link.rates_hz.items() if rate > 0.0}
             link.next_any_ms = now
         self._next_heartbeat_ms = self.time_ms
+        for link in self.links:
+            if link.faults is not None:
+                link.faults.restart()
         if self.px4:
             self._px4_start(self.time_ms)
 
@@ -540,8 +620,15 @@ class Plant:
         if spec is None:
             log.warning("unknown param: %s", name)
             return
+        if msg.param_type != spec.kind:
+            # As PX4's mavlink_parameters: a type other than the parameter's is refused, nothing echoed.
+            self.stats.invalid += 1
+            log.warning("PARAM_SET refused: %s is %s, the request says type %d", name,
+                        "INT32 (6)" if spec.kind == INT32 else "REAL32 (9)", msg.param_type)
+            self._statustext(apm.CRITICAL, f"[pm] param types mismatch param: {name}")
+            return
         value = msg.param_value
-        if spec.kind == INT32 and msg.param_type == INT32:
+        if spec.kind == INT32:
             value = float(struct.unpack("<i", struct.pack("<f", value))[0])
         try:
             self.params.set(name, value)
@@ -554,6 +641,35 @@ class Plant:
         # Echo the value now in force (the old one if refused), as PX4 does.
         self.links_send_all(self._param_value(name))
 
+    def _on_setup_signing(self, link: _Link, msg: MAVLinkMessage) -> None:
+        """SETUP_SIGNING, accepted only from the API link, and, once a key is set, only signed
+        with it (the decoder has already refused anything else). An all-zero key with
+        initial_timestamp 0 turns signing off. See docs/protocol.md, "Signing"."""
+        if not self._target_ok(msg, allow_broadcast=False):
+            return
+        if link is not self.api:
+            self.stats.invalid += 1
+            log.warning("SETUP_SIGNING refused: only accepted on the API link (%s), came on %s",
+                        self.api.io.endpoint, link.io.endpoint)
+            return
+        key = bytes(msg.secret_key)
+        if len(key) != KEY_LEN:
+            key = key.ljust(KEY_LEN, b"\x00")[:KEY_LEN]
+        if not any(key) and msg.initial_timestamp == 0:
+            self._set_signer(None)
+            log.warning("signing turned off by SETUP_SIGNING from %d/%d", msg.get_srcSystem(), msg.get_srcComponent())
+            return
+        signer = Signer(key, time.time)
+        signer.timestamp = max(signer.timestamp, msg.initial_timestamp)
+        self._set_signer(signer)
+        log.info("signing key set by SETUP_SIGNING from %d/%d", msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _set_signer(self, signer: Signer | None) -> None:
+        self.signer = signer
+        for lk in self.links:
+            lk.decoder.signer = signer
+            lk.encoder.signer = signer
+
     def links_send_all(self, msg: MAVLinkMessage) -> None:
         for link in self.links:
             link.send(msg)
@@ -563,8 +679,37 @@ class Plant:
             self.vehicle.params = self.params.vehicle()
         if name in WIND_PARAMS:
             self.vehicle.wind = self._wind()
+        if name in FAULT_PARAMS:
+            self._runtime_faults(name)
         self.ap.params_changed()
         log.info("param %s = %g", name, self.params[name])
+
+    def _runtime_faults(self, name: str) -> None:
+        """Apply the SIM_FLT_* parameters (docs/protocol.md, Faults)."""
+        p = self.params
+        if name in ("SIM_FLT_LOSS", "SIM_FLT_DELAY"):
+            loss, delay = p["SIM_FLT_LOSS"], p["SIM_FLT_DELAY"]
+            fault = LinkFault("all", "out", loss=loss, delay_ms=delay) if loss > 0.0 or delay > 0.0 else None
+            for i, link in enumerate(self.links):
+                if link.faults is None:
+                    if fault is None:
+                        continue
+                    link.faults = LinkFaults([], self.config.seed, i)
+                link.faults.set_runtime(fault)
+        elif name in ("SIM_FLT_ROTOR", "SIM_FLT_ROT_EFF"):
+            rotor = int(p["SIM_FLT_ROTOR"])
+            eff = [1.0, 1.0, 1.0, 1.0]
+            if rotor:
+                eff[rotor - 1] = p["SIM_FLT_ROT_EFF"]
+            self.vehicle.rotor_efficiency = (eff[0], eff[1], eff[2], eff[3])
+        elif name == "SIM_FLT_POS_B":
+            if not self.px4:
+                log.warning("SIM_FLT_POS_B acts on the estimate, which the ideal profile does not send")
+            bias = p["SIM_FLT_POS_B"]
+            specs = list(self._sensor_fault_specs)
+            if bias != 0.0:
+                specs.append(SensorFault("bias", self.vehicle.t_s, bias_m=(bias, 0.0, 0.0)))
+            self.sensor_faults = SensorFaults(specs, self.config.seed) if specs else None
 
     def _wind(self) -> Wind:
         """The wind of the command line plus the sine and turbulence of the SIM_WIND/TURB parameters."""
@@ -585,6 +730,19 @@ class Plant:
         self._services_ms = now
         if not self.px4:
             self._send_deferred(now)  # the px4 profile's go out in the MAVLink loop (_after_step_px4)
+        while self._rotor_faults and self.vehicle.t_s >= self._rotor_faults[0].start_s - 1e-9:
+            f = self._rotor_faults.pop(0)
+            eff = list(self.vehicle.rotor_efficiency)
+            eff[f.rotor - 1] = f.efficiency
+            self.vehicle.rotor_efficiency = (eff[0], eff[1], eff[2], eff[3])
+            self.ap.params_changed()  # the compiled path reads the efficiencies with the parameters
+            log.warning("fault: rotor %d at %.0f %% efficiency from t=%.3f s", f.rotor, 100 * f.efficiency,
+                        self.vehicle.t_s)
+        for link in self.links:
+            if link.faults is not None:
+                for data in link.release_held():
+                    for msg in link.decoder.decode(data):
+                        self._handle(link, msg)
         names = self.params.names
         for link, peer in self._peers.items():
             for i in peer.params.take(elapsed, len(names)):
@@ -616,6 +774,7 @@ class Plant:
         "MISSION_ITEM_INT": _on_mission,
         "MISSION_ITEM": _on_mission,
         "MISSION_CLEAR_ALL": _on_mission,
+        "SETUP_SIGNING": _on_setup_signing,
     }
 
     # --- output -------------------------------------------------------------------------
@@ -635,7 +794,8 @@ class Plant:
 
     def _error_counts(self) -> tuple[int, int, int, int, int]:
         s = self.stats
-        return s.dropped, s.bad_frames + s.truncated, s.mavlink1 + s.unknown_id, s.wrong_target, s.invalid
+        return (s.dropped, s.bad_frames + s.truncated + s.unsigned + s.bad_signature + s.replayed,
+                s.mavlink1 + s.unknown_id, s.wrong_target, s.invalid)
 
     def _after_step(self) -> None:
         """Send what is due at this step. In lockstep, messages due between ticks are
@@ -683,8 +843,24 @@ class Plant:
         if tick and self._lockstep:
             self._gate_ms = now
         if tick or not self._lockstep:
-            for link in self.links:
-                link.flush()
+            self._flush_all()
+
+    def _flush_all(self) -> None:
+        """Send every link's datagram. Lockstep: when an injected fault lost the API link's
+        tick, nobody will answer it, so simulated time goes on without waiting (as many
+        steps as a companion that saw it would have waited: none of wall time)."""
+        for link in self.links:
+            link.flush()
+        if self._gate_ms is not None and self.api.faults is not None and not self.api.last_sent:
+            self._gate_ms = None
+
+    def _lost_answers(self) -> None:
+        """Lockstep: a setpoint that arrived but was lost to an injected fault still answered
+        its tick (the companion sent it): the gate opens, the setpoint is not applied."""
+        for data in self.api.take_lost_inbound():
+            for m in _SCRATCH.decode(data):
+                if m.get_type() == "SET_ATTITUDE_TARGET":
+                    self._api_echo_ms = max(self._api_echo_ms, m.time_boot_ms)
 
     def _publish_samples(self, now: int) -> None:
         """This SIH step's samples: the IMU's attitude estimate, every EKF2 update's position."""
@@ -697,6 +873,8 @@ class Plant:
         if step % px4timing.EKF_IMU_SAMPLES == 0:
             pos = est.position(now, frames.flip_vector(v.position_m), frames.flip_vector(v.velocity_m_s),
                                self.ap.landed)
+            if self.sensor_faults is not None:
+                pos = self.sensor_faults.apply(pos)
             self._topics[px4timing.EKF].publish(now, pos)
             self.ap.navigation_estimate(pos.position_m, pos.velocity_m_s)
         if self.truth_sink is not None:
@@ -757,8 +935,7 @@ class Plant:
         if tick and self._lockstep:
             self._gate_ms = tick_ms
         if tick or not self._lockstep:
-            for link in self.links:
-                link.flush()
+            self._flush_all()
 
     def truth(self) -> dict[str, Any]:
         """The true state for analysis (paper frame), one sample (schema: :mod:`sitl_plant.telemetry`)."""
@@ -770,6 +947,10 @@ def px4_seed_sequences(seed: int, n_links: int) -> list[np.random.SeedSequence]:
     one per link (its MAVLink loop's race). Children of ``SeedSequence(seed)``, so the wind,
     which draws from the seed itself, is the same in both profiles."""
     return np.random.SeedSequence(seed).spawn(1 + n_links)
+
+
+_SCRATCH = DatagramDecoder(InputStats())
+"""Reads lost datagrams for the lockstep gate only (nothing it decodes is acted on)."""
 
 
 def _param_name(raw: object) -> str:

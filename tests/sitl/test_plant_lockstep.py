@@ -117,3 +117,63 @@ def test_lockstep_waits_for_the_answer_then_falls_back_to_realtime():
         assert later.time_boot_ms > nxt.time_boot_ms
         plant.stop()
         assert "running in realtime" in plant.log()
+
+
+def lossy_flight(seconds_sim: float = 2.0) -> tuple[list[int], str]:
+    """Lockstep with 20 % of the outgoing datagrams lost (SIM_FLT_LOSS set once armed): the
+    ATTITUDE stamps that arrived, counted from arming, and the plant's log."""
+    with PlantProcess("--clock", "lockstep", "--profile", "ideal", "--seed", "5") as plant:
+        api = plant.api
+        plant.stream_attitude(250.0)
+        armed_at = plant.offboard_and_arm(thrust=0.0)
+        api.send(mavlink.MAVLink_param_set_message(1, 1, b"SIM_FLT_LOSS", 0.2, mavlink.MAV_PARAM_TYPE_REAL32))
+        api.setpoint(armed_at, 0.4)
+        stamps = []
+        while not stamps or stamps[-1] < seconds_sim * 1000:
+            for m in api.recv(10.0):
+                if m.get_type() == "ATTITUDE" and m.time_boot_ms > armed_at:
+                    stamps.append(m.time_boot_ms - armed_at)
+                    api.setpoint(m.time_boot_ms, 0.4)
+        plant.stop()
+        return stamps, plant.log()
+
+
+def test_lockstep_with_injected_loss_never_waits_for_a_lost_tick_and_repeats():
+    first, log = lossy_flight()
+    after = log.split("param SIM_FLT_LOSS = 0.2", 1)[1]  # (arming itself may meet the harness's one timeout)
+    assert "lockstep: no setpoint" not in after
+    assert 0.1 < 1 - len(first) / 500 < 0.3  # 250 Hz for 2 s, a fifth lost
+    second, _ = lossy_flight()
+    assert first == second
+
+
+def test_lockstep_with_answers_lost_on_the_way_in_does_not_wait_for_them():
+    with PlantProcess("--clock", "lockstep", "--profile", "ideal", "--fault", "link=api,dir=in,loss=0.3,seed=2") as plant:
+        api = plant.api
+        api.wait("ATTITUDE")
+
+        def command(*args: float) -> None:
+            for _ in range(20):  # the command itself may be lost: ask again
+                try:
+                    assert api.command(*args, timeout=1.0).result == 0
+                    return
+                except AssertionError as exc:
+                    if "no message matching" not in str(exc):
+                        raise
+            raise AssertionError(f"command {args} never acknowledged")
+
+        for mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+            command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 4000)
+        api.setpoint(api.last_attitude_ms, 0.0)
+        command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+        command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        start = api.last_attitude_ms
+        mark = len(plant.log())
+        wall0 = time.monotonic()
+        last = plant.fly(2.0, thrust=0.4)
+        wall = time.monotonic() - wall0
+        assert last.time_boot_ms - start >= 2000
+        plant.stop()
+        after = plant.log()[mark:]
+    assert "lockstep: no setpoint" not in after, after
+    assert wall < 30.0  # ~150 lost answers, each would have cost the 2 s timeout

@@ -91,3 +91,10 @@ def test_the_hover_thrust_is_configured_from_the_believed_vehicle_not_the_true_o
     # ... while the heavier vehicle it simulates needs 30 % more.
     assert table.vehicle().mass_kg == pytest.approx(1.3 * nominal.vehicle.mass_kg)
     assert sets["MPC_THR_HOVER"] == pytest.approx(_sets(plant_command(nominal, 14600, "px4", []))["MPC_THR_HOVER"])
+
+
+def test_the_scenarios_faults_reach_the_plant_command():
+    s = from_mapping({**DOC, "faults": {"plant": ["link=api,dir=out,loss=0.1", "rotor=1,efficiency=0.9"]}})
+    ns = plant_cli._parser().parse_args(plant_command(s, 14600, "px4", [])[3:])
+    assert ns.fault == ["link=api,dir=out,loss=0.1", "rotor=1,efficiency=0.9"]
+    assert plant_cli.build_config(ns).faults
