@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tests.sitl.plant_harness import PlantProcess
+from tests.sitl.plant_harness import PlantProcess, mavlink
 
 pytestmark = pytest.mark.sitl
 
