@@ -490,7 +490,7 @@ class ControlLoop:
         assert s.target is not None
         r = sp.rates_frd_rad_s
         s.send_setpoint(s.codec.set_attitude_target_rates(t_ms, s.target[0], s.target[1], r, sp.thrust_norm),
-                        (r[0], r[1], r[2], sp.thrust_norm))
+                        (r[0], r[1], r[2], sp.thrust_norm), t_ms)
         self.setpoints_sent += 1
 
     def _safe_command(self) -> Setpoint:

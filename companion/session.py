@@ -47,8 +47,9 @@ a second controller:
 * a COMMAND_ACK addressed to the companion's ids for a command it did not send in
   the last :data:`FOREIGN_ACK_WINDOW_S`;
 * (PX4-like autopilots) ATTITUDE_TARGET, the setpoint the autopilot reports,
-  matching none of the setpoints the companion sent in the last
-  :data:`SETPOINT_MATCH_WINDOW_S` on :data:`SETPOINT_MISMATCHES` reports in a row
+  matching none of the setpoints the companion sent for the last
+  :data:`SETPOINT_MATCH_WINDOW_S` of the autopilot's time (its time_boot_ms; of wall time
+  for setpoints without a stamp) on :data:`SETPOINT_MISMATCHES` reports in a row
   while it flies in its control mode.
 
 With a signing key, unsigned HEARTBEATs (which the codec lets through, as the spec
@@ -117,7 +118,8 @@ SESSION_HANDLED = HANDLED | CONTROL_MESSAGES | {MSG_ATTITUDE_TARGET}
 FOREIGN_ACK_WINDOW_S = 10.0
 """A COMMAND_ACK for the companion's ids of a command it did not send this recently is another controller's [s]."""
 SETPOINT_MATCH_WINDOW_S = 0.5
-"""ATTITUDE_TARGET is compared with the setpoints sent this recently [wall s]."""
+"""ATTITUDE_TARGET is compared with the setpoints sent for this much of the autopilot's time before
+its stamp [s] (a simulator in lockstep may run far slower than the wall clock)."""
 SETPOINT_MISMATCHES = 3
 """ATTITUDE_TARGET reports in a row matching no recent setpoint that mean another controller."""
 SETPOINT_TOLERANCE = 1e-3
@@ -237,7 +239,8 @@ class Session:
         """With a signing key: unsigned HEARTBEAT / RADIO_STATUS frames passed by the codec, ignored."""
         self.check_setpoints = False
         """Compare the autopilot's ATTITUDE_TARGET with the setpoints sent (second controller)."""
-        self._sent_setpoints: deque[tuple[float, tuple[float, float, float, float]]] = deque(maxlen=512)
+        self._sent_setpoints: deque[tuple[float, int | None, tuple[float, float, float, float]]] = deque(maxlen=4096)
+        """(wall time [s], the time_boot_ms it answered or None, values) of each setpoint sent."""
         self._mismatches = 0
         self._commands_sent: dict[int, float] = {}
         self._boot_ms = -1
@@ -415,8 +418,14 @@ class Session:
         now = self._clock()
         got = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust)
         recent = False
-        for t, sp in reversed(self._sent_setpoints):  # newest first: the match is usually the last one sent
-            if now - t > SETPOINT_MATCH_WINDOW_S:
+        window_ms = 1000.0 * SETPOINT_MATCH_WINDOW_S
+        for t, boot_ms, sp in reversed(self._sent_setpoints):  # newest first: usually the last one sent
+            if boot_ms is None:
+                if now - t > SETPOINT_MATCH_WINDOW_S:
+                    break
+            elif boot_ms > msg.time_boot_ms:
+                continue  # answers a later state than the report's
+            elif msg.time_boot_ms - boot_ms > window_ms:
                 break
             recent = True
             if all(abs(a - b) <= SETPOINT_TOLERANCE for a, b in zip(got, sp)):
@@ -504,15 +513,17 @@ class Session:
 
     # -- sending ---------------------------------------------------------------------
 
-    def send_setpoint(self, data: bytes, values: tuple[float, float, float, float] | None = None) -> None:
+    def send_setpoint(self, data: bytes, values: tuple[float, float, float, float] | None = None,
+                      time_boot_ms: int | None = None) -> None:
         """Send a setpoint now, after any command held for this tick; ``values`` (roll, pitch,
-        yaw rate [rad/s], thrust 0..1) are remembered for the ATTITUDE_TARGET check."""
+        yaw rate [rad/s], thrust 0..1) and the ``time_boot_ms`` [ms] of the state it answers are
+        remembered for the ATTITUDE_TARGET check."""
         if self._outbox:
             self._flush_outbox()
         self._last_tick = self._clock()
         self.link.send(data)
         if values is not None:
-            self._sent_setpoints.append((self._last_tick, values))
+            self._sent_setpoints.append((self._last_tick, time_boot_ms, values))
 
     def _send_command(self, data: bytes, command: int | None = None) -> None:
         now = self._clock()
