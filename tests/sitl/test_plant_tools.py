@@ -36,7 +36,7 @@ def test_mavsdk_discovers_reads_telemetry_arms_and_climbs_in_offboard():
         assert seen["mode_before"] in ("3", "FlightMode.HOLD", "HOLD")  # MAVSDK decodes PX4 Hold
         assert seen["mode"] in ("7", "FlightMode.OFFBOARD", "OFFBOARD")
         assert seen["start_down_m"] - seen["top_down_m"] >= 1.0
-        assert abs(seen["roll_deg"]) < 1.0
+        assert abs(seen["roll_deg"]) < 3.0  # level, within the px4 profile's attitude-estimate error (~0.9 deg std)
         plant.stop()
         assert "Armed by external command" in plant.log()
 
