@@ -797,12 +797,8 @@ class Plant:
         return (s.dropped, s.bad_frames + s.truncated + s.unsigned + s.bad_signature + s.replayed,
                 s.mavlink1 + s.unknown_id, s.wrong_target, s.invalid)
 
-    def _after_step(self) -> None:
-        """Send what is due at this step. In lockstep, messages due between ticks are
-        generated on time but travel with the next tick's datagram (one send per tick)."""
-        if self.px4:
-            self._after_step_px4()
-            return
+    def _texts_and_heartbeat(self) -> int:
+        """Send the autopilot's new texts and queue the 1 Hz HEARTBEAT when due; the time [ms]."""
         for sev, text in self.ap.take_texts():
             self._statustext(sev, text)
         now = self.time_ms
@@ -810,6 +806,15 @@ class Plant:
             self._next_heartbeat_ms = now + 1000
             for link in self.links:
                 link.queue(self.factory.heartbeat())
+        return now
+
+    def _after_step(self) -> None:
+        """Send what is due at this step. In lockstep, messages due between ticks are
+        generated on time but travel with the next tick's datagram (one send per tick)."""
+        if self.px4:
+            self._after_step_px4()
+            return
+        now = self._texts_and_heartbeat()
         tick = False
         for link in self.links:
             if now < link.next_any_ms - 1e-9:
@@ -891,13 +896,7 @@ class Plant:
     def _after_step_px4(self) -> None:
         """The px4 profile's sending: each link's MAVLink loop once per SIH step (see
         :mod:`sitl_plant.px4timing`), stamps those of the samples sent."""
-        for sev, text in self.ap.take_texts():
-            self._statustext(sev, text)
-        now = self.time_ms
-        if now >= self._next_heartbeat_ms:
-            self._next_heartbeat_ms = now + 1000
-            for link in self.links:
-                link.queue(self.factory.heartbeat())
+        now = self._texts_and_heartbeat()
         tick_ms: int | None = None
         if now > self._px4_last_ms and (now - self._px4_origin_ms) % px4timing.IMU_PERIOD_MS == 0:
             self._px4_last_ms = now

@@ -28,6 +28,7 @@ from companion.mission_file import Mission, load  # noqa: E402
 from companion.readiness import Readiness  # noqa: E402
 from companion.session import Session  # noqa: E402
 from companion.tick import Counters, FlightComputer, StateAligner  # noqa: E402
+from tests.sitl.conftest import RecordingSink
 
 ROOT = Path(__file__).resolve().parents[2]
 REFERENCE = ROOT.parent / "shared" / "reference-autopilots"
@@ -58,21 +59,6 @@ class MemoryLink:
         return None
 
 
-class Samples:
-    def __init__(self) -> None:
-        self.steps: list[dict[str, Any]] = []
-        self.events: list[tuple[str, int, str, dict[str, Any]]] = []
-
-    def step(self, sample: dict[str, Any]) -> None:
-        self.steps.append(sample)
-
-    def event(self, kind: str, t_boot_ms: int, detail: str = "", **fields: Any) -> None:
-        self.events.append((kind, t_boot_ms, detail, fields))
-
-    def close(self) -> None:
-        return None
-
-
 def read_messages(path: Path, types: set[str]) -> list[Any]:
     """The messages of ``types`` in a tlog, in recorded order."""
     conn = mavutil.mavlink_connection(str(path), dialect="common")
@@ -97,7 +83,7 @@ def autopilot_params(folder: str, ap: Autopilot) -> dict[str, float]:
 @dataclass
 class Replay:
     loop: ControlLoop
-    samples: Samples
+    samples: RecordingSink
     attitudes: list[Any]
     positions: list[Any]
     mission_attitudes: list[int]
@@ -110,7 +96,7 @@ def replay(folder: str, scenario: str, ap: Autopilot) -> Replay:
     msgs = read_messages(REFERENCE / folder / f"{scenario}-autopilot-to-companion.tlog",
                          {"ATTITUDE", "LOCAL_POSITION_NED", "EXTENDED_SYS_STATE", "COMMAND_ACK", "HEARTBEAT"})
     params = autopilot_params(folder, ap)
-    sink = Samples()
+    sink = RecordingSink()
     session = Session(MemoryLink(), autopilot=ap.name)
     session.autopilot = ap
     loop = ControlLoop(session, mission, mission.controller, mission.timing.control_rate_hz, sink, None,
@@ -268,7 +254,7 @@ def test_a_gap_in_the_stamps_longer_than_the_stale_time_counts_its_missing_ticks
     params = dict(PX4.optional_params, MPC_THR_HOVER=0.5)
     session = Session(MemoryLink(), autopilot="px4")
     session.autopilot, session.target = PX4, (1, 1)
-    sink = Samples()
+    sink = RecordingSink()
     loop = ControlLoop(session, mission, mission.controller, 250.0, sink, None, StopRequest(), 1.0)
     loop.computer = FlightComputer(mission, None, 0.5, PX4.rate_loop(params, mission.torque_scale_n_m), loop.counters)
 
