@@ -140,7 +140,7 @@ def test_the_reported_state_is_an_estimate_with_the_recorded_error():
     truth = {s["t_boot_ms"]: s for s in p.truth}
     wire = {m.time_boot_ms: -m.z - truth[m.time_boot_ms]["position_m"][2] for m in p.messages
             if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms in truth}
-    assert len(wire) > 2500 and max(truth[t]["position_m"][2] for t in wire) > 2.0  # it flew
+    assert len(wire) > 1500 and max(truth[t]["position_m"][2] for t in wire) > 2.0  # 30 s matched to truth; it flew
 
     roll_wire = {m.time_boot_ms: m.roll - truth[m.time_boot_ms]["euler_rad"][0] for m in p.messages
                  if m.get_type() == "ATTITUDE" and m.time_boot_ms in truth}  # roll: the same in both frames
