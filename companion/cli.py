@@ -40,7 +40,7 @@ import logging
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -57,34 +57,22 @@ log = logging.getLogger(__name__)
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_DEGRADED = 0, 1, 2, 3
 
 
-def _positive_rate(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 < v <= 10000.0:
-        raise argparse.ArgumentTypeError(f"rate must be in (0, 10000] Hz, got {text}")
-    return v
+def _number(ok: Callable[[float], bool], what: str) -> Callable[[str], float]:
+    """An argparse type: a float for which ``ok`` holds, else an error saying ``what`` it must be."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"{what}, got {text}")
+        return v
+    return parse
 
 
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 < v < 1e6:
-        raise argparse.ArgumentTypeError(f"time must be a number of seconds > 0, got {text}")
-    return v
-
-
-def _share(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"share must be in [0, 1], got {text}")
-    return v
+_positive_rate = _number(lambda v: 0.0 < v <= 10000.0, "rate must be in (0, 10000] Hz")
+_seconds = _number(lambda v: 0.0 < v < 1e6, "time must be a number of seconds > 0")
+_share = _number(lambda v: 0.0 <= v <= 1.0, "share must be in [0, 1]")
 
 
 def _mav_id(text: str) -> int:
