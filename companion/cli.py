@@ -2,7 +2,8 @@
 
     companion --connect ENDPOINT --mission FILE [--controller NAME]
               [--autopilot auto|px4|ardupilot] [--rate HZ] [--sysid N] [--compid N]
-              [--stale-s S] [--max-replaced SHARE] [--ready-timeout S] [--liftoff-timeout S]
+              [--stale-s S] [--max-replaced SHARE] [--heartbeat-timeout S]
+              [--ready-timeout S] [--liftoff-timeout S]
               [--signing-key FILE] [--signing-link-id N]
               [--trace FILE] [--zenoh-connect ENDPOINT]... [--zenoh-listen ENDPOINT]...
               [--zenoh-config FILE] [--no-telemetry] [--busy-poll] [-v]
@@ -105,6 +106,8 @@ def _parser() -> argparse.ArgumentParser:
                         "time_boot_ms is replaced by hover (default: the mission file's timing.stale_s, 0.1)")
     p.add_argument("--max-replaced", type=_share, default=DEFAULT_MAX_REPLACED_SHARE, metavar="SHARE",
                    help="largest share of replaced mission ticks for exit status 0 (default %(default)s)")
+    p.add_argument("--heartbeat-timeout", type=_seconds, default=SessionTimeouts.heartbeat_wait_s, metavar="S",
+                   help="wait this long for the autopilot's first HEARTBEAT (default %(default)s)")
     p.add_argument("--ready-timeout", type=_seconds, default=SessionTimeouts.ready_timeout_s, metavar="S",
                    help="wait this long for a position and the autopilot's readiness (default %(default)s)")
     p.add_argument("--liftoff-timeout", type=_seconds, default=CompanionConfig.liftoff_timeout_s, metavar="S",
@@ -202,7 +205,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  trace_path=args.trace, busy_poll=args.busy_poll, stale_s=args.stale_s,
                                  max_replaced_share=args.max_replaced, liftoff_timeout_s=args.liftoff_timeout,
                                  signing_key=key, signing_link_id=args.signing_link_id,
-                                 timeouts=replace(SessionTimeouts(), ready_timeout_s=args.ready_timeout))
+                                 timeouts=replace(SessionTimeouts(), ready_timeout_s=args.ready_timeout,
+                                                  heartbeat_wait_s=args.heartbeat_timeout))
         report = fly(mission, config, sink, stop)
     except InputError as exc:
         _reason(str(exc))

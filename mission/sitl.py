@@ -109,6 +109,8 @@ def _await_failsafe_landing(group: ProcessGroup, stop: threading.Event | None) -
     end = time.monotonic() + FAILSAFE_LANDING_TIMEOUT_S
     while time.monotonic() < end and not (stop is not None and stop.is_set()):
         text = plant.log_path.read_text(encoding="utf-8", errors="replace")
+        if "Armed by" not in text:
+            return "the vehicle was never armed"
         if "Disarmed by landing" in text:
             failsafe = "Failsafe activated" in text
             return ("the plant's failsafe landed and disarmed the vehicle" if failsafe
@@ -233,6 +235,7 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
             # The companion first, so that it hears the plant's first HEARTBEAT.
             group.start("companion", [py, "-m", "companion", "--connect", f"udpin:127.0.0.1:{api}",
                                       "--mission", str(mission_path), "--controller", controller, "-v",
+                                      "--heartbeat-timeout", f"{STARTUP_TIMEOUT_S:g}",
                                       *trace, *pub], expect_exit=True, stop_first=True,
                         stop_grace_s=COMPANION_STOP_GRACE_S)
             group.wait_for_log("companion", "waiting for an autopilot HEARTBEAT", STARTUP_TIMEOUT_S)
