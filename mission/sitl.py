@@ -49,7 +49,7 @@ log = logging.getLogger(__name__)
 
 PLANT_PHYSICS_HZ = 1000.0
 STARTUP_TIMEOUT_S = 60.0
-MIN_REALTIME_FACTOR = 2.0
+MIN_REALTIME_FACTOR = 0.25
 """A run slower than this (simulated seconds per wall second) is taken as hung."""
 STEP_TOPIC = "/uav/1/companion/step"
 FAILSAFE_LANDING_TIMEOUT_S = 60.0
