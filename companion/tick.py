@@ -295,7 +295,9 @@ class FlightComputer:
     def step(self, tick: Tick, t_s: float, dt_s: float, period_s: float, landed: bool) -> StepResult:
         """One step at mission time ``t_s`` [s], ``dt_s`` [s] after the previous one (0 on
         the first); ``period_s`` is the nominal control period; ``landed`` freezes the
-        reconstructed rate-loop integrator as the autopilot freezes its own."""
+        reconstructed rate-loop integrator as the autopilot freezes its own, and the
+        controller's own state (integrals, sliding-surface memory): on the ground the
+        vehicle cannot answer its commands, so what they integrate is windup."""
         ref = self.reference(t_s)
         meas = tick.measurement
         h = dt_s if dt_s > 0.0 else period_s
@@ -326,7 +328,8 @@ class FlightComputer:
             self._follow(self.hover, tick, h, landed)
             self._identify(tick, t_s, dt_s, landed, None)
             return StepResult(self.hover, cmd, ref, "nonfinite_command", False)
-        self._state = new_state
+        if not landed:
+            self._state = new_state
         tilted = safety.tilt_rad(meas.roll_rad, meas.pitch_rad) > self.model.tilt_max_rad
         if tilted:
             self.counters.tilt_limited += 1

@@ -123,3 +123,24 @@ def test_step_sample_follows_the_telemetry_schema():
     assert s["setpoint"] == {"time_boot_ms": 40, "type_mask": 128, "thrust": res.setpoint.thrust_norm,
                              "rates_frd_rad_s": list(res.setpoint.rates_frd_rad_s)}
     assert s["timing"] == {"dt_s": 0.0, "latency_us": 55.0}
+
+
+def test_on_the_ground_the_controller_does_not_wind_up():
+    """Landed, the vehicle cannot answer the controller: its integrals must not run (a 3-ITSMC
+    left 8 s on the ground with a small attitude offset flipped the vehicle at the next climb)."""
+    def run(landed: bool, steps: int) -> tuple[float, ...]:
+        c = Counters()
+        fc = computer(c)
+        fc.start()
+        a = StateAligner(c)
+        u = ()
+        for k in range(steps):  # at 250 Hz, tilted 0.02 rad and 0.7 m above a 0 m reference
+            a.position(pos(4 * k, -0.7))
+            u = fc.step(a.attitude(att(4 * k, roll=0.02, pitch=-0.02)), 0.004 * k, 0.004 if k else 0.0, 0.004,
+                        landed=landed).command.u
+        return u
+
+    first = run(True, 2)  # the first step with a time step: what the frozen state gives every step
+    on_ground, flying = run(True, 500), run(False, 500)
+    assert on_ground == pytest.approx(first)
+    assert abs(flying[1]) > 2.0 * abs(on_ground[1]) and abs(flying[2]) > 2.0 * abs(on_ground[2])
