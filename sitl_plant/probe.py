@@ -49,6 +49,10 @@ from typing import Any
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.mavutil import mode_mapping_acm  # noqa: E402
+
+from sitl_plant.link import Endpoint, UdpLink, parse_endpoint  # noqa: E402
+from sitl_plant.signing import unix_to_signing_time  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +67,15 @@ WATCHED = {"TIMESYNC", "AUTOPILOT_VERSION", "HOME_POSITION", "CURRENT_MODE", "AV
 """Non-stream messages kept in ``watch_all``."""
 PARAMS_READ = ("MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "NAV_RCL_ACT", "COM_FAIL_ACT_T", "MC_ROLLRATE_P",
                "MC_ROLLRATE_MAX", "MC_RR_INT_LIM", "MC_ROLLRATE_K", "MAV_SYS_ID", "COM_DISARM_LAND", "NOT_A_PARAM")
+PARAMS_READ_ARDUPILOT = ("MOT_THST_HOVER", "GUID_TIMEOUT", "GUID_OPTIONS", "ATC_RAT_RLL_P", "ATC_ANGLE_BOOST",
+                         "DISARM_DELAY", "MAV_SYSID", "SYSID_THISMAV", "NOT_A_PARAM")
+"""Parameters the companion reads from ArduCopter and its system id (MAV_SYSID from 4.7, SYSID_THISMAV
+before), asked as PARAMS_READ is of PX4."""
+ACM_MODES = {number: name for name, number in mode_mapping_acm.items()}
+"""ArduCopter's custom modes by number (pymavlink's table)."""
+WALL_MARGIN = 10.0
+"""A wait for N seconds of the autopilot's clock gives up after N / time_scale * WALL_MARGIN wall seconds
+(its clock stopped): an autopilot on a loaded machine may run ten times slower than its time_scale."""
 RESULT_NAMES = {v.name: k for k, v in mavlink.enums["MAV_RESULT"].items()}
 
 
@@ -74,6 +87,11 @@ def mode_name(custom_mode: int) -> str:
     """PX4's custom mode as a navigation-state name (``main<N>`` when unknown)."""
     main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
     return MODE_NAMES.get((main, sub)) or MODE_NAMES.get((main, 0)) or f"main{main}"
+
+
+def ardupilot_mode_name(custom_mode: int) -> str:
+    """ArduCopter's custom mode as its name (``mode<N>`` when unknown)."""
+    return ACM_MODES.get(custom_mode, f"mode{custom_mode}")
 
 
 def _fields(msg: Any) -> dict[str, Any]:
@@ -89,43 +107,81 @@ def _fields(msg: Any) -> dict[str, Any]:
 
 
 class _Link:
-    def __init__(self, name: str, port: int, ident: tuple[int, int], mav_type: int) -> None:
+    """One of the probe's clients: a UDP endpoint (``udpin:`` where the autopilot sends, or ``udpout:``
+    to where it listens), its codecs, and the log of what it heard."""
+
+    def __init__(self, name: str, endpoint: int | str, ident: tuple[int, int], mav_type: int,
+                 signing_key: bytes | None = None, link_id: int = 0) -> None:
         self.name = name
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.setblocking(False)
-        self.peer: tuple[str, int] | None = None
+        self.endpoint: Endpoint = (Endpoint("udpin", "127.0.0.1", endpoint) if isinstance(endpoint, int)
+                                   else parse_endpoint(endpoint))
+        self.udp = UdpLink(self.endpoint)
+        self.sock = self.udp.sock
+        self.ident = ident
         self.rx = mavlink.MAVLink(None)
         self.rx.robust_parsing = True
         self.tx = mavlink.MAVLink(None, ident[0], ident[1])
+        if signing_key is not None:
+            for codec in (self.rx, self.tx):
+                codec.signing.secret_key = signing_key
+                codec.signing.link_id = link_id
+                codec.signing.timestamp = unix_to_signing_time(time.time())
+            self.tx.signing.sign_outgoing = True
+            self.rx.signing.allow_unsigned_callback = lambda _mav, _msg_id: True  # counted, not dropped
         self.mav_type = mav_type
         self.next_heartbeat = 0.0
         self.log: list[tuple[float, Any]] = []
 
+    @property
+    def peer(self) -> tuple[str, int] | None:
+        return self.udp.peer
+
     def send(self, *msgs: Any) -> None:
-        """Send ``msgs`` in one datagram (nothing before the autopilot has been heard)."""
-        if self.peer is not None:
-            frames = []
-            for msg in msgs:
-                frames.append(msg.pack(self.tx))
-                self.tx.seq = (self.tx.seq + 1) & 0xFF
-            self.sock.sendto(b"".join(frames), self.peer)
+        """Send ``msgs`` in one datagram (nothing before the autopilot has been heard on a ``udpin:`` link)."""
+        self.send_with(self.tx, *msgs)
+
+    def send_with(self, codec: Any, *msgs: Any) -> None:
+        """Send ``msgs`` in one datagram, packed (and signed or not) by ``codec`` instead of the link's own."""
+        frames = []
+        for msg in msgs:
+            frames.append(msg.pack(codec))
+            codec.seq = (codec.seq + 1) & 0xFF
+        self.udp.send(b"".join(frames))
 
     def close(self) -> None:
         self.sock.close()
 
 
 class Probe:
-    """The probe's two clients, bound to ``api_port`` and ``gcs_port`` on 127.0.0.1 (where the
-    autopilot sends), and the questions of ``probe.json`` in its order."""
+    """The probe's two clients on ``api`` and ``gcs`` (a port on 127.0.0.1 where the autopilot sends, or
+    an endpoint string ``udpin:HOST:PORT`` / ``udpout:HOST:PORT``; ``gcs`` None: the API link alone), and
+    the questions of ``probe.json``, each a method, asked in its order by :meth:`run`.
 
-    def __init__(self, api_port: int, gcs_port: int, time_scale: float = 1.0, hb_timeout_s: float = 30.0) -> None:
-        self.api = _Link("api", api_port, API_ID, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
-        self.gcs = _Link("gcs", gcs_port, GCS_ID, mavlink.MAV_TYPE_GCS)
-        self.links = (self.api, self.gcs)
+    ``time_scale`` is the autopilot's speed-up over real time (> 0); ``hb_timeout_s`` how long
+    :meth:`connect` waits for its HEARTBEAT [s]; ``signing_key`` (32 bytes) signs every frame sent and
+    checks every frame heard (unsigned and badly signed frames are kept, and counted by
+    :meth:`signing`)."""
+
+    def __init__(self, api: int | str, gcs: int | str | None, time_scale: float = 1.0, hb_timeout_s: float = 30.0,
+                 signing_key: bytes | None = None) -> None:
+        if not time_scale > 0:
+            raise ValueError(f"time_scale must be > 0, got {time_scale!r}")
+        if signing_key is not None and len(signing_key) != 32:
+            raise ValueError(f"signing_key must be 32 bytes, got {len(signing_key)}")
+        self.signing_key = signing_key
+        self.api = _Link("api", api, API_ID, mavlink.MAV_TYPE_ONBOARD_CONTROLLER, signing_key, 0)
+        try:
+            self.gcs = (_Link("gcs", gcs, GCS_ID, mavlink.MAV_TYPE_GCS, signing_key, 1) if gcs is not None
+                        else None)
+        except Exception:
+            self.api.close()
+            raise
+        self.links = (self.api, self.gcs) if self.gcs is not None else (self.api,)
         self.scale = time_scale
         self.hb_timeout_s = hb_timeout_s
         self.target: tuple[int, int] | None = None
+        self.autopilot: int | None = None
+        """HEARTBEAT.autopilot of the target (MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_ARDUPILOTMEGA, ...)."""
         self.ap_ms = -1.0
         self.t0 = time.monotonic()
         self.hb_state: dict[str, Any] = {}
@@ -144,6 +200,17 @@ class Probe:
         self._timesync_marker = 0x5EED0000
         self._ap_origin: tuple[float, float] | None = None
         """(first time_boot_ms heard, the probe's time then [s])."""
+        self.frames_signed: Counter[bool] = Counter()
+        """The target's messages by whether they carried a valid signature with ``signing_key``."""
+
+    @property
+    def ardupilot(self) -> bool:
+        """Whether the target says it is ArduPilot (its modes, parameters and answers are then ArduPilot's)."""
+        return self.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def mode_of(self, custom_mode: int) -> str:
+        """The target's custom mode as a name, in its own autopilot's numbering."""
+        return ardupilot_mode_name(custom_mode) if self.ardupilot else mode_name(custom_mode)
 
     # -- time and input --------------------------------------------------------------
     def now_s(self) -> float:
@@ -172,12 +239,7 @@ class Probe:
                 return
 
     def _receive(self, link: _Link) -> None:
-        while True:
-            try:
-                data, peer = link.sock.recvfrom(65536)
-            except BlockingIOError:
-                return
-            link.peer = peer
+        for data in link.udp.receive():
             self._rx_at = time.monotonic()
             msgs = self._parse(link, data)
             stamps = [s for m in msgs if (s := self._stamp_ms(m)) is not None]
@@ -223,7 +285,10 @@ class Probe:
         link.log.append((now, msg))
         if t == "HEARTBEAT" and self.target is None and src[1] == 1 and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
             self.target = src
+            self.autopilot = msg.autopilot
         ours = src == self.target
+        if ours and self.signing_key is not None:
+            self.frames_signed[msg.get_signed()] += 1
         if ours and link is self.api and hasattr(msg, "time_boot_ms") and t != "SET_ATTITUDE_TARGET":
             if self._ap_origin is None:
                 self._ap_origin = (float(msg.time_boot_ms), now)
@@ -234,7 +299,7 @@ class Probe:
                     int(self.ap_ms), self.target[0], self.target[1], mask, list(q), 0.0, 0.0, 0.0, thrust))
                 self._stream_next_ms = self.ap_ms + 20.0
         if ours and t == "HEARTBEAT" and link is self.api:
-            self.hb_state = {"mode": mode_name(msg.custom_mode), "armed": bool(msg.base_mode & 128),
+            self.hb_state = {"mode": self.mode_of(msg.custom_mode), "armed": bool(msg.base_mode & 128),
                              "base_mode": msg.base_mode, "system_status": msg.system_status, "t": now}
         elif ours and t == "EXTENDED_SYS_STATE" and link is self.api:
             self.landed_state = msg.landed_state
@@ -254,7 +319,7 @@ class Probe:
         if start < 0:
             self.pump(seconds / self.scale)
             return
-        wall_end = time.monotonic() + seconds / self.scale * 3.0 + 1.0  # in case its clock stops
+        wall_end = time.monotonic() + seconds / self.scale * WALL_MARGIN + 1.0  # in case its clock stops
         while time.monotonic() < wall_end and self.ap_ms - start < seconds * 1000.0:
             self.pump(0.005)
 
@@ -269,7 +334,7 @@ class Probe:
 
         self._listeners.append(listen)
         try:
-            start, wall_end = self.ap_ms, time.monotonic() + seconds / self.scale * 3.0 + 0.5
+            start, wall_end = self.ap_ms, time.monotonic() + seconds / self.scale * WALL_MARGIN + 0.5
             while not got and time.monotonic() < wall_end:
                 self.pump(0.005)
                 if start >= 0 and self.ap_ms - start >= seconds * 1000.0:
@@ -282,8 +347,10 @@ class Probe:
         return (m.get_srcSystem(), m.get_srcComponent()) == self.target
 
     # -- questions ----------------------------------------------------------------------
-    def command(self, cmd: int, *params: float, use_int: bool = False, link: _Link | None = None) -> dict[str, Any]:
-        """Send a command; its ACK as a record (result, target, latency ...; ``None`` fields if no ACK).
+    def command(self, cmd: int, *params: float, use_int: bool = False, link: _Link | None = None,
+                timeout_s: float = 3.0) -> dict[str, Any]:
+        """Send a command; its ACK as a record (result, target, latency ...; ``None`` fields if no ACK within
+        ``timeout_s`` of autopilot time).
 
         The latency is measured on the autopilot's clock, so that neither the machine's
         load nor the probe's own pauses enter it: a TIMESYNC request (tc1 0) goes in
@@ -330,10 +397,10 @@ class Probe:
         try:
             sent = time.monotonic()
             link.send(mavlink.MAVLink_timesync_message(0, marker), msg)
-            start, wall_end = self.ap_ms, time.monotonic() + 3.0 / self.scale * 3.0 + 0.5
+            start, wall_end = self.ap_ms, time.monotonic() + timeout_s / self.scale * WALL_MARGIN + 0.5
             while not (acks and (sent_at or not read_at)) and time.monotonic() < wall_end:
                 self.pump(0.002)
-                if not acks and start >= 0 and self.ap_ms - start >= 3000.0:
+                if not acks and start >= 0 and self.ap_ms - start >= timeout_s * 1000.0:
                     break
         finally:
             self._listeners.remove(listen)
@@ -370,17 +437,24 @@ class Probe:
 
     def rates(self, link: _Link, seconds: float) -> dict[str, float]:
         """Messages per second of autopilot time on ``link``, by type (other components' HEARTBEAT as HEARTBEAT@s/c)."""
-        start, ap0 = len(link.log), self.ap_ms
+        return self._rates((link,), seconds)[link.name]
+
+    def _rates(self, links: Sequence[_Link], seconds: float) -> dict[str, dict[str, float]]:
+        """:meth:`rates` of several links over one window of ``seconds`` of autopilot time."""
+        starts, ap0 = [len(link.log) for link in links], self.ap_ms
         self.wait_ap(seconds)
         span = (self.ap_ms - ap0) / 1000.0 if ap0 >= 0 else seconds
-        counts: Counter[str] = Counter()
-        for _, m in link.log[start:]:
-            t = m.get_type()
-            if self._ours(m):
-                counts[t] += 1
-            elif t == "HEARTBEAT":
-                counts[f"HEARTBEAT@{m.get_srcSystem()}/{m.get_srcComponent()}"] += 1
-        return {k: round(v / span, 1) for k, v in sorted(counts.items())}
+        out = {}
+        for link, start in zip(links, starts):
+            counts: Counter[str] = Counter()
+            for _, m in link.log[start:]:
+                t = m.get_type()
+                if self._ours(m):
+                    counts[t] += 1
+                elif t == "HEARTBEAT":
+                    counts[f"HEARTBEAT@{m.get_srcSystem()}/{m.get_srcComponent()}"] += 1
+            out[link.name] = {k: round(v / span, 1) for k, v in sorted(counts.items())}
+        return out
 
     def heartbeat_now(self, after_s: float = 0.1) -> dict[str, Any]:
         """The autopilot's state from its next HEARTBEAT at least ``after_s`` of autopilot time from now."""
@@ -388,69 +462,213 @@ class Probe:
         hb = self.wait_for(self.api, lambda m: m.get_type() == "HEARTBEAT" and self._ours(m), 3.0)
         if hb is None:
             return {"mode": None, "armed": None, "base_mode": None, "system_status": None}
-        return {"mode": mode_name(hb.custom_mode), "armed": bool(hb.base_mode & 128), "base_mode": hb.base_mode,
+        return {"mode": self.mode_of(hb.custom_mode), "armed": bool(hb.base_mode & 128), "base_mode": hb.base_mode,
                 "system_status": hb.system_status}
 
     def read_param(self, name: str) -> dict[str, Any] | None:
         assert self.target is not None
         self.api.send(mavlink.MAVLink_param_request_read_message(self.target[0], self.target[1], name.encode(), -1))
-        pv = self.wait_for(self.api, lambda m: m.get_type() == "PARAM_VALUE" and _fields(m)["param_id"] == name, 1.0)
+        pv = self.wait_for(self.api, lambda m: m.get_type() == "PARAM_VALUE" and _fields(m)["param_id"] == name
+                           and self._ours(m), 1.0)
         if pv is None:
             return None
-        value: Any = pv.param_value
-        if pv.param_type == mavlink.MAV_PARAM_TYPE_INT32:
-            value = {"raw_float": pv.param_value, "bytewise_int": struct.unpack("<i", struct.pack("<f", pv.param_value))[0]}
-        return {"value": value, "type": pv.param_type, "index": pv.param_index, "count": pv.param_count}
+        return {"value": self._param_value(pv), "type": pv.param_type, "index": pv.param_index, "count": pv.param_count}
 
-    # -- the probe -------------------------------------------------------------------------
-    def run(self) -> dict[str, Any]:
-        """Ask every question; the answers in ``probe.json``'s layout."""
-        out: dict[str, Any] = {"t_start_wall": time.time()}
+    def _param_value(self, pv: Any) -> Any:
+        """A PARAM_VALUE's value: the float, or for an INT32 from PX4 both readings of its float field."""
+        if pv.param_type == mavlink.MAV_PARAM_TYPE_INT32 and not self.ardupilot:
+            return {"raw_float": pv.param_value,
+                    "bytewise_int": struct.unpack("<i", struct.pack("<f", pv.param_value))[0]}
+        return pv.param_value
+
+    def _param_float(self, value: float, param_type: int) -> float:
+        """``value`` as the float field of PARAM_SET: INT32 bytewise for PX4, a float cast for ArduPilot."""
+        if param_type == mavlink.MAV_PARAM_TYPE_INT32 and not self.ardupilot:
+            return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return float(value)
+
+    def set_param(self, name: str, value: float) -> dict[str, Any]:
+        """PARAM_SET of ``name`` to ``value`` (in the parameter's own type, as read first): the value before,
+        the PARAM_VALUE echo's (None if none came within 1 s) and a fresh read's afterwards."""
+        assert self.target is not None
+        before = self.read_param(name)
+        if before is None:
+            return {"before": None, "echo": None, "readback": None}
+        ptype = before["type"]
+        self.api.send(mavlink.MAVLink_param_set_message(self.target[0], self.target[1], name.encode(),
+                                                        self._param_float(value, ptype), ptype))
+        echo = self.wait_for(self.api, lambda m: m.get_type() == "PARAM_VALUE" and _fields(m)["param_id"] == name
+                             and self._ours(m), 1.0)
+        after = self.read_param(name)
+        return {"before": before["value"], "type": ptype,
+                "echo": None if echo is None else self._param_value(echo),
+                "readback": None if after is None else after["value"]}
+
+    def signing(self) -> dict[str, Any]:
+        """With ``signing_key``: REQUEST_MESSAGE(AUTOPILOT_VERSION) sent signed, unsigned and signed with
+        another key (each its ACK's record, result None when unanswered), whether the signed one's ACK
+        carried a valid signature, and how many of the target's messages did (``signed`` / ``unsigned``)."""
+        assert self.target is not None and self.signing_key is not None
+        out: dict[str, Any] = {}
+        version = float(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        acks_signed: list[bool] = []
+
+        def listen(lk: _Link, m: Any) -> None:
+            if lk is self.api and m.get_type() == "COMMAND_ACK" and self._ours(m):
+                acks_signed.append(m.get_signed())
+
+        self._listeners.append(listen)
+        try:
+            out["signed command"] = self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, version)
+        finally:
+            self._listeners.remove(listen)
+        out["signed command"]["ack_signed"] = bool(acks_signed) and acks_signed[0]
+        plain = mavlink.MAVLink(None, *self.api.ident)
+        forger = mavlink.MAVLink(None, *self.api.ident)
+        forger.signing.secret_key = bytes(b ^ 0xFF for b in self.signing_key)
+        forger.signing.timestamp = unix_to_signing_time(time.time())
+        forger.signing.sign_outgoing = True
+        for key, codec in (("unsigned command", plain), ("command signed with another key", forger)):
+            tx, self.api.tx = self.api.tx, codec
+            try:
+                out[key] = self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, version, timeout_s=1.0)
+            finally:
+                self.api.tx = tx
+        out["frames"] = {"signed": self.frames_signed[True], "unsigned": self.frames_signed[False]}
+        return out
+
+    def _set_mode_confirmed(self, mode: str, seconds: float) -> dict[str, Any]:
+        """DO_SET_MODE to ArduCopter's ``mode``, repeated each second until HEARTBEAT shows it (ArduCopter can
+        ignore it early after boot) or ``seconds`` of autopilot time pass: the last ACK and the mode seen."""
+        number = mode_mapping_acm[mode]
+        start, rec = self.now_s(), {}
+        while self.now_s() - start < seconds:
+            rec = self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, number)
+            if self.heartbeat_now()["mode"] == mode:
+                break
+            self.wait_ap(1.0)
+        return {**rec, "mode_seen": self.hb_state.get("mode")}
+
+    def _arm_until(self, seconds: float) -> dict[str, Any]:
+        """ARM repeated each 2 s until ACCEPTED (ArduCopter refuses while its sensors settle) or ``seconds``
+        of autopilot time pass: the last ACK, the refusals before it, and whether HEARTBEAT shows it armed."""
+        start, refused, rec = self.now_s(), 0, {}
+        while self.now_s() - start < seconds:
+            rec = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            if rec["result"] == mavlink.MAV_RESULT_ACCEPTED:
+                break
+            refused += 1
+            self.wait_ap(2.0)
+        return {**rec, "refused_before": refused, "armed_seen": self.heartbeat_now()["armed"]}
+
+    def guided_nogps(self, arm_wait_s: float = 30.0) -> dict[str, Any]:
+        """ArduCopter's counterpart of OFFBOARD on the ground (arms the vehicle, thrust stays at a descent):
+        GUIDED_NOGPS entered while disarmed, armed in it, level attitude targets (type_mask 7, thrust 0: a
+        descent rate, so it stays on the ground) for 1 s, then none: the (t_s, mode, armed) changes for
+        GUID_TIMEOUT + 2 s, then DISARM."""
+        out: dict[str, Any] = {"0 boot mode": self.heartbeat_now()}
+        out["1 DO_SET_MODE GUIDED_NOGPS, disarmed"] = self._set_mode_confirmed("GUIDED_NOGPS", 10.0)
+        out["2 ARM in GUIDED_NOGPS"] = self._arm_until(arm_wait_s)
+        self.stream = (7, 0.0, (1.0, 0.0, 0.0, 0.0))
+        self.wait_ap(1.0)
+        self.stream = None
+        timeout = self.read_param("GUID_TIMEOUT")
+        watch_s = (float(timeout["value"]) if timeout else 3.0) + 2.0
+        out["3 after setpoints stop: (t_s, mode, armed)"] = self._track(
+            watch_s, lambda: (self.hb_state["mode"], self.hb_state["armed"]))
+        out["4 DISARM"] = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        out["4 -> heartbeat"] = self.heartbeat_now()
+        return out
+
+    def has_position(self) -> bool:
+        """Whether the target has sent a LOCAL_POSITION_NED (PX4 and ArduCopter send none without an estimate)."""
+        return any(m.get_type() == "LOCAL_POSITION_NED" and self._ours(m) for _, m in self.api.log)
+
+    def arm_without_position(self) -> dict[str, Any]:
+        """ARM in a mode that needs a position (PX4 Hold, ArduCopter LOITER) while the autopilot has none:
+        the ACK, and whether HEARTBEAT then shows it armed (it is disarmed again if so)."""
+        if self.ardupilot:
+            mode = self._set_mode_confirmed("LOITER", 5.0)
+        else:
+            mode = self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3)
+        rec = self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        armed = self.heartbeat_now()["armed"]
+        if armed:
+            self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        return {"mode": mode, "arm": rec, "armed_seen": armed}
+
+    # -- the probe, one section at a time -----------------------------------------------------
+    def connect(self) -> dict[str, float]:
+        """Wait for the autopilot's HEARTBEAT on every link, then 1 s more (so that each side hears the
+        other's: forwarding); the time of the first on each link [s of the probe's clock]."""
         first: dict[str, float] = {}
         end = time.monotonic() + self.hb_timeout_s
-        while len(first) < 2 and time.monotonic() < end:
+        while len(first) < len(self.links) and time.monotonic() < end:
             self.pump(0.01)
             for link in self.links:
                 if link.name not in first and any(m.get_type() == "HEARTBEAT" for _, m in link.log):
                     first[link.name] = self.now_s()
-        if self.target is None or len(first) < 2:
-            raise ProbeError(f"no autopilot HEARTBEAT on both links within {self.hb_timeout_s:g} s "
-                             f"(heard on: {', '.join(first) or 'none'})")
-        out["first_hb_s"] = first
-        self.wait_ap(1.0)  # let each side hear the other's HEARTBEAT (forwarding)
-        out["default_rates_hz"] = {}
-        for link in self.links:
-            out["default_rates_hz"][link.name] = self.rates(link, 5.0)
-        baseline = {link.name: {k for k in out["default_rates_hz"][link.name] if "@" not in k} for link in self.links}
-        out["heartbeat"] = {}
+        if self.target is None or len(first) < len(self.links):
+            raise ProbeError(f"no autopilot HEARTBEAT on {' and '.join(lk.name for lk in self.links)} within "
+                             f"{self.hb_timeout_s:g} s (heard on: {', '.join(first) or 'none'})")
+        self.wait_ap(1.0)
+        return first
+
+    def default_rates(self, seconds: float = 5.0) -> dict[str, dict[str, float]]:
+        """Each link's stream rates before anything is asked [Hz, by type] over the same ``seconds`` of
+        autopilot time."""
+        return self._rates(self.links, seconds)
+
+    def heartbeats(self, default_rates: Mapping[str, Mapping[str, float]]) -> dict[str, Any]:
+        """Per link: the first HEARTBEAT of every component heard (by ``sysid/compid``) and the target's rate."""
+        out: dict[str, Any] = {}
         for link in self.links:
             comps: dict[str, Any] = {}
             for _, m in link.log:
                 if m.get_type() == "HEARTBEAT":
                     key = f"{m.get_srcSystem()}/{m.get_srcComponent()}"
                     comps.setdefault(key, {"type": m.type, "autopilot": m.autopilot, "base_mode": m.base_mode,
-                                           "custom_mode": m.custom_mode, "mode": mode_name(m.custom_mode),
+                                           "custom_mode": m.custom_mode, "mode": self.mode_of(m.custom_mode),
                                            "system_status": m.system_status, "mavlink_version": m.mavlink_version})
-            out["heartbeat"][link.name] = {"components": comps,
-                                           "rate_hz": out["default_rates_hz"][link.name].get("HEARTBEAT", 0.0)}
-        sys_status = next((m for _, m in reversed(self.api.log) if m.get_type() == "SYS_STATUS" and self._ours(m)), None)
-        if sys_status is not None:
-            health = sys_status.onboard_control_sensors_health
-            out["ready"] = {"how": "prearm healthy" if health & 0x10000000 else "no prearm bit in SYS_STATUS"}
-            out["sys_status"] = {k: getattr(sys_status, k) for k in (
-                "onboard_control_sensors_present", "onboard_control_sensors_enabled", "onboard_control_sensors_health",
-                "load", "voltage_battery", "battery_remaining", "errors_comm")}
-        out["requests"] = self._requests(baseline)
-        out["params"] = self._params()
-        out["ground_commands"] = self._ground()
-        out["flight"] = self._flight()
+            out[link.name] = {"components": comps, "rate_hz": default_rates[link.name].get("HEARTBEAT", 0.0)}
+        return out
+
+    def sys_status(self) -> dict[str, Any]:
+        """The newest SYS_STATUS's health fields (``ready``: whether it sets the pre-arm bit); {} if none came."""
+        sys_status = next((m for _, m in reversed(self.api.log) if m.get_type() == "SYS_STATUS" and self._ours(m)),
+                          None)
+        if sys_status is None:
+            return {}
+        health = sys_status.onboard_control_sensors_health
+        return {"ready": {"how": "prearm healthy" if health & 0x10000000 else "no prearm bit in SYS_STATUS"},
+                "sys_status": {k: getattr(sys_status, k) for k in (
+                    "onboard_control_sensors_present", "onboard_control_sensors_enabled",
+                    "onboard_control_sensors_health", "load", "voltage_battery", "battery_remaining",
+                    "errors_comm")}}
+
+    def run(self) -> dict[str, Any]:
+        """Ask every question; the answers in ``probe.json``'s layout."""
+        out: dict[str, Any] = {"t_start_wall": time.time()}
+        out["first_hb_s"] = self.connect()
+        out["default_rates_hz"] = self.default_rates()
+        baseline = {name: {k for k in rates if "@" not in k} for name, rates in out["default_rates_hz"].items()}
+        out["heartbeat"] = self.heartbeats(out["default_rates_hz"])
+        out.update(self.sys_status())
+        out["requests"] = self.requests(baseline)
+        out["params"] = self.params()
+        out["ground_commands"] = self.ground()
+        out["flight"] = self.flight()
         out["statustext_all"] = self.statustexts
         out["acks_all"] = self.acks
         out["watch_all"] = self.watch
         return out
 
-    def _requests(self, baseline: Mapping[str, set[str]]) -> dict[str, Any]:
+    def requests(self, baseline: Mapping[str, set[str]]) -> dict[str, Any]:
+        """REQUEST_MESSAGE, SET_MESSAGE_INTERVAL (and the rates it gives), GET_MESSAGE_INTERVAL, an unknown
+        command, TIMESYNC, the mission list and an unknown parameter name on the GCS link (on the API
+        link when there is none). ``baseline``: each link's default stream types, not counted as replies."""
         b = baseline["api"]
+        gcs = self.gcs or self.api
         r: dict[str, Any] = {}
         r["REQUEST_MESSAGE(AUTOPILOT_VERSION)"] = self.request(148, "AUTOPILOT_VERSION", b)
         r["REQUEST_MESSAGE(AUTOPILOT_VERSION)"].pop("other_msgs_after")
@@ -498,22 +716,25 @@ class Probe:
         self.api.send(mavlink.MAVLink_timesync_message(0, 123456789))
         ts = self.wait_for(self.api, lambda m: m.get_type() == "TIMESYNC" and m.ts1 == 123456789 and self._ours(m), 2.0)
         r["TIMESYNC reply"] = {"tc1": ts.tc1, "ts1": ts.ts1} if ts is not None else None
-        start = len(self.gcs.log)
-        self.gcs.send(mavlink.MAVLink_mission_request_list_message(self.target[0], 0, 0))
-        count = self.wait_for(self.gcs, lambda m: m.get_type() == "MISSION_COUNT" and self._ours(m), 2.0)
+        start = len(gcs.log)
+        gcs.send(mavlink.MAVLink_mission_request_list_message(self.target[0], 0, 0))
+        count = self.wait_for(gcs, lambda m: m.get_type() == "MISSION_COUNT" and self._ours(m), 2.0)
         r["MISSION_REQUEST_LIST(mission) reply"] = (
             {k: getattr(count, k) for k in ("target_system", "target_component", "count", "mission_type")}
             if count is not None else None)
-        r["MISSION_REQUEST_LIST other_msgs_after(gcs)"] = self._with_reply({}, self.gcs, start, None,
-                                                                           baseline["gcs"])["other_msgs_after"]
-        start = len(self.gcs.log)
-        self.gcs.send(mavlink.MAVLink_param_request_read_message(self.target[0], self.target[1], b"NOT_A_PARAM", -1))
+        r["MISSION_REQUEST_LIST other_msgs_after(gcs)"] = self._with_reply({}, gcs, start, None,
+                                                                           baseline[gcs.name])["other_msgs_after"]
+        start = len(gcs.log)
+        gcs.send(mavlink.MAVLink_param_request_read_message(self.target[0], self.target[1], b"NOT_A_PARAM", -1))
         r["PARAM_REQUEST_READ(unknown name) other_msgs_after(gcs)"] = self._with_reply(
-            {}, self.gcs, start, None, baseline["gcs"], settle_s=1.0)["other_msgs_after"]
+            {}, gcs, start, None, baseline[gcs.name], settle_s=1.0)["other_msgs_after"]
         return r
 
-    def _params(self) -> dict[str, Any]:
+    def params(self, names: Sequence[str] | None = None) -> dict[str, Any]:
+        """PARAM_REQUEST_LIST (what came, how fast) and PARAM_REQUEST_READ of each of ``names`` (default: the
+        autopilot's own, PARAMS_READ or PARAMS_READ_ARDUPILOT; an unknown one answers None)."""
         assert self.target is not None
+        names = names if names is not None else (PARAMS_READ_ARDUPILOT if self.ardupilot else PARAMS_READ)
         got: list[tuple[float, Any]] = []
 
         def listen(lk: _Link, m: Any) -> None:
@@ -530,15 +751,16 @@ class Probe:
                     break
         finally:
             self._listeners.remove(listen)
-        names = {_fields(m)["param_id"]: m for _, m in got}
-        listing = {"param_count_field": sorted({m.param_count for _, m in got}), "unique_received": len(names),
+        listed = {_fields(m)["param_id"]: m for _, m in got}
+        listing = {"param_count_field": sorted({m.param_count for _, m in got}), "unique_received": len(listed),
                    "messages_received": len(got),
                    "duration_s": round(got[-1][0] - got[0][0], 2) if got else 0.0,
-                   "int_typed": sum(1 for m in names.values() if m.param_type == mavlink.MAV_PARAM_TYPE_INT32),
-                   "float_typed": sum(1 for m in names.values() if m.param_type == mavlink.MAV_PARAM_TYPE_REAL32)}
-        return {"PARAM_REQUEST_LIST": listing, "PARAM_REQUEST_READ": {n: self.read_param(n) for n in PARAMS_READ}}
+                   "int_typed": sum(1 for m in listed.values() if m.param_type == mavlink.MAV_PARAM_TYPE_INT32),
+                   "float_typed": sum(1 for m in listed.values() if m.param_type == mavlink.MAV_PARAM_TYPE_REAL32)}
+        return {"PARAM_REQUEST_LIST": listing, "PARAM_REQUEST_READ": {n: self.read_param(n) for n in names}}
 
-    def _ground(self) -> dict[str, Any]:
+    def ground(self) -> dict[str, Any]:
+        """PX4's ground sequence: mode changes and arming, with and without setpoints (arms the vehicle)."""
         g: dict[str, Any] = {"0 boot mode": self.heartbeat_now()}
         mode, arm, takeoff, land = (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
                                     mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_LAND)
@@ -599,7 +821,8 @@ class Probe:
                 break
         return out
 
-    def _flight(self) -> dict[str, Any]:
+    def flight(self) -> dict[str, Any]:
+        """PX4's flight: takeoff, OFFBOARD in the air, the setpoints stop (the failsafe), the landing."""
         f: dict[str, Any] = {}
         arm, mode = mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE
         hover_rec = self.read_param("MPC_THR_HOVER")
@@ -773,13 +996,6 @@ def documented_patterns(markdown: str, table: str = "probe-differences") -> list
     return [row.group(1) for line in m.group(1).splitlines() if (row := _ROW.match(line.strip()))]
 
 
-def _port(endpoint: str) -> int:
-    m = re.fullmatch(r"udpin:127\.0\.0\.1:(\d+)", endpoint)
-    if not m:
-        raise ValueError(f"expected udpin:127.0.0.1:PORT (where the autopilot sends), got {endpoint!r}")
-    return int(m.group(1))
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sitl_plant.probe", description=__doc__.split("\n\n")[0])
     p.add_argument("--api", default="udpin:127.0.0.1:14540", help="where the autopilot's API link sends")
@@ -795,7 +1011,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for d in compare(ref, cand):
                 print(d)
             return 0
-        probe = Probe(_port(args.api), _port(args.gcs), args.time_scale)
+        probe = Probe(args.api, args.gcs, args.time_scale)
         try:
             result = probe.run()
         finally:

@@ -16,8 +16,8 @@ from tests.sitl.plant_harness import free_udp_port
 pytestmark = pytest.mark.sitl
 
 ROOT = Path(__file__).resolve().parents[2]
-REFERENCE = ROOT / "tests" / "data" / "px4-sih-probe.json"
-"""The recorded PX4's probe, less its logs (see tests/data/README.md)."""
+REFERENCE = ROOT / "mavtest" / "conformance" / "px4-sih-probe.json"
+"""The recorded PX4's probe, less its logs (see mavtest/conformance/__init__.py)."""
 SPEEDUP = 2.0
 
 

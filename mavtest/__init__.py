@@ -1,0 +1,1 @@
+"""Protocol-level test kit: a pytest plugin for sitl-plant and a conformance suite for any MAVLink autopilot."""
