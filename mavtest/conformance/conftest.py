@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable, Iterator
 from importlib import resources
 from typing import Any
 
 import pytest
 
+from mavtest.conformance.plugin import CLOCK
 from sitl_plant.probe import Probe, ProbeError, mavlink
 from sitl_plant.signing import SigningError, load_key
 
@@ -103,6 +105,7 @@ def autopilot(pytestconfig: pytest.Config) -> Iterator[Autopilot]:
                       pytestconfig.getoption("--heartbeat-timeout"), signing_key=key)
     except (ValueError, OSError, SigningError) as exc:
         pytest.fail(f"cannot open the autopilot's link: {exc}", pytrace=False)
+    wall0 = time.monotonic()
     try:
         try:
             ap = Autopilot(probe, pytestconfig.getoption("--allow-motion"))
@@ -110,6 +113,7 @@ def autopilot(pytestconfig: pytest.Config) -> Iterator[Autopilot]:
             pytest.fail(str(exc), pytrace=False)
         yield ap
     finally:
+        pytestconfig.stash[CLOCK] = (probe.now_s(), time.monotonic() - wall0)
         probe.close()
 
 

@@ -18,6 +18,8 @@ PACKAGE = "mavtest.conformance"
 ORDER = ("test_heartbeat", "test_streams", "test_requests", "test_params", "test_signing", "test_arming",
          "test_offboard")
 """The modules in the order the recorded probe asked its questions (motion last)."""
+CLOCK = pytest.StashKey[tuple[float, float]]()
+"""(seconds of the autopilot's clock, seconds of wall time) the suite spent with the autopilot."""
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -133,6 +135,9 @@ class Reporter:
         for r in rows:
             tr.write_line(f"{r.outcome:8} {r.question:20} {r.check:{width}}  {r.detail[:120]}")
         tr.write_line(", ".join(f"{sum(r.outcome == k for r in rows)} {k}" for k in ("holds", "fails", "skipped")))
+        if CLOCK in self.config.stash:
+            ap_s, wall_s = self.config.stash[CLOCK]
+            tr.write_line(f"the autopilot's clock advanced {ap_s:.1f} s in {wall_s:.1f} s of wall time")
         path = self.config.getoption("--conformance-report")
         if path:
             out = Path(path)
