@@ -71,8 +71,8 @@ PARAMS_READ_ARDUPILOT = ("MOT_THST_HOVER", "GUID_TIMEOUT", "GUID_OPTIONS", "ATC_
                          "DISARM_DELAY", "MAV_SYSID", "SYSID_THISMAV", "NOT_A_PARAM")
 """Parameters the companion reads from ArduCopter and its system id (MAV_SYSID from 4.7, SYSID_THISMAV
 before), asked as PARAMS_READ is of PX4."""
-ACM_MODES = {number: name for name, number in mode_mapping_acm.items()}
-"""ArduCopter's custom modes by number (pymavlink's table)."""
+ACM_MODE_NUMBERS = {name: number for number, name in mode_mapping_acm.items()}
+"""ArduCopter's custom modes' numbers by name (pymavlink's table, which maps number to name)."""
 WALL_MARGIN = 10.0
 """A wait for N seconds of the autopilot's clock gives up after N / time_scale * WALL_MARGIN wall seconds
 (its clock stopped): an autopilot on a loaded machine may run ten times slower than its time_scale."""
@@ -91,7 +91,7 @@ def mode_name(custom_mode: int) -> str:
 
 def ardupilot_mode_name(custom_mode: int) -> str:
     """ArduCopter's custom mode as its name (``mode<N>`` when unknown)."""
-    return ACM_MODES.get(custom_mode, f"mode{custom_mode}")
+    return mode_mapping_acm.get(custom_mode, f"mode{custom_mode}")
 
 
 def _fields(msg: Any) -> dict[str, Any]:
@@ -540,7 +540,7 @@ class Probe:
     def _set_mode_confirmed(self, mode: str, seconds: float) -> dict[str, Any]:
         """DO_SET_MODE to ArduCopter's ``mode``, repeated each second until HEARTBEAT shows it (ArduCopter can
         ignore it early after boot) or ``seconds`` of autopilot time pass: the last ACK and the mode seen."""
-        number = mode_mapping_acm[mode]
+        number = ACM_MODE_NUMBERS[mode]
         start, rec = self.now_s(), {}
         while self.now_s() - start < seconds:
             rec = self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, number)

@@ -21,16 +21,19 @@ SPEEDUP = 4.0
 SUITE_TIMEOUT_S = 300.0
 
 
-def _start(profile: str, workdir: Path, signing: bool) -> tuple[subprocess.Popen, subprocess.Popen, Path]:
-    """A plant of ``profile`` on free loopback ports and the suite run against it, both started."""
+def _start(profile: str, workdir: Path, full: bool) -> tuple[subprocess.Popen, subprocess.Popen, Path]:
+    """A plant of ``profile`` on free loopback ports and the suite run against it, both started; ``full``:
+    with a GCS link and signing too (else the API link alone, the cheaper run)."""
     api, gcs = free_udp_port(), free_udp_port()
     report = workdir / f"{profile}.json"
     plant_cmd = [sys.executable, "-m", "sitl_plant", "--mavlink", f"udpout:127.0.0.1:{api}",
-                 "--mavlink", f"udpout:127.0.0.1:{gcs}", "--clock", f"speedup:{SPEEDUP:g}", "--profile", profile]
+                 "--clock", f"speedup:{SPEEDUP:g}", "--profile", profile]
     suite_cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--pyargs", "mavtest.conformance",
-                 "--autopilot", f"udpin:127.0.0.1:{api}", "--gcs", f"udpin:127.0.0.1:{gcs}",
-                 "--time-scale", f"{SPEEDUP:g}", "--allow-motion", "--conformance-report", str(report)]
-    if signing:
+                 "--autopilot", f"udpin:127.0.0.1:{api}", "--time-scale", f"{SPEEDUP:g}", "--allow-motion",
+                 "--conformance-report", str(report)]
+    if full:
+        plant_cmd += ["--mavlink", f"udpout:127.0.0.1:{gcs}"]
+        suite_cmd += ["--gcs", f"udpin:127.0.0.1:{gcs}"]
         key = workdir / "key.hex"
         key.write_text("5a" * 32 + "\n", encoding="ascii")
         plant_cmd += ["--signing-key", str(key)]
@@ -42,12 +45,12 @@ def _start(profile: str, workdir: Path, signing: bool) -> tuple[subprocess.Popen
 
 @pytest.fixture(scope="module")
 def reports(tmp_path_factory) -> dict[str, tuple[int, str, list[dict]]]:
-    """Each profile's suite run (the two at once; px4 with signing on): exit code, output, report rows."""
+    """Each profile's suite run (the two at once; px4 with a GCS link and signing): exit code, output, rows."""
     runs = {}
     try:
         for profile in ("px4", "ideal"):
             workdir = tmp_path_factory.mktemp(profile)
-            runs[profile] = _start(profile, workdir, signing=profile == "px4")
+            runs[profile] = _start(profile, workdir, full=profile == "px4")
         out = {}
         for profile, (_, suite, report) in runs.items():
             text, _ = suite.communicate(timeout=SUITE_TIMEOUT_S)
