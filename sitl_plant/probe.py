@@ -38,7 +38,6 @@ import math
 import os
 import re
 import select
-import socket
 import struct
 import sys
 import time

@@ -41,7 +41,8 @@ def test_offboard_is_entered_in_the_air(autopilot):
 @pytest.mark.conformance("OFFBOARD", path=f"flight.{STOP}.*")
 def test_setpoint_loss_is_a_failsafe_that_lands(autopilot, px4_reference):
     """PX4: setpoints stop in the air: OFFBOARD left for the failsafe within COM_OF_LOSS_T + 1.5 s, the
-    recorded PX4's course of modes (Position, descending; disarmed on the ground, back in OFFBOARD)."""
+    recorded PX4's course of modes (Position, descending; disarmed on the ground, back in OFFBOARD) and,
+    with a GCS link, "Failsafe activated"."""
     f = autopilot.flight()
     course = f[STOP]
     loss_t = (autopilot.probe.read_param("COM_OF_LOSS_T") or {"value": 1.0})["value"]
@@ -49,8 +50,9 @@ def test_setpoint_loss_is_a_failsafe_that_lands(autopilot, px4_reference):
     assert left is not None and left <= loss_t + 1.5, f"(t_s, mode, armed, system_status): {course}"
     assert [e[1:] for e in course] == [e[1:] for e in px4_reference["flight"][STOP]], \
         f"{course}; PX4: {px4_reference['flight'][STOP]}"
-    texts = [t for _, _, t in f["after setpoints stop: statustext"]]
-    assert any(t.startswith("Failsafe activated") for t in texts), texts
+    if autopilot.probe.gcs is not None:  # PX4 sends STATUSTEXT only to links that heard a GCS HEARTBEAT
+        texts = [t for _, _, t in f["after setpoints stop: statustext"]]
+        assert any(t.startswith("Failsafe activated") for t in texts), texts
 
 
 @pytest.mark.conformance("OFFBOARD", path="flight.alt_m at +16 s")
