@@ -45,13 +45,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from companion import signing
 from companion.control.flight import CONTROLLER_NAMES
 from companion.errors import CompanionError, FlightAborted, InputError
 from companion.loop import DEFAULT_MAX_REPLACED_SHARE, CompanionConfig, FlightReport, StopRequest, fly
 from companion.mission_file import load
 from companion.session import SessionTimeouts
 from companion.telemetry import NullTelemetry, TelemetrySink
+from mavwire import signing
+from mavwire.errors import WireError, WireInputError
 
 log = logging.getLogger(__name__)
 
@@ -208,13 +209,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  timeouts=replace(SessionTimeouts(), ready_timeout_s=args.ready_timeout,
                                                   heartbeat_wait_s=args.heartbeat_timeout))
         report = fly(mission, config, sink, stop)
-    except InputError as exc:
+    except (InputError, WireInputError) as exc:
         _reason(str(exc))
         return EXIT_INPUT
     except FlightAborted as exc:
         _reason(exc.reason)
         return 128 + stop.signum if stop.count and stop.signum else EXIT_FAILED
-    except CompanionError as exc:
+    except (CompanionError, WireError) as exc:
         _reason(str(exc))
         return EXIT_FAILED
     finally:

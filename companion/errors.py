@@ -1,8 +1,9 @@
 """The companion's error types: one base, one subclass per concern.
 
-Every message names what was wrong (the endpoint, the file and field, the
-command and the autopilot's answer), so that the command line can print it as
-its one-line reason.
+Every message names what was wrong (the file and field, the command and the
+autopilot's answer), so that the command line can print it as its one-line
+reason. The wire's errors (a malformed endpoint or key file, a link that cannot
+open or fails, a Zenoh session that cannot start) are :mod:`mavwire.errors`'.
 """
 
 from __future__ import annotations
@@ -14,10 +15,6 @@ class CompanionError(Exception):
 
 class InputError(CompanionError, ValueError):
     """Bad input from the user: an endpoint string, a mission file, an option."""
-
-
-class LinkError(CompanionError):
-    """A transport could not be opened or failed while in use."""
 
 
 class SessionError(CompanionError):

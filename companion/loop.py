@@ -106,9 +106,8 @@ from companion import envelope, safety, vehicle_check
 from companion.actuation import ActuationError, Setpoint
 from companion.autopilots import ARDUPILOT, GUID_OPTIONS_THRUST_AS_THRUST
 from companion.control.common import GainError
-from companion.errors import CompanionError, FlightAborted, InputError, LinkError, SessionError
+from companion.errors import CompanionError, FlightAborted, InputError, SessionError
 from companion.identification import IdentificationError
-from companion.link import open_link
 from companion.mavlink_io import (
     MSG_ATTITUDE,
     MSG_EXTENDED_SYS_STATE,
@@ -134,6 +133,8 @@ from companion.session import (
 )
 from companion.telemetry import NullTelemetry, TelemetrySink
 from companion.tick import Counters, FlightComputer, StateAligner, Tick, finite_measurement, step_sample
+from mavwire.errors import LinkError
+from mavwire.link import open_link
 
 log = logging.getLogger(__name__)
 
@@ -221,7 +222,7 @@ class CompanionConfig:
     attitude_target_rate_hz: float = 50.0
     """ATTITUDE_TARGET rate requested from PX4-like autopilots (the second-controller check)."""
     signing_key: bytes | None = None
-    """MAVLink 2 signing key (32 bytes, companion.signing); None: unsigned."""
+    """MAVLink 2 signing key (32 bytes, mavwire.signing); None: unsigned."""
     signing_link_id: int = 0
     """Link id of the companion's signed frames (0..255)."""
     timeouts: SessionTimeouts = SessionTimeouts()
@@ -814,7 +815,7 @@ def fly(mission: Mission, config: CompanionConfig = CompanionConfig(), sink: Tel
     """Fly ``mission`` with the autopilot at ``config.endpoint``.
 
     Returns the report of a completed mission (flown, landed, disarmed). Raises
-    ``InputError`` for a malformed endpoint, ``LinkError`` when the link cannot
+    ``WireInputError`` for a malformed endpoint, ``LinkError`` when the link cannot
     open, ``FlightAborted`` (with the reason and whether the vehicle was landed)
     otherwise.
     """

@@ -1,13 +1,13 @@
-"""MAVLink 2 codec: bytes <-> typed pymavlink messages (no I/O).
+"""The companion's MAVLink 2 codec: bytes <-> typed pymavlink messages (no I/O).
 
-Uses pymavlink's generated ``common`` dialect directly, one ``MAVLink`` instance
-per link, never mavutil's module globals. ``MAVLINK20`` must be set before the
-dialect is imported, which this module does.
+Built on :mod:`mavwire.codec` (the dialect, frame splitting, the robust parser,
+sequence numbers, drop counting) and :mod:`mavwire.signing`.
 
-Decoding is robust: a frame with a bad prefix, CRC, length or an unknown
-message id is counted in :attr:`MavlinkCodec.bad_frames` and dropped; decoding
-never raises. On datagram links a partial frame left at the end of a datagram
-is dropped (and counted) too, so that it cannot swallow the next datagram.
+Decoding is robust: a frame with a bad prefix, CRC or length is counted in
+:attr:`MavlinkCodec.bad_frames` and dropped (an unknown message id in
+``stats.unknown_id``); decoding never raises. On datagram links a partial frame
+left at the end of a datagram is dropped (and counted) too, so that it cannot
+swallow the next datagram.
 
 On datagram links a datagram of whole MAVLink 2 frames takes a fast
 path: frames are split by their length byte and decoded one by one
@@ -24,7 +24,7 @@ Every packed message takes the next sequence number, as pymavlink's ``send``
 does (autopilots count link loss from gaps in it); the sequence numbers received
 are counted per sender (:class:`SeqStats`: link loss seen from the companion).
 
-Signing (companion.signing): with a key, outgoing frames are signed and incoming
+Signing (mavwire.signing): with a key, outgoing frames are signed and incoming
 ones checked before anything reads them.
 
 Note on SET_ATTITUDE_TARGET: pymavlink 2.4.50's ``common`` has no ``thrust_body``
@@ -34,23 +34,13 @@ PX4 and ArduPilot read unless ``type_mask`` bit 32 asks for ``thrust_body``.
 
 from __future__ import annotations
 
-import logging
 import math
-import os
 import struct
-from dataclasses import dataclass
+import time
+from typing import Any
 
-os.environ["MAVLINK20"] = "1"
-
-from typing import Any  # noqa: E402
-
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402  (needs MAVLINK20 first)
-
-from companion import signing  # noqa: E402
-
-log = logging.getLogger(__name__)
-
-Message = mavlink.MAVLink_message
+from mavwire.codec import Encoder, FrameParser, InputStats, Message, SeqStats, frame_msgid, mavlink, split_v2
+from mavwire.signing import Signer, Verdict
 
 MSG_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 MSG_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
@@ -123,38 +113,10 @@ def command_name(command: int) -> str:
     return entry.name.removeprefix("MAV_CMD_")
 
 
-@dataclass
-class SeqStats:
-    """MAVLink sequence numbers of one sender (sysid, compid): frames received and lost."""
-
-    received: int = 0
-    lost: int = 0
-    """Frames missing from gaps in the sequence numbers (a jump of 1..127)."""
-    late: int = 0
-    """Frames whose number is behind the last one (reordered or duplicated)."""
-    last: int = -1
-
-    def seen(self, seq: int) -> None:
-        self.received += 1
-        if self.last >= 0:
-            d = (seq - self.last) & 0xFF
-            if d == 0 or d >= 128:
-                self.late += 1
-                return
-            self.lost += d - 1
-        self.last = seq
-
-    @property
-    def loss_share(self) -> float:
-        """Lost / (received + lost), 0 without frames."""
-        n = self.received + self.lost
-        return self.lost / n if n else 0.0
-
-
 class MavlinkCodec:
     """Encoder and decoder of one link, sending as ``sysid``/``compid``.
 
-    With ``signing_key`` (32 bytes, companion.signing) every packed frame is signed
+    With ``signing_key`` (32 bytes, mavwire.signing) every packed frame is signed
     with ``link_id`` and a timestamp from the wall clock, and every received frame is
     checked (:attr:`verifier`): refused ones are dropped and counted there; the
     allowlisted unsigned ones (HEARTBEAT, RADIO_STATUS) are passed on with
@@ -171,33 +133,35 @@ class MavlinkCodec:
             raise ValueError(f"signing link id must be in 0..255, got {link_id}")
         self.sysid = sysid
         self.compid = compid
-        self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self._rx = mavlink.MAVLink(None)
-        self._rx.robust_parsing = True
+        self.stats = InputStats()
+        """Frames dropped since the codec was made, by class."""
+        self._rx = FrameParser(self.stats)
         self.handled = handled
-        self.bad_frames = 0
-        """Frames dropped since the codec was made."""
         self.seq_stats: dict[tuple[int, int], SeqStats] = {}
-        self.verifier: signing.Verifier | None = None
+        self.verifier: Signer | None = None
         if signing_key is not None:
-            if len(signing_key) != signing.KEY_BYTES:
-                raise ValueError(f"a signing key has {signing.KEY_BYTES} bytes, got {len(signing_key)}")
-            self.verifier = signing.Verifier(signing_key, newest=signing.now_timestamp())
-            sig = self._mav.signing
-            sig.secret_key = signing_key
-            sig.sign_outgoing = True
-            sig.link_id = link_id
-            sig.timestamp = signing.now_timestamp()
+            self.verifier = Signer(signing_key, time.time)  # ValueError for a key that is not 32 bytes
+        self._enc = Encoder(sysid, compid, self.verifier, link_id)
+        self._mav = self._enc.mav
 
     @property
     def signing(self) -> bool:
         return self.verifier is not None
 
+    @property
+    def bad_frames(self) -> int:
+        """Frames dropped as damaged since the codec was made (bad CRC, prefix or length; cut off)."""
+        return self.stats.bad_frames + self.stats.truncated
+
     def _accept(self, frame: bytes | bytearray) -> bool | None:
         """Signing check of one frame (True without a key) and its sequence number counted
         when accepted; None: allowlisted unsigned frame."""
         v = self.verifier
-        ok = True if v is None else v.check(frame)
+        if v is None:
+            ok: bool | None = True
+        else:
+            verdict = v.check(frame)
+            ok = True if verdict is Verdict.OK else None if verdict is Verdict.UNSIGNED_ALLOWED else False
         if ok is not False:
             src = (frame[5], frame[6])
             st = self.seq_stats.get(src)
@@ -217,25 +181,17 @@ class MavlinkCodec:
             fast = self._split_v2(data)
             if fast is not None:
                 return fast
-        mav = self._rx
+        self._rx.datagram = datagram
         out: list[Message] = []
-        try:
-            msgs = mav.parse_buffer(data) or ()
-        except Exception as exc:  # pymavlink raises assorted errors on hostile input
-            log.debug("undecodable bytes dropped: %s", exc)
-            self.bad_frames += 1
-            self._reset()
-            return out
-        for m in msgs:
-            if isinstance(m, mavlink.MAVLink_bad_data):
-                self.bad_frames += 1
-                continue
+        for m in self._rx.parse(data):
             buf = m.get_msgbuf()
             if len(buf) < 12 or buf[0] != mavlink.PROTOCOL_MARKER_V2:
                 if self.verifier is not None:
                     self.verifier.counts.unsigned += 1  # MAVLink 1 cannot be signed
                     continue
-                if not isinstance(m, mavlink.MAVLink_unknown):
+                if isinstance(m, mavlink.MAVLink_unknown):
+                    self.stats.unknown_id += 1
+                else:
                     out.append(m)
                 continue
             ok = self._accept(buf)
@@ -247,30 +203,22 @@ class MavlinkCodec:
                     ekf._signed = ok is True and self.verifier is not None
                     out.append(ekf)
                 elif m.data[7] == MSG_EKF_STATUS_REPORT:
-                    self.bad_frames += 1  # an EKF_STATUS_REPORT with a bad CRC
+                    self.stats.bad_frames += 1  # an EKF_STATUS_REPORT with a bad CRC
+                else:
+                    self.stats.unknown_id += 1
             else:
                 m._signed = ok is True and self.verifier is not None
                 out.append(m)
-        if datagram and mav.buf_len():
-            self.bad_frames += 1
-            self._reset()
         return out
 
     def _split_v2(self, data: bytes) -> list[Message] | None:
         """Whole unsigned MAVLink 2 frames, the handled ids decoded; None for anything else."""
-        frames = []
-        i, n = 0, len(data)
-        while i < n:
-            if n - i < 12 or data[i] != mavlink.PROTOCOL_MARKER_V2 or data[i + 2] & 0xFE:
-                return None
-            end = i + 12 + data[i + 1] + (signing.SIGNATURE_BLOCK_BYTES if data[i + 2] & 0x01 else 0)
-            if end > n:
-                return None
-            frames.append(data[i:end])
-            i = end
+        frames = split_v2(data)
+        if frames is None:
+            return None
         decoded: list[Message | None] = []
         for f in frames:
-            if self.handled is not None and (f[7] | f[8] << 8 | f[9] << 16) not in self.handled:
+            if self.handled is not None and frame_msgid(f) not in self.handled:
                 decoded.append(None)
                 continue
             if f[7] == MSG_EKF_STATUS_REPORT and not f[8] and not f[9]:
@@ -280,7 +228,7 @@ class MavlinkCodec:
                 decoded.append(m)
                 continue
             try:
-                decoded.append(self._rx.decode(bytearray(f)))
+                decoded.append(self._rx.decode(f))
             except Exception:  # noqa: BLE001 - e.g. a bad CRC: the full parser counts it
                 return None
         out = []
@@ -292,19 +240,9 @@ class MavlinkCodec:
         return out
 
     def _pack(self, msg: Message) -> bytes:
-        mav = self._mav
-        if self.verifier is not None:
-            # Signing timestamp: the clock, never back, never below the newest one received.
-            sig = mav.signing
-            sig.timestamp = max(sig.timestamp, signing.now_timestamp(), self.verifier.newest)
-        buf = msg.pack(mav)
-        mav.seq = (mav.seq + 1) & 0xFF
-        return buf
-
-    def _reset(self) -> None:
-        self._rx.buf = bytearray()
-        self._rx.buf_index = 0
-        self._rx.expected_length = mavlink.HEADER_LEN_V1 + 2
+        """``msg`` as a frame with the next sequence number; signed with a key (the signing
+        timestamp: the clock, never back, never below the newest one received)."""
+        return self._enc.pack(msg)
 
     # -- encoding -----------------------------------------------------------------
 

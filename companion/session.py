@@ -71,7 +71,6 @@ from typing import Any, Protocol
 from companion import autopilots
 from companion.autopilots import Autopilot, Mode
 from companion.errors import SessionError
-from companion.link import Link
 from companion.mavlink_io import (
     HANDLED,
     command_name,
@@ -90,6 +89,7 @@ from companion.mavlink_io import (
     result_name,
 )
 from companion.readiness import Readiness
+from mavwire.link import Link
 
 log = logging.getLogger(__name__)
 

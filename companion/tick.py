@@ -32,7 +32,7 @@ effectiveness per axis (the controller's inertias, so ``b0``);
 ``FlightComputer.identified()`` reports it.
 
 :func:`step_sample` builds the telemetry step sample (schema in
-``companion.telemetry``).
+``mavwire.schema``).
 """
 
 from __future__ import annotations
@@ -353,7 +353,7 @@ class FlightComputer:
 
 def step_sample(seq: int, t_boot_ms: int, t_mission_s: float, phase: str, meas: PaperMeasurement,
                 result: StepResult, type_mask: int, dt_s: float, latency_us: float) -> dict[str, Any]:
-    """The telemetry step sample (companion.telemetry schema) of a step that ran the
+    """The telemetry step sample (mavwire.schema's schema) of a step that ran the
     controller; ``type_mask`` is the SET_ATTITUDE_TARGET type_mask sent."""
     cmd = result.command
     assert cmd is not None

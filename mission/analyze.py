@@ -2,7 +2,7 @@
 
 Subscribes to ``uav/**`` and keeps, for one vehicle (``--sysid``), the companion's
 step samples and events and the plant's truth samples (keys and schemas in
-:mod:`companion.telemetry` and :mod:`sitl_plant.telemetry`). A *run* is a stretch
+:mod:`mavwire.schema`). A *run* is a stretch
 of step samples whose mission time ``t_mission_s`` increases, paired with the
 ``mission_start`` event whose ``t_boot_ms`` is nearest to the run's mission-time
 origin (``t_boot_ms - 1000 t_mission_s`` of its first sample); the event gives the
@@ -116,7 +116,8 @@ from typing import Any, TextIO
 
 import zenoh
 
-from companion import telemetry as tm
+from mavwire import schema, zenoh_session as zs
+from mavwire.errors import TelemetryError
 from mission import metrics as mx
 from mission.intake import Intake
 from mission.streaming import Sample, TraceWindow
@@ -171,10 +172,10 @@ class ZenohOptions:
     listen: tuple[str, ...] = ()
     config_file: str | None = None
 
-    def config(self, default_connect: Sequence[str] = (tm.COMPANION_ENDPOINT, tm.PLANT_ENDPOINT),
-               default_listen: Sequence[str] = (tm.SUBSCRIBER_LISTEN,)) -> zenoh.Config:
+    def config(self, default_connect: Sequence[str] = (schema.COMPANION_ENDPOINT, schema.PLANT_ENDPOINT),
+               default_listen: Sequence[str] = (schema.SUBSCRIBER_LISTEN,)) -> zenoh.Config:
         """A subscriber's session configuration; the defaults apply without endpoints or file."""
-        return tm.session_config(self.connect, self.listen, self.config_file,
+        return zs.session_config(self.connect, self.listen, self.config_file,
                                  default_connect=default_connect, default_listen=default_listen)
 
 
@@ -236,14 +237,14 @@ class Lifetime:
 def open_waiting(conf: zenoh.Config, lifetime: Lifetime) -> zenoh.Session | None:
     """Open a session; a client whose endpoints are not up yet retries until ``lifetime`` ends (None).
 
-    Raises :class:`companion.telemetry.TelemetryError` for any other failure.
+    Raises :class:`mavwire.errors.TelemetryError` for any other failure.
     """
     client = conf.get_json("mode") == '"client"'
     waiting = False
     while True:
         try:
-            return tm.open_session(conf)
-        except tm.TelemetryError as exc:
+            return zs.open_session(conf)
+        except TelemetryError as exc:
             if not client:
                 raise
             if not waiting:
@@ -290,7 +291,7 @@ class TelemetryStream:
         self._on_sample = on_sample
         self._history = history
         self._sub = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(FIFO_CAPACITY))
-        self._token = self.session.liveliness().declare_token(tm.monitor_key(role, str(self.session.info.zid())))
+        self._token = self.session.liveliness().declare_token(schema.monitor_key(role, str(self.session.info.zid())))
         self.errors = 0
         """Samples whose handler raised (logged; the stream goes on)."""
         self._thread = threading.Thread(target=self._work, name=f"{role}-rx", daemon=True)
@@ -715,7 +716,7 @@ class Analysis:
         if not self.event_seqs.add(obj["seq"]):
             return
         if len(self._events) >= MAX_EVENTS:
-            self.intake.refuse("too_large", f"more than {MAX_EVENTS} events", tm.event_key(self.sysid))
+            self.intake.refuse("too_large", f"more than {MAX_EVENTS} events", schema.event_key(self.sysid))
             return
         self._events[obj["seq"]] = obj
         self.end.note_event(obj)
@@ -918,8 +919,8 @@ def run(sysid: int, options: ZenohOptions, out: Path | None = None, until_missio
         else:
             stream = TelemetryStream("analyze", session,
                                      lambda key, payload, _t, src, hist: analysis.feed(key, payload, src, hist),
-                                     history=tm.event_key(sysid))
-            pub = session.declare_publisher(tm.metrics_key(sysid), encoding=tm.JSON_ENCODING,
+                                     history=schema.event_key(sysid))
+            pub = session.declare_publisher(schema.metrics_key(sysid), encoding=zs.JSON_ENCODING,
                                             congestion_control=zenoh.CongestionControl.DROP)
             history_asks = 0
             next_live = 0.0
@@ -932,12 +933,12 @@ def run(sysid: int, options: ZenohOptions, out: Path | None = None, until_missio
                 start = time.monotonic()
                 if start < next_live:
                     return
-                payload, _ = tm.encode(analysis.document(final=False))
+                payload, _ = zs.encode(analysis.document(final=False))
                 pub.put(payload)
                 # A long run's document takes a while: keep its share of the CPU under ~20 %.
                 next_live = start + 5.0 * (time.monotonic() - start)
 
-            print(f"analyzing uav/{sysid}; live metrics on {tm.metrics_key(sysid)}", file=stdout, flush=True)
+            print(f"analyzing uav/{sysid}; live metrics on {schema.metrics_key(sysid)}", file=stdout, flush=True)
             try:
                 reason = lifetime.run(analysis.end.done if until_mission_end else None, tick, publish_period_s)
             finally:

@@ -311,7 +311,7 @@ def _run_draw(args: argparse.Namespace, scenarios: Sequence[Scenario], paths: Se
 
 def _telemetry_command(args: argparse.Namespace) -> int:
     """Dispatch of the Zenoh subcommands (imported here: they load Zenoh, Foxglove, matplotlib)."""
-    from companion.telemetry import TelemetryError
+    from mavwire.errors import TelemetryError
     from mission.analyze import options_from
 
     opts = options_from(args.zenoh_connect, args.zenoh_listen, args.zenoh_config)

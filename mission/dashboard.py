@@ -44,7 +44,8 @@ import zenoh
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from companion import telemetry as tm
+from mavwire import schema, zenoh_session as zs
+from mavwire.errors import TelemetryError
 from mission.analyze import Lifetime, TelemetryStream, ZenohOptions, open_waiting
 from mission.intake import Intake
 from mission.record import schema_for
@@ -204,7 +205,7 @@ class Dashboard:
             try:
                 self.answer(query)
             except zenoh.ZError as exc:
-                log.warning("snapshot query not answered: %s", tm.zenoh_error_text(exc))
+                log.warning("snapshot query not answered: %s", zs.zenoh_error_text(exc))
             except Exception:  # this thread must outlive any one query
                 log.exception("snapshot query not answered")
 
@@ -216,7 +217,7 @@ def run(options: ZenohOptions, host: str = "127.0.0.1", port: int = 8765, snapsh
         sysid: int = 1, timeout_s: float | None = None, stdout: TextIO = sys.stdout) -> int:
     """``mission dashboard``: serve until a signal (or the timeout); SIGUSR1 writes ``snapshot``."""
     with Lifetime(timeout_s) as lifetime:
-        session = open_waiting(options.config(default_listen=(tm.DASHBOARD_ENDPOINT,)), lifetime)
+        session = open_waiting(options.config(default_listen=(schema.DASHBOARD_ENDPOINT,)), lifetime)
         if session is None:
             print(f"dashboard stopped ({lifetime.ended()}) before Zenoh connected", file=stdout, flush=True)
             return 0
@@ -224,7 +225,7 @@ def run(options: ZenohOptions, host: str = "127.0.0.1", port: int = 8765, snapsh
             dash = Dashboard(host, port)
         except RuntimeError as exc:
             session.close()
-            raise tm.TelemetryError(f"cannot start the Foxglove server on {host}:{port}: {exc}") from exc
+            raise TelemetryError(f"cannot start the Foxglove server on {host}:{port}: {exc}") from exc
         stream = TelemetryStream("dashboard", session, dash.on_sample)
         # Queries through a channel served by a thread of ours (a Zenoh callback thread would
         # run matplotlib outside our control and keep the interpreter alive at exit).
@@ -271,11 +272,11 @@ def fetch_snapshot(options: ZenohOptions, sysid: int, out: Path, timeout_s: floa
                    stdout: TextIO = sys.stdout) -> int:
     """``mission snapshot``: ask a running dashboard for a PNG; retried until ``timeout_s``.
 
-    By default connects to the dashboard's :data:`companion.telemetry.DASHBOARD_ENDPOINT`.
+    By default connects to the dashboard's :data:`mavwire.schema.DASHBOARD_ENDPOINT`.
     Raises TelemetryError if no dashboard answers with a PNG.
     """
-    session = tm.open_session(options.config(default_connect=(tm.DASHBOARD_ENDPOINT,), default_listen=()))
-    key = tm.snapshot_key(sysid)
+    session = zs.open_session(options.config(default_connect=(schema.DASHBOARD_ENDPOINT,), default_listen=()))
+    key = schema.snapshot_key(sysid)
     deadline = time.monotonic() + timeout_s
     errors: list[str] = []
     try:
@@ -293,5 +294,5 @@ def fetch_snapshot(options: ZenohOptions, sysid: int, out: Path, timeout_s: floa
             time.sleep(0.1)  # the link or the dashboard's queryable may not be up yet
     finally:
         session.close()
-    raise tm.TelemetryError(f"no snapshot on {key}: " + ("; ".join(errors) if errors
+    raise TelemetryError(f"no snapshot on {key}: " + ("; ".join(errors) if errors
                                                           else f"no dashboard answered within {timeout_s:g} s"))

@@ -7,11 +7,11 @@ these hold, else it is *refused* and counted under the first reason that applies
 ==========================  =========================================================
 ``too_large``               payload over :data:`MAX_PAYLOAD_BYTES`
 ``unknown_key``             not ``uav/<sysid>/<topic>`` with a documented topic
-                            (:data:`companion.telemetry.TOPICS`) and sysid 0..255
+                            (:data:`mavwire.schema.TOPICS`) and sysid 0..255
 ``malformed_json``          not UTF-8 JSON, or nested deeper than :data:`MAX_DEPTH`
 ``not_object``              JSON, but not an object
 ``schema``                  a field of the key's schema (README's key table,
-                            :mod:`companion.telemetry`, :mod:`sitl_plant.telemetry`)
+                            :mod:`mavwire.schema`)
                             missing or of the wrong type
 ``out_of_range``            a number not finite (``NaN``/``Infinity`` tokens) or
                             outside its range: counters (``seq``, ``t_boot_ms``, ...)
@@ -57,7 +57,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from companion import telemetry as tm
+from mavwire import schema
 
 log = logging.getLogger(__name__)
 
@@ -193,7 +193,7 @@ def _step(obj: dict[str, Any]) -> None:
     _int_field(obj, "t_boot_ms")
     _num_field(obj, "t_mission_s", required=False)
     _str_field(obj, "phase", required=False)
-    _numbers_obj(obj, "state", tm.STATE_FIELDS)
+    _numbers_obj(obj, "state", schema.STATE_FIELDS)
     ref = _need(obj, "ref")
     if not isinstance(ref, dict):
         raise Refused("schema", "ref must be an object")
@@ -274,7 +274,7 @@ VALIDATORS: dict[str, Callable[[dict[str, Any]], None]] = {
 
 def parse_key(key: str) -> tuple[int, str] | None:
     """``(sysid, topic)`` of a documented key with sysid 0..255, else None."""
-    parsed = tm.parse_key(key)
+    parsed = schema.parse_key(key)
     if parsed is None or parsed[0] > MAX_SYSID or key.split("/")[1] != str(parsed[0]):
         return None
     return parsed

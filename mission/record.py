@@ -2,7 +2,7 @@
 
 One MCAP channel per Zenoh key, topic ``/`` + key (``/uav/1/companion/step``),
 message encoding ``json``, with a JSON Schema per channel (from
-:mod:`companion.telemetry`, :mod:`sitl_plant.telemetry` and :mod:`mission.analyze`;
+:mod:`mavwire.schema` and :mod:`mission.analyze`;
 a key outside the documented ones gets an open ``{"type": "object"}`` schema), so
 Foxglove and the ``mcap`` CLI show typed fields. The message bytes are the payload
 exactly as received. ``log_time`` is the receive time (wall clock, ns since the
@@ -32,27 +32,26 @@ from typing import Any, BinaryIO, TextIO
 
 from mcap.writer import CompressionType, Writer
 
-from companion import telemetry as tm
+from mavwire import schema
 from mission import analyze
 from mission.analyze import Lifetime, MissionEndWatch, SeqTracker, TelemetryStream, ZenohOptions, open_waiting
 from mission.intake import Intake
-from sitl_plant import telemetry as truth
 
 log = logging.getLogger(__name__)
 
 OPEN_SCHEMA: dict[str, Any] = {"title": "uav.unknown", "type": "object"}
 
 SCHEMAS: dict[str, dict[str, Any]] = {
-    "companion/step": tm.STEP_SCHEMA,
-    "companion/event": tm.EVENT_SCHEMA,
-    "plant/truth": truth.TRUTH_SCHEMA,
+    "companion/step": schema.STEP_SCHEMA,
+    "companion/event": schema.EVENT_SCHEMA,
+    "plant/truth": schema.TRUTH_SCHEMA,
     "analysis/metrics": analyze.METRICS_SCHEMA,
 }
 
 
 def schema_for(key: str) -> tuple[str, dict[str, Any]]:
     """(schema name, JSON Schema) of the values published on ``key``."""
-    parsed = tm.parse_key(key)
+    parsed = schema.parse_key(key)
     if parsed is None:
         return "uav.unknown", OPEN_SCHEMA
     topic = parsed[1]

@@ -11,13 +11,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from mavwire.errors import LinkError, TelemetryError
+from mavwire.link import parse_endpoint
+from mavwire.signing import load_key
 from sitl_plant.disturbance import DisturbanceError, parse_wind_spec
 from sitl_plant.faults import parse_fault
-from sitl_plant.link import EndpointError, parse_endpoint
 from sitl_plant.parameters import load_param_file, parse_assignment
 from sitl_plant.params import ParameterError
 from sitl_plant.server import PROFILES, Plant, PlantConfig
-from sitl_plant.signing import load_key
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +82,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def build_config(args: argparse.Namespace) -> PlantConfig:
     """Validate the command line into a :class:`PlantConfig` (raises ValueError subclasses)."""
-    endpoints = [parse_endpoint(e) for e in (args.mavlink or DEFAULT_ENDPOINTS)]
+    endpoints = [parse_endpoint(e, udp_only=True) for e in (args.mavlink or DEFAULT_ENDPOINTS)]
     m = re.fullmatch(r"realtime|lockstep|speedup:([0-9]*\.?[0-9]+)", args.clock)
     if not m:
         raise ValueError(f"--clock must be realtime, lockstep or speedup:N, got {args.clock!r}")
@@ -142,10 +143,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             truth = PlantTelemetry(args.sysid, args.zenoh_connect, args.zenoh_listen, args.zenoh_config)
         plant = Plant(config, truth_sink=truth.truth if truth else None)
-    except (ValueError, EndpointError, ParameterError, DisturbanceError) as exc:
+    except (ValueError, LinkError, ParameterError, DisturbanceError) as exc:
         print(f"sitl-plant: {exc}", file=sys.stderr)
         return 2
-    except RuntimeError as exc:  # the Zenoh session could not open
+    except TelemetryError as exc:  # the Zenoh session could not be configured or opened
         print(f"sitl-plant: cannot publish truth: {exc}", file=sys.stderr)
         return 2
 

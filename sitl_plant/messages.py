@@ -17,7 +17,7 @@ from collections.abc import Callable
 from sitl_plant import frames
 from sitl_plant.autopilot import Autopilot
 from sitl_plant.estimator import AttitudeEstimate, PositionEstimate
-from sitl_plant.mavlink_io import MAVLinkMessage, mavlink
+from mavwire.codec import Message as MAVLinkMessage, mavlink
 
 LAT0_DEG, LON0_DEG, ALT0_M = 47.397742, 8.545594, 489.4
 EARTH_RADIUS_M = 6378137.0

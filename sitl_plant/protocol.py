@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from sitl_plant.mavlink_io import MAVLinkMessage, mavlink
+from mavwire.codec import Message as MAVLinkMessage, mavlink
 
 COMMANDER_PERIOD_MS = 10.0
 """PX4's commander handles commands in its 100 Hz cycle."""

@@ -27,19 +27,20 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from mavwire.codec import Encoder, InputStats, mavlink
+from mavwire.link import Endpoint, UdpLink
+from mavwire.signing import KEY_LEN, Signer
 from sitl_plant import autopilot as apm, frames, kernel, protocol, px4timing
 from sitl_plant.autopilot import AttitudeTarget, Autopilot, CommandResult
 from sitl_plant.disturbance import AxisModel, Sine, Turbulence, Wind, AXES
 from sitl_plant.faults import LinkFault, LinkFaults, RotorFault, SensorFault, SensorFaults, faults_of_link
 from sitl_plant.estimator import AttitudeEstimate, Estimator, PositionEstimate
-from sitl_plant.link import Endpoint, UdpLink
-from sitl_plant.mavlink_io import DatagramDecoder, Encoder, InputStats, MAVLinkMessage, mavlink
+from sitl_plant.mavlink_io import DatagramDecoder, MAVLinkMessage
 from sitl_plant.messages import DEFAULT_RATES_HZ, IDEAL_RATES_HZ, REQUEST_ONLY, STREAMS, MessageFactory
 from sitl_plant.parameters import FAULT_PARAMS, INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, ParamTable
 from sitl_plant.telemetry import truth_from_vehicle
 from sitl_plant.params import ParameterError
 from sitl_plant.protocol import Deferred, MissionManager, PeerState
-from sitl_plant.signing import KEY_LEN, Signer
 from sitl_plant.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
@@ -101,10 +102,10 @@ class _Link:
 
     def __init__(self, endpoint: Endpoint, mode: str, sysid: int, stats: InputStats,
                  default_rates_hz: Mapping[int, float], signer: Signer | None = None, link_id: int = 0) -> None:
-        self.io = UdpLink(endpoint)
+        self.io = UdpLink(endpoint, drop_foreign=False, buffer_bytes=1 << 20, reuse_addr=True)
         self.mode = mode
         self.decoder = DatagramDecoder(stats, signer)
-        self.encoder = Encoder(sysid, COMPID, signer, link_id)
+        self.encoder = Encoder(sysid, COMPID, signer, link_id, saturate=True)
         self.rates_hz: dict[int, float] = dict(default_rates_hz)
         self.scheduler: px4timing.LinkScheduler | None = None
         """px4 profile: this link's MAVLink main loop."""

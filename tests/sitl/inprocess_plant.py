@@ -11,7 +11,7 @@ from typing import Any
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from sitl_plant.link import parse_endpoint  # noqa: E402
+from mavwire.link import parse_endpoint  # noqa: E402
 from sitl_plant.server import Plant, PlantConfig  # noqa: E402
 
 

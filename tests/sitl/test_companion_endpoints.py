@@ -6,8 +6,8 @@ import socket
 
 import pytest
 
-from companion.errors import LinkError
-from companion.link import open_link
+from mavwire.errors import LinkError
+from mavwire.link import open_link
 from tests.sitl.fake_autopilot import PX4_LAND, free_port
 
 pytestmark = pytest.mark.sitl

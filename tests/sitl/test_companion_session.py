@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from companion.link import open_link
+from mavwire.link import open_link
 from companion.session import HeartbeatTimeout, Session, SessionTimeouts
 from tests.sitl.conftest import FAST
 from tests.sitl.fake_autopilot import (

@@ -5,10 +5,11 @@ foreign-key and replayed frames sent from the autopilot's own address."""
 from __future__ import annotations
 
 import re
+import time
 
 import pytest
 
-from companion import signing
+from mavwire import signing
 from tests.sitl.fake_autopilot import PX4_OFFBOARD, PX4_POSCTL, mavlink, wait_until
 
 pytestmark = pytest.mark.sitl
@@ -37,7 +38,7 @@ def test_unsigned_foreign_key_and_replayed_frames_have_no_effect(fake_autopilot,
     foreign = fake.encoder(1, 1)
     foreign.signing.secret_key = OTHER_KEY
     foreign.signing.sign_outgoing = True
-    foreign.signing.timestamp = signing.now_timestamp() + 10**9
+    foreign.signing.timestamp = signing.unix_to_signing_time(time.time()) + 10**9
 
     def hold(mav):
         return mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1, PX4_POSCTL,

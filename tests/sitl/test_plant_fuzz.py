@@ -12,8 +12,8 @@ import struct
 import pytest
 from hypothesis import HealthCheck, assume, given, settings, strategies as st
 
-from sitl_plant.link import Endpoint
-from sitl_plant.mavlink_io import Encoder, mavlink
+from mavwire.link import Endpoint
+from mavwire.codec import Encoder, mavlink
 from sitl_plant.parameters import INT32, SPECS
 from sitl_plant.server import Plant, PlantConfig
 
@@ -45,7 +45,7 @@ def frames(draw: st.DrawFn) -> bytes:
             values[i] = 1
     try:
         msg = cls(*values)
-        return Encoder(draw(st.integers(1, 255)), draw(st.integers(0, 255))).pack(msg)
+        return Encoder(draw(st.integers(1, 255)), draw(st.integers(0, 255)), saturate=True).pack(msg)
     except Exception:  # noqa: BLE001 - a combination pymavlink itself cannot pack
         assume(False)
         raise
@@ -59,7 +59,7 @@ def plant() -> Plant:
     flying OFFBOARD so that commands and setpoints act."""
     global _plant
     if _plant is None:
-        _plant = Plant(PlantConfig(endpoints=[Endpoint("udpin", "127.0.0.1", 0), Endpoint("udpin", "127.0.0.1", 0)],
+        _plant = Plant(PlantConfig(endpoints=[Endpoint("udpin", "udpin:127.0.0.1:0", "127.0.0.1", 0), Endpoint("udpin", "udpin:127.0.0.1:0", "127.0.0.1", 0)],
                                    clock="speedup", speedup=1e6))
         p = _plant
         enc = Encoder(255, 190)

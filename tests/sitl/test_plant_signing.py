@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from sitl_plant.signing import unix_to_signing_time
+from mavwire.signing import unix_to_signing_time
 from tests.sitl.plant_harness import MavClient, PlantProcess, mavlink
 
 pytestmark = pytest.mark.sitl

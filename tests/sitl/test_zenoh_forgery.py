@@ -12,6 +12,7 @@ import pytest
 import zenoh
 
 from companion import telemetry as tm
+from mavwire import schema, zenoh_session as zs
 from tests.sitl.test_zenoh_flight import MISSION, ROOT, free_port, procs, read_mcap_steps, tcp, zenoh_args
 from tests.sitl.test_zenoh_tls import _flight_samples
 
@@ -34,7 +35,7 @@ def test_a_forged_run_and_a_forged_mission_end_neither_stop_nor_enter_analysis_a
     while not all(any(f"/{r}/" in k for k in tel.monitors(0.5)) for r in ("analyze", "record")):
         assert time.monotonic() < deadline, "subscribers did not appear"
     # The forger reaches both subscribers directly, as any local process can.
-    forger = tm.open_session(tm.session_config([tcp(ana_port), tcp(rec_port)]))
+    forger = zs.open_session(zs.session_config([tcp(ana_port), tcp(rec_port)]))
     n, forged_n = 400, 0
     tel.event("mission_start", 1000, scenario="real", controller="itsmc3", warmup_s=0.4, duration_s=0.8,
               control_rate_hz=250.0)
@@ -42,15 +43,15 @@ def test_a_forged_run_and_a_forged_mission_end_neither_stop_nor_enter_analysis_a
         tel.step(sample)
         if k == 150:  # mid-flight: a whole forged run, then its end
             time.sleep(0.2)
-            pub = forger.declare_publisher(tm.step_key(1))
-            forger.put(tm.event_key(1), json.dumps({"seq": 0, "t_boot_ms": 90_000, "kind": "mission_start",
+            pub = forger.declare_publisher(schema.step_key(1))
+            forger.put(schema.event_key(1), json.dumps({"seq": 0, "t_boot_ms": 90_000, "kind": "mission_start",
                                                     "detail": "", "scenario": "forged", "controller": "x",
                                                     "warmup_s": 0.0, "duration_s": 0.2, "control_rate_hz": 250.0}))
             for j, fake in enumerate(_flight_samples(60)):
                 fake.update(t_boot_ms=90_000 + 4 * j)
                 pub.put(json.dumps(fake), source_info=zenoh.SourceInfo(pub.id, j))  # names itself: still another
                 forged_n += 1
-            forger.put(tm.event_key(1), json.dumps({"seq": 1, "t_boot_ms": 90_240, "kind": "mission_end",
+            forger.put(schema.event_key(1), json.dumps({"seq": 1, "t_boot_ms": 90_240, "kind": "mission_end",
                                                     "detail": "", "last_step_seq": 59}))
             time.sleep(1.0)  # what used to end both subscribers has arrived
             assert ana.p.poll() is None and rec.p.poll() is None

@@ -11,7 +11,7 @@ import pytest
 
 from tests.sitl.test_zenoh_flight import free_port, step_sample, tcp
 
-# Written from the key/schema list of the README (companion/telemetry.py, sitl_plant/telemetry.py),
+# Written from the key/schema list of the README (mavwire/schema.py),
 # run in a child process that imports nothing of this project.
 PLAIN_SUBSCRIBER = r'''
 import json, sys

@@ -16,6 +16,8 @@ from pathlib import Path
 import pytest
 
 from companion import telemetry as tm
+from mavwire import zenoh_session as zs
+from mavwire.errors import TelemetryError
 from tests.sitl.test_zenoh_flight import MISSION, ROOT, free_port, procs, step_sample
 
 __all__ = ["procs"]
@@ -84,10 +86,10 @@ def test_only_certified_sessions_subscribe_and_only_the_companion_publishes(proc
         assert time.monotonic() < deadline, "the certified subscriber never appeared"
 
     # Without a certificate, or with one the CA did not sign, no session reaches the companion.
-    for conf in (tm.session_config([ep]), tm.session_config([ep], config_file=rogue_conf)):
-        with pytest.raises(tm.TelemetryError, match="cannot open zenoh session"):
-            tm.open_session(conf)
-    anonymous = tm.open_session(tm.session_config([ep], ["tcp/127.0.0.1:0"]))  # a peer opens, but links nowhere
+    for conf in (zs.session_config([ep]), zs.session_config([ep], config_file=rogue_conf)):
+        with pytest.raises(TelemetryError, match="cannot open zenoh session"):
+            zs.open_session(conf)
+    anonymous = zs.open_session(zs.session_config([ep], ["tcp/127.0.0.1:0"]))  # a peer opens, but links nowhere
     heard_by_anonymous: list[bytes] = []
     anonymous_sub = anonymous.declare_subscriber("uav/1/companion/step",
                                                  lambda s: heard_by_anonymous.append(s.payload.to_bytes()))
@@ -95,7 +97,7 @@ def test_only_certified_sessions_subscribe_and_only_the_companion_publishes(proc
                                                        "detail": "forged"}))
 
     # A ground station's certificate lets a session subscribe, not publish: the forged end is denied.
-    forger = tm.open_session(tm.session_config([ep], config_file=ground_conf))
+    forger = zs.open_session(zs.session_config([ep], config_file=ground_conf))
     heard_by_forger: list[bytes] = []
     forger_sub = forger.declare_subscriber("uav/1/companion/step", lambda s: heard_by_forger.append(s.payload.to_bytes()))
 

@@ -9,7 +9,7 @@ import pytest
 from companion import envelope
 from companion.envelope import Envelope, EnvelopeError
 from companion.frames import PaperMeasurement
-from companion.mavlink_io import SeqStats
+from mavwire.codec import SeqStats
 from companion.references import ChannelReference, segments_from_list
 
 

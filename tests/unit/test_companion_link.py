@@ -2,8 +2,8 @@
 
 import pytest
 
-from companion.errors import InputError
-from companion.link import DEFAULT_BAUD, parse_endpoint
+from mavwire.errors import WireInputError
+from mavwire.link import DEFAULT_BAUD, parse_endpoint
 
 
 @pytest.mark.parametrize("text, kind, host, port", [
@@ -39,5 +39,5 @@ def test_serial_endpoints_with_and_without_baud():
     ("serial::57600", r"^serial::57600: serial endpoint needs a device"),
 ])
 def test_malformed_endpoints_are_named(text, message):
-    with pytest.raises(InputError, match=message):
+    with pytest.raises(WireInputError, match=message):
         parse_endpoint(text)

@@ -3,11 +3,13 @@
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
-from companion import signing
-from companion.errors import InputError
 from companion.mavlink_io import MSG_ATTITUDE, MSG_HEARTBEAT, MavlinkCodec, mavlink
+from mavwire import signing
+from mavwire.errors import WireInputError
 
 KEY = bytes(range(32))
 OTHER = bytes(range(1, 33))
@@ -18,7 +20,7 @@ def signer(key: bytes, timestamp: int | None = None, link_id: int = 0) -> mavlin
     mav.signing.secret_key = key
     mav.signing.sign_outgoing = True
     mav.signing.link_id = link_id
-    mav.signing.timestamp = signing.now_timestamp() if timestamp is None else timestamp
+    mav.signing.timestamp = signing.unix_to_signing_time(time.time()) if timestamp is None else timestamp
     return mav
 
 
@@ -42,12 +44,12 @@ def test_key_files_raw_or_hex(tmp_path):
 def test_bad_key_files_are_named(tmp_path, content):
     path = tmp_path / "bad.key"
     path.write_bytes(content)
-    with pytest.raises(InputError, match=r"bad.key: a signing key file holds 32 raw bytes or 64 hexadecimal"):
+    with pytest.raises(WireInputError, match=r"bad.key: a signing key file holds 32 raw bytes or 64 hexadecimal"):
         signing.load_key(path)
 
 
 def test_missing_key_file_is_named(tmp_path):
-    with pytest.raises(InputError, match=r"nokey: cannot read the signing key"):
+    with pytest.raises(WireInputError, match=r"nokey: cannot read the signing key"):
         signing.load_key(tmp_path / "nokey")
 
 
@@ -82,14 +84,14 @@ def test_unsigned_heartbeat_passes_marked_unsigned():
 
 def test_a_forged_far_future_timestamp_cannot_lock_out_the_real_stream():
     codec = MavlinkCodec(1, 191, signing_key=KEY)
-    forged = bytearray(attitude(signer(OTHER, timestamp=signing.now_timestamp() + 10**12)))
+    forged = bytearray(attitude(signer(OTHER, timestamp=signing.unix_to_signing_time(time.time()) + 10**12)))
     assert codec.decode(bytes(forged), datagram=True) == []
     assert codec.decode(attitude(signer(KEY)), datagram=True)
 
 
 def test_an_old_recording_is_refused_as_a_new_stream():
     codec = MavlinkCodec(1, 191, signing_key=KEY)
-    old = attitude(signer(KEY, timestamp=signing.now_timestamp() - 3600 * 100_000))
+    old = attitude(signer(KEY, timestamp=signing.unix_to_signing_time(time.time()) - 3600 * 100_000))
     assert codec.decode(old, datagram=True) == []
     assert codec.verifier.counts.replayed == 1
 
@@ -102,6 +104,6 @@ def test_outgoing_frames_are_signed_with_the_key_and_increasing_timestamps():
     stamps = [int.from_bytes(f[-12:-6], "little") for f in frames]
     assert all(f[2] & 0x01 and f[-13] == 7 for f in frames)
     assert stamps == sorted(set(stamps))
-    assert abs(stamps[0] - signing.now_timestamp()) < 100_000  # within 1 s of now, 10 us units since 2015
+    assert abs(stamps[0] - signing.unix_to_signing_time(time.time())) < 100_000  # within 1 s of now, 10 us units since 2015
     for f in frames:
         assert rx.decode(bytearray(f)).get_signed()

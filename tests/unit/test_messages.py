@@ -8,7 +8,7 @@ import pytest
 from sitl_plant import dynamics as dyn
 from sitl_plant.autopilot import Autopilot
 from sitl_plant.estimator import Estimator
-from sitl_plant.mavlink_io import Encoder
+from mavwire.codec import Encoder
 from sitl_plant.messages import STREAMS, MessageFactory
 from sitl_plant.parameters import ParamTable
 from sitl_plant.vehicle import Vehicle
@@ -33,7 +33,7 @@ def test_every_stream_packs_at_extreme_states(velocity_m_s, height_m, estimate):
         est = Estimator(np.random.default_rng(0))
         f.att = est.attitude(0, v.euler_rad, v.rates_rad_s)
         f.pos = est.position(0, v.position_m, v.velocity_m_s, landed=False)
-    enc = Encoder(1, 1)
+    enc = Encoder(1, 1, saturate=True)  # as the plant packs
     for mid in STREAMS:
         frame = enc.pack(f.build(mid))
         assert len(frame) > 12, STREAMS[mid]

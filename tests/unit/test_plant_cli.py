@@ -6,8 +6,8 @@ from sitl_plant import cli
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--mavlink", "udpout:127.0.0.1"], "bad endpoint 'udpout:127.0.0.1'"),
-    (["--mavlink", "tcp:127.0.0.1:5760"], "expected udpout:HOST:PORT or udpin:HOST:PORT"),
+    (["--mavlink", "udpout:127.0.0.1"], "udpout:127.0.0.1: port must be a number in 1..65535"),
+    (["--mavlink", "tcp:127.0.0.1:5760"], "tcp:127.0.0.1:5760: not a UDP endpoint (expected udpin:HOST:PORT or udpout"),
     (["--clock", "fast"], "--clock must be realtime, lockstep or speedup:N"),
     (["--set", "NOPE=1"], "unknown parameter 'NOPE'"),
     (["--set", "SIM_MASS=-1"], "SIM_MASS: -1 is outside"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sitl_plant.mavlink_io import mavlink
+from mavwire.codec import mavlink
 from sitl_plant.parameters import ParamTable
 from sitl_plant.protocol import MISSION_MAX_ITEMS, MissionManager, ParamStream, ack_delay_ms
 

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from sitl_plant.mavlink_io import DatagramDecoder, Encoder, InputStats, mavlink
-from sitl_plant.signing import EPOCH_UNIX_S, SigningError, Signer, parse_key, unix_to_signing_time
+from mavwire.codec import Encoder, InputStats, mavlink
+from mavwire.errors import WireInputError
+from mavwire.signing import EPOCH_UNIX_S, Signer, parse_key, unix_to_signing_time
+from sitl_plant.mavlink_io import DatagramDecoder
 
 KEY = bytes(range(32))
 OTHER = bytes(range(1, 33))
@@ -27,9 +29,9 @@ def arm() -> mavlink.MAVLink_command_long_message:
 def test_key_formats() -> None:
     assert parse_key(KEY) == KEY
     assert parse_key(KEY.hex().encode() + b"\n") == KEY
-    with pytest.raises(SigningError, match="32 raw bytes or 64 hex"):
+    with pytest.raises(WireInputError, match="32 raw bytes or 64 hex"):
         parse_key(b"too short")
-    with pytest.raises(SigningError, match="32 raw bytes or 64 hex"):
+    with pytest.raises(WireInputError, match="32 raw bytes or 64 hex"):
         parse_key(b"z" * 64)
 
 
@@ -100,7 +102,7 @@ def test_without_a_key_signed_frames_are_read() -> None:
 
 
 def test_out_of_range_integers_are_clamped_when_packed() -> None:
-    enc = Encoder(1, 1)
+    enc = Encoder(1, 1, saturate=True)
     msg = mavlink.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 40000.0, -1e9, float("nan"), 70000)
     out = DatagramDecoder(InputStats()).decode(enc.pack(msg))[0]
     assert (out.vx, out.vy, out.vz, out.hdg) == (32767, -32768, 0, 65535)
@@ -109,7 +111,7 @@ def test_out_of_range_integers_are_clamped_when_packed() -> None:
 
 
 def test_floats_beyond_float32_become_infinite_when_packed() -> None:
-    enc = Encoder(1, 1)
+    enc = Encoder(1, 1, saturate=True)
     frame = enc.pack_scalars(mavlink.MAVLink_local_position_ned_message, 1, -1e51, 3e50, 0.0, 0.0, 0.0, 0.0)
     out = DatagramDecoder(InputStats()).decode(frame)[0]
     assert out.x == float("-inf") and out.y == float("inf")

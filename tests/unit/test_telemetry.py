@@ -9,7 +9,8 @@ import random
 import numpy as np
 import pytest
 
-from companion import telemetry as tm
+from mavwire import schema, zenoh_session as zs
+from mavwire.errors import TelemetryError
 from sitl_plant import telemetry as plant_tm
 from sitl_plant.disturbance import paper_wind
 from sitl_plant.params import QuadParams
@@ -19,29 +20,29 @@ from sitl_plant.vehicle import Vehicle
 def test_floats_survive_the_json_encoding_exactly():
     rng = random.Random(3)
     values = [rng.uniform(-1e3, 1e3) for _ in range(500)] + [1e-300, 5e-324, 1.7976931348623157e308, -0.0]
-    payload, replaced = tm.encode({"v": values})
+    payload, replaced = zs.encode({"v": values})
     assert not replaced
     assert json.loads(payload)["v"] == values
 
 
 def test_non_finite_values_become_null_and_numpy_scalars_plain_numbers():
-    payload, replaced = tm.encode({"a": [1.0, math.nan], "b": {"c": math.inf}, "n": np.float32(0.5), "i": np.int64(7)})
+    payload, replaced = zs.encode({"a": [1.0, math.nan], "b": {"c": math.inf}, "n": np.float32(0.5), "i": np.int64(7)})
     assert replaced
     assert json.loads(payload) == {"a": [1.0, None], "b": {"c": None}, "n": 0.5, "i": 7}
     with pytest.raises(TypeError):
-        tm.encode({"x": object()})
+        zs.encode({"x": object()})
 
 
 def test_keys_and_their_parsing():
-    assert tm.step_key(3) == "uav/3/companion/step"
-    assert tm.event_key(3) == "uav/3/companion/event"
-    assert tm.truth_key(3) == plant_tm.truth_key(3) == "uav/3/plant/truth"
-    assert tm.metrics_key(3) == "uav/3/analysis/metrics"
-    assert tm.snapshot_key(3) == "uav/3/dashboard/snapshot"
-    assert tm.parse_key("uav/12/plant/truth") == (12, "plant/truth")
+    assert schema.step_key(3) == "uav/3/companion/step"
+    assert schema.event_key(3) == "uav/3/companion/event"
+    assert schema.truth_key(3) == "uav/3/plant/truth"
+    assert schema.metrics_key(3) == "uav/3/analysis/metrics"
+    assert schema.snapshot_key(3) == "uav/3/dashboard/snapshot"
+    assert schema.parse_key("uav/12/plant/truth") == (12, "plant/truth")
     for bad in ("uav/x/companion/step", "uav/1/companion/steps", "uav/1/companion", "other/1/companion/step",
                 "uav/1/dashboard/snapshot", "uav/1/companion/step/extra"):
-        assert tm.parse_key(bad) is None, bad
+        assert schema.parse_key(bad) is None, bad
 
 
 def _conf(conf) -> dict:
@@ -50,7 +51,7 @@ def _conf(conf) -> dict:
 
 
 def test_default_sessions_are_loopback_peers_without_multicast():
-    assert _conf(tm.session_config(default_listen=[tm.COMPANION_ENDPOINT])) == {
+    assert _conf(zs.session_config(default_listen=[schema.COMPANION_ENDPOINT])) == {
         "mode": "peer", "connect/endpoints": [], "listen/endpoints": ["tcp/127.0.0.1:7447"],
         "scouting/multicast/enabled": False}
     assert _conf(plant_tm.session_config()) == {
@@ -59,7 +60,7 @@ def test_default_sessions_are_loopback_peers_without_multicast():
 
 
 def test_given_endpoints_replace_the_defaults_and_one_connect_alone_means_client():
-    for build in (lambda c, l: tm.session_config(c, l, default_listen=["tcp/127.0.0.1:7447"]),
+    for build in (lambda c, l: zs.session_config(c, l, default_listen=["tcp/127.0.0.1:7447"]),
                   lambda c, l: plant_tm.session_config(c, l)):
         assert _conf(build(["tcp/10.0.0.2:7447"], [])) == {
             "mode": "client", "connect/endpoints": ["tcp/10.0.0.2:7447"], "listen/endpoints": [],
@@ -74,23 +75,23 @@ def test_a_config_file_is_the_base_and_endpoints_override_it(tmp_path):
     f = tmp_path / "zenoh.json5"
     f.write_text('{mode: "client", connect: {endpoints: ["tcp/192.168.1.5:7447"]}, '
                  'scouting: {multicast: {enabled: false}}}')
-    assert _conf(tm.session_config(config_file=str(f), default_listen=["tcp/127.0.0.1:7447"]))["connect/endpoints"] \
+    assert _conf(zs.session_config(config_file=str(f), default_listen=["tcp/127.0.0.1:7447"]))["connect/endpoints"] \
         == ["tcp/192.168.1.5:7447"]
-    got = _conf(tm.session_config(["tcp/127.0.0.1:9000"], config_file=str(f)))
+    got = _conf(zs.session_config(["tcp/127.0.0.1:9000"], config_file=str(f)))
     assert got["mode"] == "client" and got["connect/endpoints"] == ["tcp/127.0.0.1:9000"]
     assert _conf(plant_tm.session_config(config_file=str(f)))["connect/endpoints"] == ["tcp/192.168.1.5:7447"]
 
 
 def test_bad_configuration_is_one_clear_error(tmp_path):
-    with pytest.raises(tm.TelemetryError, match=r"zenoh connect endpoints \['bogus'\]: Endpoints must be") as e:
-        tm.session_config(["bogus"])
+    with pytest.raises(TelemetryError, match=r"zenoh connect endpoints \['bogus'\]: Endpoints must be") as e:
+        zs.session_config(["bogus"])
     assert "\n" not in str(e.value) and "/root/" not in str(e.value)
-    with pytest.raises(tm.TelemetryError, match="No such file"):
-        tm.session_config(config_file=str(tmp_path / "missing.json5"))
+    with pytest.raises(TelemetryError, match="No such file"):
+        zs.session_config(config_file=str(tmp_path / "missing.json5"))
     (tmp_path / "bad.json5").write_text("{mode: ")
-    with pytest.raises(tm.TelemetryError, match="bad.json5"):
-        tm.session_config(config_file=str(tmp_path / "bad.json5"))
-    with pytest.raises(ValueError, match="Endpoints must be"):
+    with pytest.raises(TelemetryError, match="bad.json5"):
+        zs.session_config(config_file=str(tmp_path / "bad.json5"))
+    with pytest.raises(TelemetryError, match="Endpoints must be"):
         plant_tm.session_config(listen=["nope"])
 
 
@@ -112,21 +113,21 @@ def test_truth_samples_from_plain_values_and_from_the_vehicle():
 
 
 def test_schemas_describe_every_documented_field():
-    assert set(tm.STEP_SCHEMA["properties"]) == {"seq", "t_boot_ms", "t_mission_s", "phase", "state", "ref",
+    assert set(schema.STEP_SCHEMA["properties"]) == {"seq", "t_boot_ms", "t_mission_s", "phase", "state", "ref",
                                                  "channels", "u", "setpoint", "timing"}
-    assert set(tm.STEP_SCHEMA["properties"]["state"]["properties"]) == set(tm.STATE_FIELDS)
-    assert set(plant_tm.TRUTH_SCHEMA["properties"]) == set(plant_tm.truth_sample(
+    assert set(schema.STEP_SCHEMA["properties"]["state"]["properties"]) == set(schema.STATE_FIELDS)
+    assert set(schema.TRUTH_SCHEMA["properties"]) == set(plant_tm.truth_sample(
         0, (0,) * 3, (0,) * 3, (0,) * 3, (0,) * 3, (0,) * 4, 0, (0,) * 6, False, "")) | {"seq"}
-    assert {"seq", "t_boot_ms", "kind", "detail", "last_step_seq"} <= set(tm.EVENT_SCHEMA["properties"])
+    assert {"seq", "t_boot_ms", "kind", "detail", "last_step_seq"} <= set(schema.EVENT_SCHEMA["properties"])
 
 
 def test_a_config_file_that_sets_only_security_keeps_the_loopback_defaults(tmp_path):
     f = tmp_path / "tls.json5"
     f.write_text('{transport: {link: {tls: {root_ca_certificate: "ca.pem", enable_mtls: true}}}}')
-    for got in (_conf(tm.session_config(config_file=str(f), default_listen=[tm.COMPANION_ENDPOINT])),
+    for got in (_conf(zs.session_config(config_file=str(f), default_listen=[schema.COMPANION_ENDPOINT])),
                 _conf(plant_tm.session_config(config_file=str(f)))):
         assert got["mode"] == "peer" and got["scouting/multicast/enabled"] is False
         assert got["listen/endpoints"] in (["tcp/127.0.0.1:7447"], ["tcp/127.0.0.1:7448"])
-    conf = tm.session_config(["tls/127.0.0.1:7447"], config_file=str(f))
+    conf = zs.session_config(["tls/127.0.0.1:7447"], config_file=str(f))
     assert json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
     assert json.loads(conf.get_json("mode")) == "client"
