@@ -16,7 +16,7 @@ import json
 import math
 import time
 
-from mission.analyze import Analysis
+from mission.analysis import Analysis
 
 
 def rss_mb() -> float:

@@ -5,7 +5,8 @@ readable by a subscriber in any language; floats are written with Python's
 shortest round-trip repr, so a reader gets back exactly the value that was sent.
 JSON has no NaN or infinity: a non-finite float is sent as ``null``. The
 publishers (``companion.telemetry``, ``sitl_plant.telemetry``) and the subscribers
-(``mission``) build from the names here.
+(``mission``) build from the names here, and a test checks the README's key table
+against :data:`KEYS` and the schemas.
 
 Keys
 ----
@@ -91,6 +92,7 @@ accelerations being applied: world x, y, z [m/s^2] then body roll, pitch, yaw
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 COMPANION_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -129,10 +131,6 @@ def snapshot_key(sysid: int) -> str:
 def monitor_key(role: str, zid: str) -> str:
     """Liveliness token a subscriber process declares once its subscriptions are in place."""
     return f"uav/monitor/{role}/{zid}"
-
-
-TOPICS = ("companion/step", "companion/event", "plant/truth", "analysis/metrics")
-"""The data topics (key minus ``uav/<sysid>/``) published under ``uav/**``."""
 
 
 def parse_key(key: str) -> tuple[int, str] | None:
@@ -224,3 +222,42 @@ TRUTH_SCHEMA: dict[str, Any] = {
     "required": ["t_boot_ms"],
 }
 """The truth sample as a JSON Schema (draft 2020-12), for MCAP and Foxglove channels."""
+
+METRICS_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "analysis.metrics",
+    "type": "object",
+    "properties": {"sysid": {"type": "integer"}, "final": {"type": "boolean"},
+                   "reason": {"type": ["string", "null"]}, "metrics_estimate": {"type": ["object", "null"]},
+                   "metrics_truth": {"type": ["object", "null"]},
+                   "runs": {"type": "array"},
+                   "samples": {"type": "object"}, "gaps": {"type": "object"}, "refused": {"type": "object"},
+                   "other_sysid": {"type": "integer"}},
+}
+"""The live metrics document (outline) as a JSON Schema, for MCAP and Foxglove channels."""
+
+TOPIC_SCHEMAS: dict[str, dict[str, Any]] = {
+    "companion/step": STEP_SCHEMA,
+    "companion/event": EVENT_SCHEMA,
+    "plant/truth": TRUTH_SCHEMA,
+    "analysis/metrics": METRICS_SCHEMA,
+}
+"""The JSON Schema of the values of each data topic (key minus ``uav/<sysid>/``)."""
+
+TOPICS = tuple(TOPIC_SCHEMAS)
+"""The data topics (key minus ``uav/<sysid>/``) published under ``uav/**``."""
+
+
+@dataclass(frozen=True)
+class KeyInfo:
+    """One key of the key space, as the README's key table lists it."""
+
+    pattern: str
+    """The key with ``<sysid>`` where the system id goes."""
+    schema: dict[str, Any] | None
+    """The JSON Schema of its values (None: not JSON, the snapshot's PNG)."""
+
+
+KEYS = tuple(KeyInfo(f"uav/<sysid>/{topic}", sch) for topic, sch in TOPIC_SCHEMAS.items()) + (
+    KeyInfo("uav/<sysid>/dashboard/snapshot", None),)
+"""Every key under ``uav/<sysid>/``, in the order of the table in the module doc and the README."""

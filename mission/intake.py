@@ -269,7 +269,7 @@ def _metrics(obj: dict[str, Any]) -> None:
 
 VALIDATORS: dict[str, Callable[[dict[str, Any]], None]] = {
     "companion/step": _step, "companion/event": _event, "plant/truth": _truth, "analysis/metrics": _metrics}
-"""Schema check per topic; raises :class:`Refused`."""
+"""Schema check per topic (of :data:`mavwire.schema.TOPIC_SCHEMAS`); raises :class:`Refused`."""
 
 
 def parse_key(key: str) -> tuple[int, str] | None:

@@ -33,21 +33,13 @@ from typing import Any, BinaryIO, TextIO
 from mcap.writer import CompressionType, Writer
 
 from mavwire import schema
-from mission import analyze
-from mission.analyze import Lifetime, MissionEndWatch, SeqTracker, TelemetryStream, ZenohOptions, open_waiting
+from mission.analysis import MissionEndWatch, SeqTracker
+from mission.analyze import Lifetime, TelemetryStream, ZenohOptions, open_waiting
 from mission.intake import Intake
 
 log = logging.getLogger(__name__)
 
 OPEN_SCHEMA: dict[str, Any] = {"title": "uav.unknown", "type": "object"}
-
-SCHEMAS: dict[str, dict[str, Any]] = {
-    "companion/step": schema.STEP_SCHEMA,
-    "companion/event": schema.EVENT_SCHEMA,
-    "plant/truth": schema.TRUTH_SCHEMA,
-    "analysis/metrics": analyze.METRICS_SCHEMA,
-}
-
 
 def schema_for(key: str) -> tuple[str, dict[str, Any]]:
     """(schema name, JSON Schema) of the values published on ``key``."""
@@ -55,7 +47,7 @@ def schema_for(key: str) -> tuple[str, dict[str, Any]]:
     if parsed is None:
         return "uav.unknown", OPEN_SCHEMA
     topic = parsed[1]
-    return topic.replace("/", "."), SCHEMAS[topic]
+    return topic.replace("/", "."), schema.TOPIC_SCHEMAS[topic]
 
 
 class McapRecorder:

@@ -358,7 +358,7 @@ def check_recording_reanalysed(mcap_path, run):
     """The recorded run, fed again to the (streaming) analysis, has the batch metrics of its Trace."""
     from mcap.reader import make_reader
 
-    from mission.analyze import Analysis
+    from mission.analysis import Analysis
     from mission.sitl import read_trace
 
     again = Analysis(1)

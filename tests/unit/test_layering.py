@@ -33,9 +33,18 @@ PURE_MATH = (
 )
 """Modules of pure math or pure definitions: no sockets, sessions, processes, threads or clock."""
 
-IO_MODULES = {"socket", "select", "selectors", "ssl", "subprocess", "threading", "asyncio", "multiprocessing",
-              "time", "zenoh", "serial", "urllib", "http", "mcap", "foxglove", "mavwire.link",
-              "mavwire.zenoh_session"}
+NO_IO = (
+    "mission/analysis.py",
+    "mission/metrics.py",
+    "mission/streaming.py",
+    "mavwire/codec.py",
+)
+"""Modules that compute from what they are handed and do no I/O (a lock or a monotonic clock allowed)."""
+
+IO_MODULES = {"socket", "select", "selectors", "ssl", "subprocess", "asyncio", "multiprocessing", "signal",
+              "pathlib", "io", "sys", "zenoh", "serial", "urllib", "http", "mcap", "foxglove", "mavwire.link",
+              "mavwire.zenoh_session", "mission.analyze"}
+CLOCK_AND_THREADS = {"time", "threading"}
 
 
 def _modules(pattern: str) -> list[Path]:
@@ -68,7 +77,7 @@ def _hits(imported: set[str], banned: set[str]) -> list[str]:
 def test_every_package_is_found():
     found = {p.relative_to(ROOT).parts[0] for pkg in PACKAGES for p in _modules(f"{pkg}/**/*.py")}
     assert found == set(PACKAGES)
-    assert all(_modules(pattern) for pattern in PURE_MATH), "a PURE_MATH entry matches no file"
+    assert all(_modules(pattern) for pattern in PURE_MATH + NO_IO), "an entry matches no file"
 
 
 @pytest.mark.parametrize("package", sorted(FORBIDDEN))
@@ -78,9 +87,14 @@ def test_no_package_imports_across_the_wire(package):
     assert {k: v for k, v in bad.items() if v} == {}
 
 
-def test_the_pure_math_does_no_io():
-    bad = {str(p.relative_to(ROOT)): _hits(imports_of(p), IO_MODULES) for pattern in PURE_MATH
+def test_the_pure_math_does_no_io_and_reads_no_clock():
+    bad = {str(p.relative_to(ROOT)): _hits(imports_of(p), IO_MODULES | CLOCK_AND_THREADS) for pattern in PURE_MATH
            for p in _modules(pattern)}
+    assert {k: v for k, v in bad.items() if v} == {}
+
+
+def test_the_analysis_does_no_io():
+    bad = {name: _hits(imports_of(ROOT / name), IO_MODULES) for name in NO_IO}
     assert {k: v for k, v in bad.items() if v} == {}
 
 
@@ -93,3 +107,4 @@ def test_the_checker_sees_a_forbidden_import(tmp_path):
     got = imports_of(src, root=tmp_path)
     assert _hits(got, FORBIDDEN["companion"]) == ["sitl_plant.server", "sitl_plant.server.Plant"]
     assert "companion.x.y" in got and _hits(got, IO_MODULES) == ["zenoh.ext"]
+    assert _hits(got, CLOCK_AND_THREADS) == []

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from mission.analyze import Analysis, MissionEndWatch, SeqTracker, format_summary
+from mission.analysis import Analysis, MissionEndWatch, SeqTracker, format_summary
 from mission.trace import Trace
 
 RATE = 100.0

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mission.analyze import Analysis, format_summary
+from mission.analysis import Analysis, format_summary
 from mission.dashboard import History, plot_messages, render_png
 from mission.intake import REASONS, Intake, decode, Refused
 from mission.record import McapRecorder
