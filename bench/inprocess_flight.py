@@ -20,7 +20,7 @@ from companion.control.common import Reference
 from mission.inprocess import fly_ideal
 from mission.scenario import find
 from sitl_plant import dynamics as dyn
-from sitl_plant.params import QuadParams
+from sitl_plant.airframe import QuadParams
 
 
 def main() -> None:

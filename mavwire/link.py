@@ -303,7 +303,8 @@ class TcpLink:
         try:
             self._sock = socket.create_connection((endpoint.host, endpoint.port), timeout=connect_timeout_s)
         except socket.gaierror as exc:
-            raise WireInputError(f"{endpoint.text}: cannot resolve host {endpoint.host!r}: {exc.strerror or exc}") from None
+            raise WireInputError(f"{endpoint.text}: cannot resolve host {endpoint.host!r}: "
+                                 f"{exc.strerror or exc}") from None
         except OSError as exc:
             raise LinkError(f"{endpoint.text}: cannot connect: {exc.strerror or exc}") from None
         self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

@@ -13,7 +13,7 @@ A scenario file holds (all tables but ``reference`` optional)::
     control_rate_hz = 250.0
     physics_rate_hz = 1000.0           # a whole multiple of the control rate
 
-    [vehicle]                          # nominal plant parameters (sitl_plant.params.QuadParams fields)
+    [vehicle]                          # nominal plant parameters (sitl_plant.airframe.QuadParams fields)
     mass_kg = 0.65
     [uncertainty]                      # true plant = nominal * (1 + fraction), per field
     mass_kg = 0.1
@@ -64,7 +64,7 @@ from companion.references import ChannelReference
 from sitl_plant.allocation import torque_scale_n_m
 from sitl_plant.disturbance import DisturbanceError, Wind, wind_from_mapping
 from sitl_plant.faults import FaultError, LinkFault, SensorFault, parse_fault
-from sitl_plant.params import ParameterError, QuadParams
+from sitl_plant.airframe import ParameterError, QuadParams
 from sitl_plant.vehicle import check_step
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"

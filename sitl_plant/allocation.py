@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from sitl_plant.params import QuadParams
+from sitl_plant.airframe import QuadParams
 
 
 class Allocation(NamedTuple):

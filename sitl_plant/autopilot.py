@@ -47,17 +47,41 @@ from typing import NamedTuple
 
 import numpy as np
 
+from mavwire.codec import mavlink
 from sitl_plant import allocation, flightcontrol as fc, frames, kernel
 from sitl_plant.parameters import ParamTable
 from sitl_plant.vehicle import Vehicle
 
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-# MAV_SEVERITY
-CRITICAL, WARNING, NOTICE, INFO = 2, 4, 5, 6
-# MAV_LANDED_STATE
-ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+DENIED = mavlink.MAV_RESULT_DENIED
+UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+FAILED = mavlink.MAV_RESULT_FAILED
+CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
+WARNING = mavlink.MAV_SEVERITY_WARNING
+NOTICE = mavlink.MAV_SEVERITY_NOTICE
+INFO = mavlink.MAV_SEVERITY_INFO
+ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+IN_AIR = mavlink.MAV_LANDED_STATE_IN_AIR
+TAKEOFF = mavlink.MAV_LANDED_STATE_TAKEOFF
+LANDING = mavlink.MAV_LANDED_STATE_LANDING
 FORCE_MAGIC = 21196
+"""ARM_DISARM param2 that forces arming or disarming past the checks (PX4's and the MAVLink spec's)."""
+MAIN_MODE_SHIFT, SUB_MODE_SHIFT = 16, 24
+"""PX4's custom_mode layout: the main mode in bits 16..23, the sub mode in bits 24..31."""
+PX4_MAIN_MODE_AUTO = 4
+PX4_AUTO_MISSION = 4
+"""PX4's Auto main mode, and its Mission sub mode (what DO_SET_MODE with sub mode 0 asks for)."""
+_MODE_FLAGS = {"custom": mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+               "manual": mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+               "stabilize": mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED, "guided": mavlink.MAV_MODE_FLAG_GUIDED_ENABLED,
+               "auto": mavlink.MAV_MODE_FLAG_AUTO_ENABLED, "armed": mavlink.MAV_MODE_FLAG_SAFETY_ARMED}
+IGNORE_RATES = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
+                mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
+                mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+"""SET_ATTITUDE_TARGET type_mask bits 1, 2, 4: the roll, pitch, yaw rate is ignored."""
+IGNORE_THRUST = mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+IGNORE_ATTITUDE = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 TAKEOFF_TRIGGER_M = 0.2
 """Flying on the estimate, a landed vehicle leaves idle only for a setpoint this far above it (as PX4's
 takeoff handling triggers a takeoff) [m]."""
@@ -226,23 +250,24 @@ class Autopilot:
     @property
     def custom_mode(self) -> int:
         main, sub, _ = MODES[self.nav_state]
-        return (main << 16) | (sub << 24)
+        return (main << MAIN_MODE_SHIFT) | (sub << SUB_MODE_SHIFT)
 
     @property
     def base_mode(self) -> int:
         """HEARTBEAT base_mode as PX4 derives it from the control mode."""
-        flags = 1  # CUSTOM_MODE_ENABLED
+        f = _MODE_FLAGS
+        flags = f["custom"]
         s = self.nav_state
         if s in ("MANUAL", "STABILIZED", "ALTCTL", "POSCTL"):
-            flags |= 64 | 16
+            flags |= f["manual"] | f["stabilize"]
         elif s == "ACRO":
-            flags |= 64
+            flags |= f["manual"]
         elif s.startswith("AUTO_"):
-            flags |= 4 | 16 | 8
+            flags |= f["auto"] | f["stabilize"] | f["guided"]
         elif s == "OFFBOARD" and self.sp.use_attitude and not self.sp.use_rates:
-            flags |= 16
+            flags |= f["stabilize"]
         if self.armed:
-            flags |= 128
+            flags |= f["armed"]
         return flags
 
     @property
@@ -250,8 +275,8 @@ class Autopilot:
         """MAV_STATE as PX4 reports it: disarmed UNINIT (0) while an arming check fails, else
         STANDBY (3); armed ACTIVE (4), or CRITICAL (5) in a failsafe."""
         if not self.armed:
-            return 0 if self._arming_denial(self.vehicle.t_s) else 3
-        return 5 if self.failsafe else 4
+            return mavlink.MAV_STATE_UNINIT if self._arming_denial(self.vehicle.t_s) else mavlink.MAV_STATE_STANDBY
+        return mavlink.MAV_STATE_CRITICAL if self.failsafe else mavlink.MAV_STATE_ACTIVE
 
     def take_texts(self) -> list[tuple[int, str]]:
         """STATUSTEXTs (severity, text) produced since the last call."""
@@ -276,13 +301,13 @@ class Autopilot:
         float32, the wire's precision: a setpoint at exactly MC_*RATE_MAX passes.
         """
         m = msg.type_mask
-        use_att = not (m & 128)
-        use_rates = not use_att and not (m & 1) and not (m & 2)
+        use_att = not (m & IGNORE_ATTITUDE)
+        use_rates = not use_att and not (m & IGNORE_RATES[0]) and not (m & IGNORE_RATES[1])
         if not (use_att or use_rates):
             self.counters.bad_setpoints += 1
             return False
-        vals = [r for i, r in enumerate(msg.rates) if not m & (1 << i)]
-        if not m & 64:
+        vals = [r for i, r in enumerate(msg.rates) if not m & IGNORE_RATES[i]]
+        if not m & IGNORE_THRUST:
             vals.append(msg.thrust)
         if use_att:
             vals += list(msg.q)
@@ -299,12 +324,12 @@ class Autopilot:
         limits = self._limits
         rates = []
         for i, r in enumerate(msg.rates):
-            ignored = bool(m & (1 << i))
+            ignored = bool(m & IGNORE_RATES[i])
             if not ignored and _f32(abs(r)) > _f32(limits[i]):
                 self.counters.bad_setpoints += 1
                 return False
             rates.append(math.nan if ignored else r)
-        thrust = 0.0 if m & 64 else msg.thrust
+        thrust = 0.0 if m & IGNORE_THRUST else msg.thrust
         if not 0.0 <= thrust <= 1.0:
             self.counters.bad_setpoints += 1
             return False
@@ -385,12 +410,12 @@ class Autopilot:
         """MAV_CMD_DO_SET_MODE (176) with PX4 custom modes."""
         if not all(math.isfinite(v) for v in (base_mode, main, sub)):
             return CommandResult(DENIED)
-        if not int(base_mode) & 1:
+        if not int(base_mode) & _MODE_FLAGS["custom"]:
             return CommandResult(DENIED, ((WARNING, "Only custom modes are supported"),))
         main_i, sub_i = int(round(main)), int(round(sub))
-        if main_i == 4:
+        if main_i == PX4_MAIN_MODE_AUTO:
             if sub_i == 0:
-                sub_i = 4
+                sub_i = PX4_AUTO_MISSION
             if sub_i not in _AUTO_SUBS_ACCEPTED:
                 return CommandResult(TEMPORARILY_REJECTED, ((CRITICAL, "Unsupported auto mode"),))
         name = _BY_MAIN_SUB.get((main_i, sub_i)) or _BY_MAIN_SUB.get((main_i, 0))
@@ -476,20 +501,23 @@ class Autopilot:
         ctl = self._ctl
         if not self._ctl_live:
             rs = self._rate_state
-            ctl[0:3] = rs.integral
-            ctl[3:6] = rs.rate_prev if rs.rate_prev is not None else (0.0, 0.0, 0.0)
-            ctl[6] = 1.0 if rs.rate_prev is not None else 0.0
-            ctl[7] = self._yaw_torque_lp
-            ctl[8:11] = self._sat_pos
-            ctl[11:14] = self._sat_neg
+            ctl[kernel.CTL_INTEGRAL:kernel.CTL_INTEGRAL + 3] = rs.integral
+            ctl[kernel.CTL_RATE_PREV:kernel.CTL_RATE_PREV + 3] = (rs.rate_prev if rs.rate_prev is not None
+                                                                   else (0.0, 0.0, 0.0))
+            ctl[kernel.CTL_HAS_RATE_PREV] = 1.0 if rs.rate_prev is not None else 0.0
+            ctl[kernel.CTL_YAW_LP] = self._yaw_torque_lp
+            ctl[kernel.CTL_SAT_POS:kernel.CTL_SAT_POS + 3] = self._sat_pos
+            ctl[kernel.CTL_SAT_NEG:kernel.CTL_SAT_NEG + 3] = self._sat_neg
         x = np.array(v.x)
         done = kernel.offboard_rate_steps(x, n, v.dt_s, self.sp.rates_array, self.sp.thrust, self._kernel_prm,
                                           self._kernel_gains, ctl, v.wind_samples(n))
         if done:
             self._ctl_live = True
-            v.commit_steps(done, x.tolist(), (float(ctl[18]), float(ctl[19]), float(ctl[20])))
+            a = kernel.CTL_ACCEL
+            v.commit_steps(done, x.tolist(), (float(ctl[a]), float(ctl[a + 1]), float(ctl[a + 2])))
             self.thrust_in_force = self.sp.thrust
-            self.rates_sp_in_force = (float(ctl[15]), float(ctl[16]), float(ctl[17]))
+            r = kernel.CTL_RATE_SP
+            self.rates_sp_in_force = (float(ctl[r]), float(ctl[r + 1]), float(ctl[r + 2]))
             self.q_sp_in_force = frames.flip_quaternion(v.quaternion)
             self._took_off = True
             self.landed_state = IN_AIR
@@ -499,11 +527,12 @@ class Autopilot:
         """Hand the controller state the kernel kept back to the Python path."""
         if self._ctl_live:
             ctl = self._ctl
-            self._rate_state = fc.RateState((float(ctl[0]), float(ctl[1]), float(ctl[2])),
-                                            (float(ctl[3]), float(ctl[4]), float(ctl[5])))
-            self._yaw_torque_lp = float(ctl[7])
-            self._sat_pos = (bool(ctl[8]), bool(ctl[9]), bool(ctl[10]))
-            self._sat_neg = (bool(ctl[11]), bool(ctl[12]), bool(ctl[13]))
+            i, p, sp, sn = kernel.CTL_INTEGRAL, kernel.CTL_RATE_PREV, kernel.CTL_SAT_POS, kernel.CTL_SAT_NEG
+            self._rate_state = fc.RateState((float(ctl[i]), float(ctl[i + 1]), float(ctl[i + 2])),
+                                            (float(ctl[p]), float(ctl[p + 1]), float(ctl[p + 2])))
+            self._yaw_torque_lp = float(ctl[kernel.CTL_YAW_LP])
+            self._sat_pos = (bool(ctl[sp]), bool(ctl[sp + 1]), bool(ctl[sp + 2]))
+            self._sat_neg = (bool(ctl[sn]), bool(ctl[sn + 1]), bool(ctl[sn + 2]))
             self._ctl_live = False
 
     def _step(self) -> None:

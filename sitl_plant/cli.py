@@ -17,7 +17,7 @@ from mavwire.signing import load_key
 from sitl_plant.disturbance import DisturbanceError, parse_wind_spec
 from sitl_plant.faults import parse_fault
 from sitl_plant.parameters import load_param_file, parse_assignment
-from sitl_plant.params import ParameterError
+from sitl_plant.airframe import ParameterError
 from sitl_plant.server import PROFILES, Plant, PlantConfig
 
 log = logging.getLogger(__name__)

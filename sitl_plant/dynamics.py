@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from sitl_plant.params import QuadParams
+from sitl_plant.airframe import QuadParams
 
 # State indices.
 X, Y, Z, VX, VY, VZ, QW, QX, QY, QZ, P, Q, R, W1, W2, W3, W4, E_ROTOR = range(18)
@@ -60,7 +60,7 @@ def inverse_mixer_squared(u: Sequence[float], p: QuadParams) -> tuple[float, flo
     """Exact inverse of :func:`mixer` on squared rotor speeds [rad^2/s^2].
 
     The result may be negative or above ``omega_max^2``: the caller decides how to
-    saturate (see :func:`rotor_commands`).
+    saturate (:meth:`sitl_plant.vehicle.Vehicle.step_wrench` reads a negative one as 0).
     """
     u1, u2, u3, u4 = u
     a = u1 / p.kf_n_s2
@@ -70,24 +70,6 @@ def inverse_mixer_squared(u: Sequence[float], p: QuadParams) -> tuple[float, flo
     s13 = 0.5 * (a + d)
     s24 = 0.5 * (a - d)
     return (0.5 * (s13 - c), 0.5 * (s24 - b), 0.5 * (s13 + c), 0.5 * (s24 + b))
-
-
-def rotor_commands(u: Sequence[float], p: QuadParams) -> tuple[tuple[float, float, float, float], bool]:
-    """Rotor speed commands [rad/s] for the wrench ``u``, clipped to the rotor limits.
-
-    Returns the four speeds and whether any rotor hit a limit.
-    """
-    lo = p.omega_min_rad_s * p.omega_min_rad_s
-    hi = p.omega_max_rad_s * p.omega_max_rad_s
-    out = []
-    saturated = False
-    for w in inverse_mixer_squared(u, p):
-        if w < lo:
-            w, saturated = lo, True
-        elif w > hi:
-            w, saturated = hi, True
-        out.append(math.sqrt(w))
-    return (out[0], out[1], out[2], out[3]), saturated
 
 
 FULL_EFFICIENCY = (1.0, 1.0, 1.0, 1.0)

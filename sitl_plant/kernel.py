@@ -17,9 +17,9 @@ Array layouts (float64):
 * ``prm``: mass, Ixx, Iyy, Izz, arm, kf, km, Jr, omega_max, omega_min, tau, Kdx, Kdy, Kdz, g, and the
   four rotors' efficiencies (19);
 * ``gains``: P(3), I(3), D(3), FF(3), K(3), INT_LIM(3), yaw low-pass alpha (0: off) (19);
-* ``ctl``: integral(3), previous rate(3), has previous rate, yaw low-pass state,
-  saturation positive(3), saturation negative(3), thrust shifted, rate setpoint
-  in force(3), acceleration of the last step(3) (21), updated in place;
+* ``ctl``: the controller state the kernel and its caller
+  (:meth:`sitl_plant.autopilot.Autopilot._advance_compiled`) share, updated in
+  place, laid out by the ``CTL_*`` offsets below (:data:`CTL_SIZE` values);
 * ``wind``: disturbance accelerations per step at its start, middle and end (n, 3, 6).
 """
 
@@ -37,7 +37,29 @@ try:  # numba is a dependency; the plain path stays the reference and the fallba
 except ImportError:  # pragma: no cover - exercised by the pure-Python test run
     njit = None
 
+# The ``ctl`` array: where each part of the shared controller state starts (3 values for
+# the per-axis ones roll, pitch, yaw; 1 for the others). Plain ints, which numba compiles
+# in as constants.
+CTL_INTEGRAL = 0
+"""Rate integrators, per axis."""
+CTL_RATE_PREV = 3
+"""Body rates FRD of the previous step [rad/s], per axis (for the D term)."""
+CTL_HAS_RATE_PREV = 6
+"""1.0 when CTL_RATE_PREV holds a previous step's rates, else 0.0."""
+CTL_YAW_LP = 7
+"""State of the yaw-torque low-pass."""
+CTL_SAT_POS = 8
+"""1.0 where the allocator saturated the axis' torque upwards, per axis."""
+CTL_SAT_NEG = 11
+"""1.0 where the allocator saturated the axis' torque downwards, per axis."""
+CTL_THRUST_SHIFTED = 14
+"""1.0 when the allocator shifted the collective thrust to fit the torques."""
+CTL_RATE_SP = 15
+"""The rate setpoint in force at the last step [rad/s], per axis."""
+CTL_ACCEL = 18
+"""The vehicle's acceleration over the last step [m/s^2], world x, y, z."""
 CTL_SIZE = 21
+"""Length of the ``ctl`` array."""
 I_FACTOR_RATE = math.radians(400.0)
 
 
@@ -145,13 +167,13 @@ def _allocate(thrust, roll, pitch, yaw, m, ctl):  # noqa: ANN001 - compiled
     for i in range(4):
         m[i] = min(1.0, max(0.0, m[i]))
     limited = r_scale < 1.0
-    ctl[8] = 1.0 if (limited and roll > 0) else 0.0
-    ctl[9] = 1.0 if (limited and pitch > 0) else 0.0
-    ctl[10] = 1.0 if y < yaw else 0.0
-    ctl[11] = 1.0 if (limited and roll < 0) else 0.0
-    ctl[12] = 1.0 if (limited and pitch < 0) else 0.0
-    ctl[13] = 1.0 if y > yaw else 0.0
-    ctl[14] = 1.0 if shift != 0.0 else 0.0
+    ctl[CTL_SAT_POS] = 1.0 if (limited and roll > 0) else 0.0
+    ctl[CTL_SAT_POS + 1] = 1.0 if (limited and pitch > 0) else 0.0
+    ctl[CTL_SAT_POS + 2] = 1.0 if y < yaw else 0.0
+    ctl[CTL_SAT_NEG] = 1.0 if (limited and roll < 0) else 0.0
+    ctl[CTL_SAT_NEG + 1] = 1.0 if (limited and pitch < 0) else 0.0
+    ctl[CTL_SAT_NEG + 2] = 1.0 if y > yaw else 0.0
+    ctl[CTL_THRUST_SHIFTED] = 1.0 if shift != 0.0 else 0.0
 
 
 def _offboard_rate_steps(x, n, h, rate_cmd, thrust, prm, gains, ctl, wind):  # noqa: ANN001 - compiled
@@ -177,24 +199,25 @@ def _offboard_rate_steps(x, n, h, rate_cmd, thrust, prm, gains, ctl, wind):  # n
         for i in range(3):
             e = rate_sp[i] - rate[i]
             accel = 0.0
-            if ctl[6] != 0.0 and h > 0.0:
-                accel = (rate[i] - ctl[3 + i]) / h
-            torque[i] = gains[12 + i] * (gains[i] * e + ctl[i] - gains[6 + i] * accel + gains[9 + i] * rate_sp[i])
-            sat_p = ctl[8 + i] != 0.0
-            sat_n = ctl[11 + i] != 0.0
+            if ctl[CTL_HAS_RATE_PREV] != 0.0 and h > 0.0:
+                accel = (rate[i] - ctl[CTL_RATE_PREV + i]) / h
+            torque[i] = gains[12 + i] * (gains[i] * e + ctl[CTL_INTEGRAL + i] - gains[6 + i] * accel
+                                         + gains[9 + i] * rate_sp[i])
+            sat_p = ctl[CTL_SAT_POS + i] != 0.0
+            sat_n = ctl[CTL_SAT_NEG + i] != 0.0
             if not ((sat_p and e > 0.0) or (sat_n and e < 0.0)):
                 r = e / I_FACTOR_RATE
                 factor = max(0.0, 1.0 - r * r)
                 lim = gains[15 + i]
-                ctl[i] = max(-lim, min(lim, ctl[i] + factor * gains[3 + i] * e * h))
+                ctl[CTL_INTEGRAL + i] = max(-lim, min(lim, ctl[CTL_INTEGRAL + i] + factor * gains[3 + i] * e * h))
         for i in range(3):
-            ctl[3 + i] = rate[i]
-        ctl[6] = 1.0
+            ctl[CTL_RATE_PREV + i] = rate[i]
+        ctl[CTL_HAS_RATE_PREV] = 1.0
         yaw_t = torque[2]
         a = gains[18]
         if a > 0.0:
-            ctl[7] += a * (yaw_t - ctl[7])
-            yaw_t = ctl[7]
+            ctl[CTL_YAW_LP] += a * (yaw_t - ctl[CTL_YAW_LP])
+            yaw_t = ctl[CTL_YAW_LP]
         _allocate(thrust, torque[0], torque[1], yaw_t, m, ctl)
         for i in range(4):
             cmd[i] = max(prm[9], prm[8] * math.sqrt(m[i]))
@@ -202,11 +225,10 @@ def _offboard_rate_steps(x, n, h, rate_cmd, thrust, prm, gains, ctl, wind):  # n
         if xn[2] < 0.0:
             break  # touching down: the reference path handles the ground
         inv_h = 1.0 / h
-        ctl[18] = (xn[3] - x[3]) * inv_h
-        ctl[19] = (xn[4] - x[4]) * inv_h
-        ctl[20] = (xn[5] - x[5]) * inv_h
         for i in range(3):
-            ctl[15 + i] = rate_sp[i]
+            ctl[CTL_ACCEL + i] = (xn[3 + i] - x[3 + i]) * inv_h
+        for i in range(3):
+            ctl[CTL_RATE_SP + i] = rate_sp[i]
         for i in range(x.shape[0]):
             x[i] = xn[i]
         done += 1

@@ -7,7 +7,7 @@ parameters are MAV_PARAM_TYPE_INT32, sent byte-wise in PARAM_VALUE's float field
 
 Ranges are PX4's where PX4 has the parameter (its ``*_params.yaml``; no maximum
 there is none here either). Values are validated on set: a value outside its range, or one that would make
-the vehicle unphysical (checked by :class:`~sitl_plant.params.QuadParams`), is
+the vehicle unphysical (checked by :class:`~sitl_plant.airframe.QuadParams`), is
 refused and the old value kept. Parameters can also come from a file of
 ``NAME VALUE`` lines (``#`` comments allowed) or ``NAME=VALUE`` command-line sets.
 """
@@ -20,7 +20,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from sitl_plant.params import ParameterError, QuadParams
+from sitl_plant.airframe import ParameterError, QuadParams
 
 INT32 = 6
 REAL32 = 9

@@ -39,7 +39,7 @@ from sitl_plant.mavlink_io import DatagramDecoder, MAVLinkMessage
 from sitl_plant.messages import DEFAULT_RATES_HZ, IDEAL_RATES_HZ, REQUEST_ONLY, STREAMS, MessageFactory
 from sitl_plant.parameters import FAULT_PARAMS, INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, ParamTable
 from sitl_plant.telemetry import truth_from_vehicle
-from sitl_plant.params import ParameterError
+from sitl_plant.airframe import ParameterError
 from sitl_plant.protocol import Deferred, MissionManager, PeerState
 from sitl_plant.vehicle import Vehicle
 
@@ -65,6 +65,15 @@ PROTOCOL_VERSION_ID = 300
 PROTOCOL_VERSION_CRC = 217
 """PROTOCOL_VERSION's id and CRC extra (the message is missing from pymavlink 2.4.50's dialects)."""
 STATUSTEXT_LEN = 50
+BROADCAST_COMMANDS = frozenset({mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION,
+                                mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES})
+"""Commands answered also when their target system is 0 (broadcast), as PX4 answers them."""
+HEARTBEAT_PERIOD_MS = 1000
+"""HEARTBEAT goes out at 1 Hz of (simulated) time on every link."""
+SOCKET_BUFFER_BYTES = 1 << 20
+"""Kernel receive and send buffer of every link's socket."""
+DATAGRAM_BYTES = 1200
+"""Frames queued for a link go out as one datagram until it would pass this size (within an Ethernet MTU)."""
 
 
 class _RawFrame(NamedTuple):
@@ -102,7 +111,7 @@ class _Link:
 
     def __init__(self, endpoint: Endpoint, mode: str, sysid: int, stats: InputStats,
                  default_rates_hz: Mapping[int, float], signer: Signer | None = None, link_id: int = 0) -> None:
-        self.io = UdpLink(endpoint, drop_foreign=False, buffer_bytes=1 << 20, reuse_addr=True)
+        self.io = UdpLink(endpoint, drop_foreign=False, buffer_bytes=SOCKET_BUFFER_BYTES, reuse_addr=True)
         self.mode = mode
         self.decoder = DatagramDecoder(stats, signer)
         self.encoder = Encoder(sysid, COMPID, signer, link_id, saturate=True)
@@ -172,7 +181,7 @@ class _Link:
             frame = self.encoder.pack(m)
             self._outbox.append(frame)
             self._outbox_bytes += len(frame)
-        if self._outbox_bytes > 1200:  # keep datagrams within an Ethernet MTU
+        if self._outbox_bytes > DATAGRAM_BYTES:
             self.flush()
 
     def queue_frame(self, frame: bytes) -> None:
@@ -492,7 +501,7 @@ class Plant:
         self._command(link, msg, msg.command, p)
 
     def _command(self, link: _Link, msg: MAVLinkMessage, cmd: int, p: tuple[float, ...]) -> None:
-        if not self._target_ok(msg, allow_broadcast=cmd in (519, 520)):
+        if not self._target_ok(msg, allow_broadcast=cmd in BROADCAST_COMMANDS):
             return
         now = self.vehicle.t_s
         replies: list[MAVLinkMessage] = []
@@ -519,8 +528,9 @@ class Plant:
         else:
             res = CommandResult(apm.UNSUPPORTED)
         if res.result != apm.ACCEPTED:
+            denied_arming = res.result == apm.TEMPORARILY_REJECTED and cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
             log.info("command %d from %d/%d: result %d%s", cmd, msg.get_srcSystem(), msg.get_srcComponent(), res.result,
-                     f" ({self.ap.denial_reason})" if res.result == apm.TEMPORARILY_REJECTED and cmd == 400 else "")
+                     f" ({self.ap.denial_reason})" if denied_arming else "")
         for sev, text in res.texts:
             self._statustext(sev, text)
         replies.append(mavlink.MAVLink_command_ack_message(cmd, res.result, 0, 0, msg.get_srcSystem(),
@@ -804,7 +814,7 @@ class Plant:
             self._statustext(sev, text)
         now = self.time_ms
         if now >= self._next_heartbeat_ms:
-            self._next_heartbeat_ms = now + 1000
+            self._next_heartbeat_ms = now + HEARTBEAT_PERIOD_MS
             for link in self.links:
                 link.queue(self.factory.heartbeat())
         return now

@@ -24,7 +24,7 @@ import numpy as np
 
 from sitl_plant import dynamics as dyn
 from sitl_plant.disturbance import Wind
-from sitl_plant.params import ParameterError, QuadParams
+from sitl_plant.airframe import ParameterError, QuadParams
 
 
 _NO_COMMAND = (0.0, 0.0, 0.0, 0.0)

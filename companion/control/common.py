@@ -66,10 +66,6 @@ class ChannelCommand(NamedTuple):
     omega: float = 0.0
     """Integral state: super-twisting omega (3-ITSMC) or the PID integrator."""
 
-    @property
-    def saturated(self) -> bool:
-        return self.u != self.u_unsat
-
 
 def sig(x: float, a: float) -> float:
     """``|x|^a sign(x)``."""

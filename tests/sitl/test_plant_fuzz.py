@@ -12,8 +12,8 @@ import struct
 import pytest
 from hypothesis import HealthCheck, assume, given, settings, strategies as st
 
-from mavwire.link import Endpoint
 from mavwire.codec import Encoder, mavlink
+from mavwire.link import Endpoint
 from sitl_plant.parameters import INT32, SPECS
 from sitl_plant.server import Plant, PlantConfig
 
@@ -21,6 +21,8 @@ _INT = {f"{u}int{b}_t": ((0, (1 << b) - 1) if u else (-(1 << (b - 1)), (1 << (b 
         for u in ("", "u") for b in (8, 16, 32, 64)}
 MESSAGES = sorted((c for c in mavlink.mavlink_map.values()), key=lambda c: c.id)
 SETTINGS = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+ANY_PORT = Endpoint("udpin", "udpin:127.0.0.1:0", "127.0.0.1", 0)
+"""A loopback link on a port the system picks."""
 
 
 def _field(ftype: str, length: int) -> st.SearchStrategy:
@@ -59,7 +61,7 @@ def plant() -> Plant:
     flying OFFBOARD so that commands and setpoints act."""
     global _plant
     if _plant is None:
-        _plant = Plant(PlantConfig(endpoints=[Endpoint("udpin", "udpin:127.0.0.1:0", "127.0.0.1", 0), Endpoint("udpin", "udpin:127.0.0.1:0", "127.0.0.1", 0)],
+        _plant = Plant(PlantConfig(endpoints=[ANY_PORT, ANY_PORT],
                                    clock="speedup", speedup=1e6))
         p = _plant
         enc = Encoder(255, 190)

@@ -9,19 +9,21 @@ import time
 import numpy as np
 import pytest
 
-from sitl_plant import dynamics as dyn
-from mavwire.link import Endpoint
 from mavwire.codec import Encoder, mavlink
+from mavwire.link import Endpoint
+from mavwire.signing import Signer
+from sitl_plant import dynamics as dyn
 from sitl_plant.parameters import INT32, REAL32
 from sitl_plant.server import Plant, PlantConfig
-from mavwire.signing import Signer
 
 KEY = bytes(range(32))
+ANY_PORT = Endpoint("udpin", "udpin:127.0.0.1:0", "127.0.0.1", 0)
+"""A loopback link on a port the system picks."""
 
 
 def make_plant(**config) -> Plant:
     config.setdefault("profile", "ideal")
-    return Plant(PlantConfig(endpoints=[Endpoint("udpin", "udpin:127.0.0.1:0", "127.0.0.1", 0)], **config))
+    return Plant(PlantConfig(endpoints=[ANY_PORT], **config))
 
 
 def feed(plant: Plant, frame: bytes, link: int = 0) -> None:
@@ -107,7 +109,7 @@ def test_signed_plant_sends_signed_frames() -> None:
 
 
 def test_setup_signing_only_on_the_api_link_and_then_only_signed() -> None:
-    plant = Plant(PlantConfig(endpoints=[Endpoint("udpin", "udpin:127.0.0.1:0", "127.0.0.1", 0), Endpoint("udpin", "udpin:127.0.0.1:0", "127.0.0.1", 0)],
+    plant = Plant(PlantConfig(endpoints=[ANY_PORT, ANY_PORT],
                               profile="ideal"))
     anyone = Sender()
     setup = mavlink.MAVLink_setup_signing_message(1, 1, list(KEY), 0)

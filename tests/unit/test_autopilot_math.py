@@ -8,7 +8,7 @@ from sitl_plant import allocation as al
 from sitl_plant import dynamics as dyn
 from sitl_plant import flightcontrol as fc
 from sitl_plant import frames
-from sitl_plant.params import QuadParams
+from sitl_plant.airframe import QuadParams
 
 P = QuadParams()
 

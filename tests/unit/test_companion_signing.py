@@ -104,6 +104,7 @@ def test_outgoing_frames_are_signed_with_the_key_and_increasing_timestamps():
     stamps = [int.from_bytes(f[-12:-6], "little") for f in frames]
     assert all(f[2] & 0x01 and f[-13] == 7 for f in frames)
     assert stamps == sorted(set(stamps))
-    assert abs(stamps[0] - signing.unix_to_signing_time(time.time())) < 100_000  # within 1 s of now, 10 us units since 2015
+    now = signing.unix_to_signing_time(time.time())
+    assert abs(stamps[0] - now) < 100_000  # within 1 s of now, 10 us units since 2015
     for f in frames:
         assert rx.decode(bytearray(f)).get_signed()

@@ -7,7 +7,7 @@ import pytest
 
 from sitl_plant import dynamics as dyn
 from sitl_plant.disturbance import Wind, paper_wind
-from sitl_plant.params import ParameterError, QuadParams
+from sitl_plant.airframe import ParameterError, QuadParams
 from sitl_plant.vehicle import Vehicle
 
 P = QuadParams()
@@ -39,17 +39,9 @@ def test_mixer_and_inverse_round_trip():
     for _ in range(200):
         omega = rng.uniform(50.0, 390.0, size=4)
         u = dyn.mixer(omega, P)
-        back, saturated = dyn.rotor_commands(u, P)
-        assert not saturated
+        back = tuple(math.sqrt(w) for w in dyn.inverse_mixer_squared(u, P))
         assert back == pytest.approx(tuple(omega), rel=1e-10)
         assert dyn.mixer(back, P) == pytest.approx(u, rel=1e-9, abs=1e-12)
-
-
-def test_rotor_commands_saturate_at_limits():
-    (o, _, _, _), saturated = dyn.rotor_commands((100.0, 0.0, 0.0, 0.0), P)
-    assert saturated and o == pytest.approx(P.omega_max_rad_s)
-    omegas, saturated = dyn.rotor_commands((1.0, 0.5, 0.0, 0.0), P)
-    assert saturated and min(omegas) == P.omega_min_rad_s
 
 
 def test_positive_roll_torque_rolls_right():

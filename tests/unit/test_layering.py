@@ -27,7 +27,7 @@ PURE_MATH = (
     "sitl_plant/dynamics.py",
     "sitl_plant/flightcontrol.py",
     "sitl_plant/kernel.py",
-    "sitl_plant/params.py",
+    "sitl_plant/airframe.py",
     "sitl_plant/frames.py",
     "mavwire/schema.py",
 )

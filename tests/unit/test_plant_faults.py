@@ -100,7 +100,7 @@ def test_rotor_fault_grammar() -> None:
 
 
 def test_a_weak_rotor_tilts_and_weakens_the_vehicle() -> None:
-    from sitl_plant.params import QuadParams
+    from sitl_plant.airframe import QuadParams
     from sitl_plant.vehicle import Vehicle
     from sitl_plant import dynamics as dyn
 

@@ -70,7 +70,7 @@ def test_companion_defaults_describe_the_nominal_simulated_vehicle():
     from companion.mission_file import DEFAULT_TORQUE_SCALE_N_M
     from mission.scenario import model_from_params
     from sitl_plant.allocation import torque_scale_n_m
-    from sitl_plant.params import QuadParams
+    from sitl_plant.airframe import QuadParams
 
     derived = dataclasses.asdict(model_from_params(QuadParams()))
     for name, value in dataclasses.asdict(VehicleModel()).items():

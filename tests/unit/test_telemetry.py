@@ -13,7 +13,7 @@ from mavwire import schema, zenoh_session as zs
 from mavwire.errors import TelemetryError
 from sitl_plant import telemetry as plant_tm
 from sitl_plant.disturbance import paper_wind
-from sitl_plant.params import QuadParams
+from sitl_plant.airframe import QuadParams
 from sitl_plant.vehicle import Vehicle
 
 

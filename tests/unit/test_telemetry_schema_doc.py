@@ -43,7 +43,8 @@ def test_the_readme_lists_the_keys_of_the_schema_in_order():
 
 def test_the_readme_names_every_field_of_every_schema():
     rows = readme_rows()
-    missing = {k.pattern: sorted(n for n in field_names(k.schema) if not re.search(rf"\b{re.escape(n)}\b", rows[k.pattern]))
+    missing = {k.pattern: sorted(n for n in field_names(k.schema)
+                                 if not re.search(rf"\b{re.escape(n)}\b", rows[k.pattern]))
                for k in schema.KEYS if k.schema is not None}
     assert {k: v for k, v in missing.items() if v} == {}
 

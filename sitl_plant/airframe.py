@@ -1,4 +1,6 @@
-"""Physical parameters of the simulated quadrotor.
+"""The airframe: physical parameters of the simulated quadrotor.
+
+(The MAVLink parameter table that reads and sets them is :mod:`sitl_plant.parameters`.)
 
 The default set is the "OS4" indoor quadrotor of S. Bouabdallah and R. Siegwart,
 "Backstepping and sliding-mode techniques applied to an indoor micro quadrotor",
