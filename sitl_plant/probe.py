@@ -50,8 +50,8 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from pymavlink.mavutil import mode_mapping_acm  # noqa: E402
 
-from sitl_plant.link import Endpoint, UdpLink, parse_endpoint  # noqa: E402
-from sitl_plant.signing import unix_to_signing_time  # noqa: E402
+from mavwire.link import Endpoint, UdpLink, parse_endpoint  # noqa: E402
+from mavwire.signing import unix_to_signing_time  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -112,9 +112,9 @@ class _Link:
     def __init__(self, name: str, endpoint: int | str, ident: tuple[int, int], mav_type: int,
                  signing_key: bytes | None = None, link_id: int = 0) -> None:
         self.name = name
-        self.endpoint: Endpoint = (Endpoint("udpin", "127.0.0.1", endpoint) if isinstance(endpoint, int)
-                                   else parse_endpoint(endpoint))
-        self.udp = UdpLink(self.endpoint)
+        self.endpoint: Endpoint = (Endpoint("udpin", f"udpin:127.0.0.1:{endpoint}", "127.0.0.1", endpoint)
+                                   if isinstance(endpoint, int) else parse_endpoint(endpoint, udp_only=True))
+        self.udp = UdpLink(self.endpoint, drop_foreign=False, buffer_bytes=1 << 20, reuse_addr=True)
         self.sock = self.udp.sock
         self.ident = ident
         self.rx = mavlink.MAVLink(None)

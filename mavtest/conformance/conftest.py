@@ -11,8 +11,9 @@ from typing import Any
 import pytest
 
 from mavtest.conformance.plugin import CLOCK
+from mavwire.errors import WireError
+from mavwire.signing import load_key
 from sitl_plant.probe import Probe, ProbeError, mavlink
-from sitl_plant.signing import SigningError, load_key
 
 
 class Autopilot:
@@ -103,7 +104,7 @@ def autopilot(pytestconfig: pytest.Config) -> Iterator[Autopilot]:
         key = load_key(key_file) if key_file else None
         probe = Probe(endpoint, pytestconfig.getoption("--gcs"), pytestconfig.getoption("--time-scale"),
                       pytestconfig.getoption("--heartbeat-timeout"), signing_key=key)
-    except (ValueError, OSError, SigningError) as exc:
+    except (ValueError, OSError, WireError) as exc:
         pytest.fail(f"cannot open the autopilot's link: {exc}", pytrace=False)
     wall0 = time.monotonic()
     try:
