@@ -101,9 +101,11 @@ Congestion policy
 -----------------
 :class:`ZenohTelemetry` never lets the network touch the control loop: ``step()``
 and ``event()`` only put the caller's dict on an in-memory queue (a few
-microseconds: the cost of waking a thread); a background thread, once the loop has
-had :data:`HANDOFF_DEFER_S` to reach its next wait, encodes the JSON of everything
-queued and puts it on Zenoh. When :data:`DEFAULT_QUEUE_SIZE` step samples are waiting, a
+microseconds: the cost of waking a thread, paid once per burst); a background thread,
+woken by the first sample of a burst, waits :data:`HANDOFF_DEFER_S`, then encodes the
+JSON of everything queued meanwhile and puts it on Zenoh, one sample after the other:
+Zenoh batches them into a few TCP writes, so every subscriber wakes once per burst,
+not once per control step. When :data:`DEFAULT_QUEUE_SIZE` step samples are waiting, a
 new one is dropped and counted (events are never dropped). The background thread
 puts with ``CongestionControl.BLOCK`` and reliable transport, so no sample is lost
 while the subscribers keep up on average: a burst waits in our queue, not in
@@ -147,8 +149,9 @@ EVENT_HISTORY = 256
 """How many recent events the companion keeps for late subscribers."""
 DEFAULT_QUEUE_SIZE = 4096
 """Step samples that may wait for the publishing thread (~4 s at 1 kHz); beyond, new ones are dropped."""
-HANDOFF_DEFER_S = 2e-4
-"""How long the publishing thread waits after being woken before it encodes and puts [s]."""
+HANDOFF_DEFER_S = 1e-2
+"""How long the publishing thread waits after being woken before it encodes and puts [s]: the
+samples of that time go out as one burst (at 250 Hz in real time 2-3 samples, in lockstep tens)."""
 
 JSON_ENCODING = zenoh.Encoding.APPLICATION_JSON
 
@@ -495,8 +498,9 @@ class ZenohTelemetry:
     # -- the publishing thread ---------------------------------------------------------
     def _drain(self) -> None:
         while (item := self._queue.get()) is not None:
-            # Let the loop thread reach its next wait before this thread takes the
-            # interpreter: measured, it halves what the hand-off costs the loop.
+            # Collect a burst: the loop thread reaches its next wait before this thread
+            # takes the interpreter, and this thread, Zenoh and the subscribers wake once
+            # per burst instead of once per step.
             time.sleep(HANDOFF_DEFER_S)
             while item is not None:
                 self._publish(*item)

@@ -53,6 +53,9 @@ from sitl_plant.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
 
+BURST_S = 1e-2
+"""How long the publishing thread waits after being woken before it encodes and puts [s]: the
+samples of that time go out as one burst, so the subscribers wake once per burst, not per tick."""
 LISTEN_DEFAULT = ("tcp/127.0.0.1:7448",)
 CONNECT_DEFAULT = ("tcp/127.0.0.1:7447",)
 
@@ -201,7 +204,7 @@ class PlantTelemetry:
 
     def _drain(self) -> None:
         while (sample := self._queue.get()) is not None:
-            time.sleep(2e-4)  # let the plant's loop reach its next wait first, as the companion's publisher does
+            time.sleep(BURST_S)  # collect a burst, as the companion's publisher does
             while sample is not None:
                 try:
                     self._pub.put(_encode(sample), source_info=zenoh.SourceInfo(self._pub.id, sample["seq"] & 0xFFFFFFFF))
