@@ -102,16 +102,27 @@ def _is_num(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+_NAMED_RANGES = COUNTERS | {"t_boot_ms", "warmup_s", "duration_s", "control_rate_hz", "t_mission_s"}
+"""Names whose numbers have a range of their own; any other number is within +-MAX_ABS_VALUE."""
+
+
 def _check_numbers(v: Any, name: str, depth: int = 0) -> None:
     """Every number under ``v`` finite and within its range (see the module docstring)."""
     if depth > MAX_DEPTH:
         raise Refused("malformed_json", f"nested deeper than {MAX_DEPTH}")
+    # The common case first, in the loops: a float of no named range within +-MAX_ABS_VALUE
+    # (a NaN or an infinity fails the comparison and takes the full check).
     if isinstance(v, dict):
+        leaf_ok = depth + 1 <= MAX_DEPTH
         for k, item in v.items():
-            _check_numbers(item, k, depth + 1)
+            if not (leaf_ok and type(item) is float and -MAX_ABS_VALUE <= item <= MAX_ABS_VALUE
+                    and k not in _NAMED_RANGES):
+                _check_numbers(item, k, depth + 1)
     elif isinstance(v, list):
+        fast = depth + 1 <= MAX_DEPTH and name not in _NAMED_RANGES
         for item in v:
-            _check_numbers(item, name, depth + 1)
+            if not (fast and type(item) is float and -MAX_ABS_VALUE <= item <= MAX_ABS_VALUE):
+                _check_numbers(item, name, depth + 1)
     elif isinstance(v, bool) or v is None or isinstance(v, str):
         return
     elif isinstance(v, float) and not math.isfinite(v):
