@@ -42,13 +42,14 @@ _profile = os.environ.get("FULLSTACK_PROFILE_MODE") == "profile"
 _START = {"sitl_plant.server": [("Plant", "run", "main"), ("Plant", "_anchor_realtime", "end")],
           "companion.loop": [("_Flight", "run", "main")],
           "mission.analyze": [("TelemetryStream", "_work", "thread")]}
-# The plant's lockstep ends when the companion has gone (its first lockstep timeout): its
-# CPU and simulated time are counted up to there.
+# The plant's CPU and simulated time are counted up to its first lockstep timeout (the
+# companion has gone), or to its exit.
 if _dir:
     _profiles = []
     _lock = threading.Lock()
     _cpu0 = []
     _end = []
+    _self = []
 
     def _cpu():
         t = os.times()
@@ -81,6 +82,7 @@ if _dir:
                 return fn(*a, **k)
             if not _cpu0:
                 _cpu0.append(_cpu())
+                _self.append(a[0])
             if not (_profile and kind == "main"):
                 return fn(*a, **k)
             p = _start("main")
@@ -115,9 +117,9 @@ if _dir:
     def _dump():
         with open("/proc/self/cmdline", "rb") as f:
             argv = [a.decode() for a in f.read().split(b"\0") if a]
-        end = _end[0][0] if _end else _cpu()
-        out = {"argv": argv, "cpu_s": end - (_cpu0[0] if _cpu0 else 0.0), "sim_s": _end[0][1] if _end else None,
-               "threads": {}}
+        vehicle = getattr(_self[0], "vehicle", None) if _self else None
+        end, sim_s = _end[0] if _end else (_cpu(), vehicle.t_s if vehicle is not None else None)
+        out = {"argv": argv, "cpu_s": end - (_cpu0[0] if _cpu0 else 0.0), "sim_s": sim_s, "threads": {}}
         with _lock:
             for name, p in _profiles:
                 p.create_stats()
