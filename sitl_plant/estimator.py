@@ -298,7 +298,7 @@ class Estimator:
         h = self._dt(self._t_att_ms, t_ms, "attitude")
         self._t_att_ms = t_ms
         m = self.model
-        n = self._rng.standard_normal(11)
+        n = self._rng.standard_normal(11).tolist()  # Python floats: numpy scalars make every operation slow
         if h > 0.0:
             for proc, ni in zip((*self._tilt, *self._tilt_wander, self._yaw), n[:5]):
                 proc.step(h, ni)
@@ -322,7 +322,7 @@ class Estimator:
         target = self.ground_offset_m if landed else m.flight_bias_m
         bias_rate = 0.0
         if h > 0.0:
-            n = self._rng.standard_normal(5)
+            n = self._rng.standard_normal(5).tolist()
             phi = math.exp(-h / m.bias_tau_s)
             self.bias_m = target + (self.bias_m - target) * phi
             bias_rate = (target - self.bias_m) / m.bias_tau_s
