@@ -73,6 +73,9 @@ HANDLED = frozenset({MSG_HEARTBEAT, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_EX
 """The message ids the companion reads; others are skipped on the fast path."""
 
 _NO_ATTITUDE = (1.0, 0.0, 0.0, 0.0)
+_SET_ATTITUDE_TARGET = mavlink.MAVLink_set_attitude_target_message
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
 
 
 class EkfStatusReport(mavlink.MAVLink_message):
@@ -332,6 +335,20 @@ class MavlinkCodec:
         r0, r1, r2 = rates_frd_rad_s
         if not (math.isfinite(r0) and math.isfinite(r1) and math.isfinite(r2) and math.isfinite(thrust)):
             raise ValueError(f"non-finite setpoint: rates {rates_frd_rad_s}, thrust {thrust}")
-        return self._pack(self._mav.set_attitude_target_encode(
-            time_boot_ms & 0xFFFFFFFF, target_system, target_component, TYPE_MASK_RATES_THRUST,
-            _NO_ATTITUDE, r0, r1, r2, thrust))
+        if self.verifier is not None:
+            return self._pack(self._mav.set_attitude_target_encode(
+                time_boot_ms & 0xFFFFFFFF, target_system, target_component, TYPE_MASK_RATES_THRUST,
+                _NO_ATTITUDE, r0, r1, r2, thrust))
+        # Unsigned, every control tick: the bytes pymavlink's packer gives (MAVLink 2, trailing
+        # zeros trimmed), without building the message object.
+        cls = _SET_ATTITUDE_TARGET
+        payload = cls.unpacker.pack(time_boot_ms & 0xFFFFFFFF, *_NO_ATTITUDE, r0, r1, r2, thrust, target_system,
+                                    target_component, TYPE_MASK_RATES_THRUST)
+        n = len(payload)
+        while n > 1 and payload[n - 1] == 0:
+            n -= 1
+        mav = self._mav
+        frame = _HEADER_V2.pack(mavlink.PROTOCOL_MARKER_V2, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                                cls.id & 0xFFFF, cls.id >> 16) + payload[:n]
+        mav.seq = (mav.seq + 1) & 0xFF
+        return frame + _CRC.pack(mavlink.x25crc(frame[1:] + bytes((cls.crc_extra,))).crc)
