@@ -142,7 +142,9 @@ def _one(mission: Mission, controller: str, mode: str, busy: bool, spins: bool) 
 
 def run(mission: Mission, controller: str, sink: telemetry.TelemetrySink, busy_poll: bool,
         autopilot_spins: bool) -> dict[str, float]:
-    """Fly ``mission`` against the scripted autopilot; the latency distribution [us] and step count."""
+    """Fly ``mission`` against the scripted autopilot; the latency distribution [us], the step count and
+    the companion's CPU per step [us] (this process: every thread, Zenoh's included; start-up and
+    landing included)."""
     parent, child = mp.Pipe()
     proc = mp.get_context("spawn").Process(target=_autopilot, args=(child, mission.timing.total_s, autopilot_spins),
                                            daemon=True)
@@ -150,7 +152,9 @@ def run(mission: Mission, controller: str, sink: telemetry.TelemetrySink, busy_p
     try:
         endpoint = parent.recv()
         config = CompanionConfig(endpoint=endpoint, controller=controller, busy_poll=busy_poll)
+        cpu0 = time.process_time()
         report = fly(mission, config, sink)
+        cpu_s = time.process_time() - cpu0
     finally:
         parent.send("done")
         proc.join(timeout=10.0)
@@ -158,6 +162,7 @@ def run(mission: Mission, controller: str, sink: telemetry.TelemetrySink, busy_p
             proc.kill()
     lat = report.latency_percentiles_us()
     lat["steps"] = report.steps
+    lat["cpu"] = 1e6 * cpu_s / max(1, report.steps)
     return lat
 
 
@@ -174,7 +179,7 @@ def main() -> None:
     print(f"\nreaction latency at {args.rate:g} Hz, {args.rounds} interleaved rounds of {args.seconds:g} s per "
           "configuration; medians over the rounds (us):")
     print(f"  {'autopilot':9s} {'companion':10s} {'telemetry':9s} {'steps':>6s} {'p50':>7s} {'p90':>7s} {'p99':>7s} "
-          f"{'max':>7s}")
+          f"{'max':>7s} {'cpu/step':>8s}")
     modes = ("off", "on", "slow sub")
     for spins, busy in ((False, False), (True, False), (True, True)):
         results: dict[str, list[dict[str, float]]] = {m: [] for m in modes}
@@ -183,16 +188,17 @@ def main() -> None:
                 results[mode].append(_one(mission, args.controller, mode, busy, spins))
         off = {k: statistics.median(r[k] for r in results["off"]) for k in ("p50", "p90", "p99", "max")}
         for mode in modes:
-            med = {k: statistics.median(r[k] for r in results[mode]) for k in ("p50", "p90", "p99", "max")}
+            med = {k: statistics.median(r[k] for r in results[mode]) for k in ("p50", "p90", "p99", "max", "cpu")}
             steps = sum(r["steps"] for r in results[mode])
             rel = "" if mode == "off" else "  vs off: " + " ".join(
                 f"{k} {100.0 * (med[k] / off[k] - 1.0):+.0f}%" for k in ("p50", "p90", "p99"))
             met = mode != "off" and med["p50"] <= 100.0 and med["p99"] <= 1000.0
             print(f"  {'awake' if spins else 'sleeps':9s} {'busy-poll' if busy else 'sleeps':10s} "
                   f"{mode:9s} {steps:6d} {med['p50']:7.1f} {med['p90']:7.1f} {med['p99']:7.1f} "
-                  f"{med['max']:7.1f}{rel}{'  targets met' if met else ''}")
+                  f"{med['max']:7.1f} {med['cpu']:8.0f}{rel}{'  targets met' if met else ''}")
     print("autopilot 'sleeps': it waits in select() between messages, so the companion's sendto pays for waking")
     print("it (same machine); 'awake': it polls, as a flight controller on its own processor never needs waking.")
+    print("cpu/step: the companion process's CPU time per controller step [us] (all its threads).")
     print("telemetry on = ZenohTelemetry on a loopback session; targets p50 <= 100 us, p99 <= 1000 us,")
     print("and with telemetry on (slow or absent subscriber) within 10 % of telemetry off.")
 
