@@ -4,29 +4,11 @@ The tick is ATTITUDE: every one. On each the loop takes the newest
 LOCAL_POSITION_NED predicted to the ATTITUDE's time_boot_ms
 (``companion.tick.StateAligner``), and sends exactly one SET_ATTITUDE_TARGET
 (type_mask 128: body rates and thrust) to the autopilot whose ``time_boot_ms`` is
-the ATTITUDE's own (the lockstep echo of docs/protocol.md). What it sends depends
-on the phase:
-
-=============  ===============================================================
-``waiting``    nothing (until the first state after setup)
-``preflight``  idle (thrust 0, rates 0): streamed while the autopilot gets
-               ready, before the mode change (as MAVSDK does) and while arming
-``liftoff``    from the arm ACK: 1.05 x hover thrust, rates 0, until the
-               vehicle leaves the ground (EXTENDED_SYS_STATE no longer
-               ON_GROUND, or the estimate 0.3 m above its height at the ACK:
-               the only sign from an autopilot without EXTENDED_SYS_STATE);
-               the controller does not run, so nothing winds up (ArduCopter
-               keeps its motors off for ARMING_DELAY, 2 s)
-``mission``    the controller's setpoint; mission time t = 0 at the lift-off
-               tick (controller and integrators start there), t and every dt
-               from time_boot_ms
-``landing``    hover (hover thrust, rates 0) until the land mode shows, then
-               idle; idle throughout if the mission never started
-``stopped``    nothing
-=============  ===============================================================
-
-Hover rather than idle until the land mode shows, because until the autopilot
-has switched, a setpoint still acts and zero thrust would drop the vehicle.
+the ATTITUDE's own (the lockstep echo of docs/protocol.md). What it sends is
+decided by the flight's phases, ``companion.phases.PhaseMachine`` (waiting,
+preflight, liftoff, mission, landing, stopped; the table is there):
+:class:`ControlLoop` hands it every tick and every report of the autopilot, and
+does the sending, the logging and the telemetry around it.
 
 The setpoint is sent first; the telemetry sample, the ``--trace`` line and any
 event follow, so that telemetry never adds to the reaction latency (ATTITUDE
@@ -41,7 +23,7 @@ time (simulated time may stop): the safe command is sent every period; after
 ``stale_timeout_s`` the mission is aborted and the vehicle landed. The mission's
 flight envelope (``companion.envelope``) is checked before anything is sent
 (:func:`fly`: InputError naming the field) and on every lift-off and mission tick
-(:class:`EnvelopeExceeded`: landed). Another controller on the vehicle
+(``companion.phases.EnvelopeExceeded``: landed). Another controller on the vehicle
 (``companion.session.SecondController``, also a vehicle armed before the companion
 armed it) aborts and lands. The autopilot lost or restarted, the mode changed by
 someone else, or the vehicle disarmed: the loop stops commanding at once. A first
@@ -102,11 +84,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from companion import envelope, safety, vehicle_check
-from companion.actuation import ActuationError, Setpoint
+from companion import envelope, vehicle_check
+from companion.actuation import ActuationError
 from companion.autopilots import ARDUPILOT, GUID_OPTIONS_THRUST_AS_THRUST
 from companion.control.common import GainError
-from companion.errors import CompanionError, FlightAborted, InputError, LinkError, SessionError
+from companion.errors import FlightAborted, InputError, LinkError, SessionError
 from companion.identification import IdentificationError
 from companion.link import open_link
 from companion.mavlink_io import (
@@ -117,11 +99,29 @@ from companion.mavlink_io import (
     Message,
 )
 from companion.mission_file import Mission
+from companion.phases import (
+    STALE_PERIODS,
+    Armed,
+    EnvelopeLeft,
+    Event,
+    Interrupted,
+    LiftedOff,
+    MissionEnded,
+    MissionStarted,
+    MissionStep,
+    Output,
+    Phase,
+    PhaseMachine,
+    Replaced,
+    Saturated,
+    StateFresh,
+    StateStale,
+    StopNow,
+    TiltLimited,
+)
 from companion.session import (
     ACCEPTED,
     CMD_ARM_DISARM,
-    LANDED_ON_GROUND,
-    LANDED_UNDEFINED,
     MSG_ATTITUDE_TARGET,
     AutopilotLost,
     AutopilotRebooted,
@@ -133,23 +133,12 @@ from companion.session import (
     VehicleDisarmed,
 )
 from companion.telemetry import NullTelemetry, TelemetrySink
-from companion.tick import Counters, FlightComputer, StateAligner, Tick, finite_measurement, step_sample
+from companion.tick import Counters, FlightComputer, StateAligner, step_sample
 
 log = logging.getLogger(__name__)
 
-WAITING, PREFLIGHT, LIFTOFF, MISSION, LANDING, STOPPED = (
-    "waiting", "preflight", "liftoff", "mission", "landing", "stopped")
 BUSY_POLL_SWITCH_INTERVAL_S = 2e-4
 """With busy polling, how soon another thread (the telemetry publisher) gets the interpreter [s]."""
-STALE_PERIODS = 3.0
-"""Control periods without a fresh state (at least the stale time) before the watchdog sends
-the safe command."""
-LIFTOFF_THRUST_FACTOR = 1.05
-"""Thrust between the arm ACK and lift-off: this times the autopilot's hover thrust (a land
-detector that compares thrust with hover, as sitl-plant's does, then sees a take-off)."""
-LIFTOFF_CLIMB_M = 0.3
-"""A climb of the estimate this large [m] since the arm ACK also counts as lift-off (the only
-sign without EXTENDED_SYS_STATE)."""
 DEFAULT_MAX_REPLACED_SHARE = 0.01
 """A flight that replaced more than this share of its mission ticks is not a clean success."""
 
@@ -166,26 +155,6 @@ class StopRequest:
         self.count += 1
         self.reason = reason
         self.signum = signum
-
-
-class Interrupted(CompanionError):
-    """A stop was requested (first request: land)."""
-
-
-class StopNow(CompanionError):
-    """A second stop was requested: stop commanding at once."""
-
-
-class StateLost(SessionError):
-    """No fresh state for longer than the stale timeout."""
-
-
-class LiftoffTimeout(SessionError):
-    """Armed, but the vehicle did not leave the ground in time."""
-
-
-class EnvelopeExceeded(SessionError):
-    """The vehicle left the mission's flight envelope (companion.envelope)."""
 
 
 @dataclass(frozen=True)
@@ -294,7 +263,12 @@ class FlightReport:
 
 
 class ControlLoop:
-    """The session's message handler: ticks, phases, safety watchdog, telemetry."""
+    """The session's message handler: the I/O around :class:`companion.phases.PhaseMachine`.
+
+    It pairs the state messages into ticks, hands every event to the machine, sends the
+    setpoint it returns, measures the reaction latency, writes the trace and the
+    telemetry, logs, and raises the error that ends the flight.
+    """
 
     def __init__(self, session: Session, mission: Mission, controller: str, rate_hz: float,
                  sink: TelemetrySink, trace: IO[str] | None, stop: StopRequest, stale_timeout_s: float,
@@ -303,290 +277,160 @@ class ControlLoop:
         self.session = session
         self.mission = mission
         self.controller = controller
-        self.rate_hz = rate_hz
-        self.period_s = 1.0 / rate_hz
         self.sink = sink
         self.trace = trace
         self.stop = stop
-        self.stale_timeout_s = stale_timeout_s
         self.clock = clock
         self.counters = Counters()
-        self.stale_s = mission.timing.stale_s if stale_s is None else stale_s
-        self.aligner = StateAligner(self.counters, self.stale_s)
-        self.liftoff_timeout_s = liftoff_timeout_s
-        self.watchdog_s = max(STALE_PERIODS * self.period_s, self.stale_s)
-        """Wall time without a fresh state before the watchdog sends the safe command [s]."""
-        self.computer: FlightComputer | None = None
-        self.phase = WAITING
-        self.has_state = False
-        self.mission_done = False
-        self.land_confirmed = False
-        self.flown = False
-        """Whether the mission started (the companion took the vehicle off the ground)."""
-        self.arm_accepted = False
-        """Whether the autopilot ACCEPTED the companion's arm command."""
-        self.steps = 0
-        self.mission_ticks = 0
-        self.replaced: dict[str, int] = {}
-        self.liftoff_s = math.nan
-        self.setpoints_sent = 0
+        stale_s = mission.timing.stale_s if stale_s is None else stale_s
+        self.aligner = StateAligner(self.counters, stale_s)
+        self.machine = PhaseMachine(rate_hz, mission.timing.total_s, stale_s, stale_timeout_s, liftoff_timeout_s,
+                                    mission.envelope, self.counters)
         self.latencies_us: list[float] = []
-        self.envelope = mission.envelope
-        self.missing_ticks = 0
-        self._prev_att_ms: int | None = None
-        self._stops_seen = 0
-        self._arming = False
-        self._t0_ms = 0
-        self._prev_step_ms: int | None = None
-        self._prev_tick_ms: int | None = None
-        self._last_ms = 0
-        self._last_fresh = -math.inf
-        self._next_safe = 0.0
-        self._stale_reported = False
-        self._tilt_active = False
-        self._saturated = [False, False, False, False]
-        self._landed_state: int | None = None
-        self._arm_ms = 0
-        self._z_at_arm: float | None = None
-        self._liftoff_by = ""
+        """Reaction latency of every controller step [us]."""
         self._seq = 0
-        self._total_s = mission.timing.total_s
-        self._announce_start = False
+        self._stops_seen = 0
 
-    # -- the tick ----------------------------------------------------------------------
+    @property
+    def phase(self) -> Phase:
+        return self.machine.phase
+
+    @property
+    def computer(self) -> FlightComputer | None:
+        return self.machine.computer
+
+    @computer.setter
+    def computer(self, computer: FlightComputer) -> None:
+        self.machine.computer = computer
+
+    @property
+    def mission_done(self) -> bool:
+        return self.machine.mission_done
+
+    @property
+    def steps(self) -> int:
+        return self.machine.steps
+
+    @property
+    def mission_ticks(self) -> int:
+        return self.machine.mission_ticks
+
+    @property
+    def replaced(self) -> dict[str, int]:
+        return self.machine.replaced
+
+    # -- messages ----------------------------------------------------------------------
 
     def on_attitude(self, msg: Message, rx_ns: int) -> None:
         tick = self.aligner.attitude(msg)
-        if tick is None or self.phase == STOPPED:
-            return
-        t_ms = tick.time_boot_ms
-        self._last_ms = t_ms
-        phase = self.phase
-        if phase == WAITING:
-            if self.computer is None or not finite_measurement(tick.measurement):
-                return
-            self.phase = phase = PREFLIGHT
-            self.has_state = True
-        if phase == PREFLIGHT and self.arm_accepted:
-            self.phase = phase = LIFTOFF
-            self._arm_ms = t_ms
-            log.info("armed: thrust %.3f until the vehicle leaves the ground", self._liftoff_command().thrust_norm)
-        if phase == LIFTOFF:
-            if not self._lifted_off(tick):
-                self._send(self._liftoff_command(), t_ms)
-                self._check_envelope(tick)
-                if finite_measurement(tick.measurement):
-                    self._last_fresh = self.clock()
-                if (t_ms - self._arm_ms) * 1e-3 > self.liftoff_timeout_s:
-                    raise LiftoffTimeout(f"armed but still on the ground after {self.liftoff_timeout_s:g} s "
-                                         f"(landed_state {self._landed_state}, climb below {LIFTOFF_CLIMB_M:g} m)")
-                return
-            self._start_mission(t_ms)
-            phase = MISSION
-        if phase == MISSION:
-            t_s = (t_ms - self._t0_ms) * 1e-3
-            prev_att = self._prev_att_ms
-            self._prev_att_ms = t_ms
-            if prev_att is not None and t_ms - prev_att > 1.5e3 * self.period_s:
-                self.missing_ticks += max(0, round((t_ms - prev_att) * 1e-3 * self.rate_hz) - 1)
-            if t_s < self._total_s - 0.5 * self.period_s:
-                self._mission_step(tick, t_s, rx_ns)
-                self._check_envelope(tick)
-                return
-            self.phase = LANDING
-            self.mission_done = True
-            self._send(self._safe_command(), t_ms)
-            self._end_mission(t_ms, t_s)
-        else:
-            self._send(self._safe_command(), t_ms)
-        if finite_measurement(tick.measurement):
-            self._last_fresh = self.clock()
-
-    def _check_envelope(self, tick: Tick) -> None:
-        """EnvelopeExceeded (the flight lands) when a finite state is outside the envelope."""
-        m = tick.measurement
-        if m is None or not finite_measurement(m):
-            return
-        why = envelope.violation(self.envelope, m)
-        if why:
-            self._event("envelope", tick.time_boot_ms, why)
-            raise EnvelopeExceeded(f"left the flight envelope: {why}")
-
-    def _lifted_off(self, tick: Tick) -> bool:
-        """Whether the vehicle left the ground: EXTENDED_SYS_STATE no longer ON_GROUND, or
-        the estimate climbed LIFTOFF_CLIMB_M since the arm ACK."""
-        ls = self._landed_state
-        if ls is not None and ls not in (LANDED_ON_GROUND, LANDED_UNDEFINED):
-            self._liftoff_by = "landed_state"
-            return True
-        m = tick.measurement
-        if not finite_measurement(m):
-            return False
-        assert m is not None
-        if self._z_at_arm is None:
-            self._z_at_arm = m.z_m
-        if m.z_m - self._z_at_arm >= LIFTOFF_CLIMB_M:
-            self._liftoff_by = "climb"
-            return True
-        return False
-
-    def _liftoff_command(self) -> Setpoint:
-        assert self.computer is not None
-        return safety.hover(min(1.0, LIFTOFF_THRUST_FACTOR * self.computer.hover.thrust_norm))
-
-    def _mission_step(self, tick: Tick, t_s: float, rx_ns: int) -> None:
-        computer = self.computer
-        assert computer is not None
-        t_ms = tick.time_boot_ms
-        prev = self._prev_step_ms
-        dt_s = (t_ms - prev) * 1e-3 if prev is not None else 0.0
-        res = computer.step(tick, t_s, dt_s, self.period_s, self._landed())
-        self._send(res.setpoint, t_ms)
-        latency_us = (time.perf_counter_ns() - rx_ns) * 1e-3
-        self.mission_ticks += 1
-        prev_tick = self._prev_tick_ms
-        self._prev_tick_ms = t_ms
-        if prev_tick is not None and t_ms - prev_tick > self.stale_s * 1000.0:
-            missing = max(0, round((t_ms - prev_tick) * 1e-3 * self.rate_hz) - 1)
-            self.mission_ticks += missing
-            self.replaced["gap"] = self.replaced.get("gap", 0) + missing
-        # Everything below happens after the setpoint left.
-        if self._announce_start:
-            self._announce_start = False
-            self._event("mission_start", t_ms, f"{self.mission.name} with {self.controller}",
-                        scenario=self.mission.name, controller=self.controller, warmup_s=self.mission.timing.warmup_s,
-                        duration_s=self.mission.timing.duration_s, control_rate_hz=self.rate_hz,
-                        liftoff_s=self.liftoff_s, liftoff_by=self._liftoff_by)
-        if res.replaced not in ("stale", "nonfinite_state"):
-            self._last_fresh = self.clock()
-        if res.replaced:
-            self.replaced[res.replaced] = self.replaced.get(res.replaced, 0) + 1
-            if res.replaced != "stale":
-                self._safety_event(res.replaced, t_ms)
-            return
-        self._prev_step_ms = t_ms
-        self.steps += 1
-        self.latencies_us.append(latency_us)
-        sample = step_sample(self._seq, t_ms, t_s, MISSION, tick.measurement, res, TYPE_MASK_RATES_THRUST,
-                             dt_s, latency_us)
-        self._seq += 1
-        if self.trace is not None:
-            self.trace.write(json.dumps(sample) + "\n")
-        self._publish_step(sample)
-        if res.tilt_limited != self._tilt_active:
-            self._tilt_active = res.tilt_limited
-            if res.tilt_limited:
-                log.warning("tilt beyond %.2f rad: levelling", computer.model.tilt_max_rad)
-                self._event("saturation", t_ms, "tilt_limit")
-        for i, ch in enumerate(res.command.channels):  # type: ignore[union-attr]
-            sat = ch.u != ch.u_unsat
-            if sat != self._saturated[i]:
-                self._saturated[i] = sat
-                if sat:
-                    self._event("saturation", t_ms, ("z", "roll", "pitch", "yaw")[i])
-
-    def _send(self, sp: Setpoint, t_ms: int) -> None:
-        s = self.session
-        assert s.target is not None
-        r = sp.rates_frd_rad_s
-        s.send_setpoint(s.codec.set_attitude_target_rates(t_ms, s.target[0], s.target[1], r, sp.thrust_norm),
-                        (r[0], r[1], r[2], sp.thrust_norm), t_ms)
-        self.setpoints_sent += 1
-
-    def _safe_command(self) -> Setpoint:
-        """Hover while the vehicle may be in the air under the companion's control, else idle."""
-        flying = self.phase == MISSION or (self.phase == LANDING and self.flown and not self.land_confirmed)
-        return self.computer.hover if flying and self.computer is not None else safety.IDLE
-
-    def _landed(self) -> bool:
-        if self._landed_state is None:
-            return not self.session.armed
-        return self._landed_state == LANDED_ON_GROUND
-
-    def _start_mission(self, t_ms: int) -> None:
-        assert self.computer is not None
-        self.computer.start()
-        self.flown = True
-        self._t0_ms = t_ms
-        self.liftoff_s = (t_ms - self._arm_ms) * 1e-3
-        self._prev_step_ms = None
-        self._prev_tick_ms = None
-        self.phase = MISSION
-        self._announce_start = True
-        log.info("lift-off (%s) %.3f s after the arm ACK: mission %s started (%s, %g s)", self._liftoff_by,
-                 self.liftoff_s, self.mission.name, self.controller, self.mission.timing.total_s)
-
-    def _end_mission(self, t_ms: int, t_s: float) -> None:
-        n = sum(self.replaced.values())
-        share = n / self.mission_ticks if self.mission_ticks else 0.0
-        detail = ", ".join(f"{v} {k}" for k, v in sorted(self.replaced.items())) or "none"
-        log.info("mission %s flown (%d steps, t = %.3f s, %d of %d ticks replaced: %s): landing", self.mission.name,
-                 self.steps, t_s, n, self.mission_ticks, detail)
-        link = self.session.link_stats()
-        log.info("link: %d of %d frames from the autopilot lost (%.1f %%), %d missing ticks, %d foreign datagrams",
-                 link["lost"], link["received"] + link["lost"], 100.0 * link["loss_share"], self.missing_ticks,
-                 link["foreign_datagrams"])
-        self._event("mission_end", t_ms, f"{self.steps} steps, {n} of {self.mission_ticks} ticks replaced",
-                    steps=self.steps, ticks=self.mission_ticks, replaced=dict(self.replaced), replaced_share=share,
-                    missing_ticks=self.missing_ticks, tilt_limited=self.counters.tilt_limited, link=link)
-
-    # -- other messages ----------------------------------------------------------------
+        if tick is not None:
+            self._apply(self.machine.tick(tick, self.clock()), rx_ns)
 
     def on_position(self, msg: Message) -> None:
         self.aligner.position(msg)
 
     def on_extended_sys_state(self, msg: Message) -> None:
-        self._landed_state = msg.landed_state
+        self.machine.on_landed_state(msg.landed_state)
 
     def on_command_ack(self, command: int, result: int) -> None:
-        if command == CMD_ARM_DISARM and self._arming and result == ACCEPTED:
-            self._arming = False
-            self.arm_accepted = True
+        if command == CMD_ARM_DISARM:
+            self.machine.on_arm_ack(result == ACCEPTED)
 
     def on_autopilot_event(self, kind: str, detail: str) -> None:
-        self._event(kind, self._last_ms, detail)
+        if kind == "arming":
+            self.machine.on_armed(self.session.armed)
+        self._event(kind, self.machine.last_ms, detail)
 
     def expect_arm(self) -> None:
-        """The next ACCEPTED arm command starts the mission at the following tick."""
-        self._arming = True
-
-    # -- watchdog ----------------------------------------------------------------------
+        """The next ACCEPTED arm command starts the lift-off at the following tick."""
+        self.machine.expect_arm()
 
     def housekeeping(self, now: float) -> float:
         if self.stop.count > self._stops_seen:
             self._stops_seen = self.stop.count
-            if self.stop.count > 1:
-                raise StopNow(f"stopped by a second {self.stop.reason}")
-            if self.phase != LANDING:
-                raise Interrupted(f"interrupted by {self.stop.reason}")
-        if self.phase not in (PREFLIGHT, LIFTOFF, MISSION, LANDING):
-            return math.inf
-        quiet = now - self._last_fresh
-        limit = self.watchdog_s
-        if quiet <= limit:
-            if self._stale_reported:
-                self._stale_reported = False
-                log.info("fresh state again")
-                self._event("stale_state", self._last_ms, "recovered")
-            return self._last_fresh + limit
-        if not self._stale_reported:
-            self._stale_reported = True
-            log.warning("no fresh state for %.0f ms: sending the safe command", quiet * 1e3)
-            self._event("stale_state", self._last_ms, f"no fresh state for {quiet * 1e3:.0f} ms")
-        if self.phase in (PREFLIGHT, LIFTOFF, MISSION) and quiet > self.stale_timeout_s:
-            raise StateLost(f"no fresh ATTITUDE/LOCAL_POSITION_NED for {quiet:.1f} s")
-        if now >= self._next_safe:
-            self._next_safe = now + self.period_s
-            self._send(self._liftoff_command() if self.phase == LIFTOFF else self._safe_command(), self._last_ms)
-        return now + self.period_s
+            self._apply(self.machine.stop_requested(self.stop.count > 1, self.stop.reason), 0)
+        out, wake = self.machine.watchdog(now)
+        self._apply(out, 0)
+        return wake
+
+    # -- what the machine asks for -----------------------------------------------------
+
+    def _apply(self, out: Output, rx_ns: int) -> None:
+        """Send the setpoint, then report the events, then raise the abort."""
+        sp = out.setpoint
+        if sp is not None:
+            s = self.session
+            assert s.target is not None
+            r = sp.rates_frd_rad_s
+            t_ms = out.time_boot_ms
+            s.send_setpoint(s.codec.set_attitude_target_rates(t_ms, s.target[0], s.target[1], r, sp.thrust_norm),
+                            (r[0], r[1], r[2], sp.thrust_norm), t_ms)
+        if out.events:
+            latency_us = (time.perf_counter_ns() - rx_ns) * 1e-3
+            for ev in out.events:
+                if isinstance(ev, MissionStep):
+                    self._step(ev, latency_us)
+                else:
+                    self._report(ev)
+        if out.abort is not None:
+            raise out.abort
+
+    def _step(self, ev: MissionStep, latency_us: float) -> None:
+        self.latencies_us.append(latency_us)
+        sample = step_sample(self._seq, ev.tick.time_boot_ms, ev.t_s, Phase.MISSION.value, ev.tick.measurement,
+                             ev.result, TYPE_MASK_RATES_THRUST, ev.dt_s, latency_us)
+        self._seq += 1
+        if self.trace is not None:
+            self.trace.write(json.dumps(sample) + "\n")
+        self._publish_step(sample)
+
+    def _report(self, ev: Event) -> None:
+        """Log ``ev`` and publish its telemetry event."""
+        if isinstance(ev, Saturated):
+            self._event("saturation", ev.time_boot_ms, ev.channel)
+        elif isinstance(ev, Replaced):
+            if ev.count == 1 or ev.count % 250 == 0:  # the first, then one a second at 250 Hz
+                log.warning("%s (%d so far): hover command sent instead", ev.reason.replace("_", " "), ev.count)
+                self._event("safety", ev.time_boot_ms, f"{ev.reason}: hover command sent", count=ev.count)
+        elif isinstance(ev, TiltLimited):
+            log.warning("tilt beyond %.2f rad: levelling", ev.tilt_max_rad)
+            self._event("saturation", ev.time_boot_ms, "tilt_limit")
+        elif isinstance(ev, Armed):
+            log.info("armed: thrust %.3f until the vehicle leaves the ground", ev.thrust_norm)
+        elif isinstance(ev, LiftedOff):
+            log.info("lift-off (%s) %.3f s after the arm ACK: mission %s started (%s, %g s)", ev.by,
+                     ev.liftoff_s, self.mission.name, self.controller, self.mission.timing.total_s)
+        elif isinstance(ev, MissionStarted):
+            timing = self.mission.timing
+            self._event("mission_start", ev.time_boot_ms, f"{self.mission.name} with {self.controller}",
+                        scenario=self.mission.name, controller=self.controller, warmup_s=timing.warmup_s,
+                        duration_s=timing.duration_s, control_rate_hz=self.machine.rate_hz,
+                        liftoff_s=ev.liftoff_s, liftoff_by=ev.by)
+        elif isinstance(ev, EnvelopeLeft):
+            self._event("envelope", ev.time_boot_ms, ev.why)
+        elif isinstance(ev, MissionEnded):
+            self._mission_ended(ev)
+        elif isinstance(ev, StateStale):
+            log.warning("no fresh state for %.0f ms: sending the safe command", ev.quiet_s * 1e3)
+            self._event("stale_state", ev.time_boot_ms, f"no fresh state for {ev.quiet_s * 1e3:.0f} ms")
+        elif isinstance(ev, StateFresh):
+            log.info("fresh state again")
+            self._event("stale_state", ev.time_boot_ms, "recovered")
+
+    def _mission_ended(self, ev: MissionEnded) -> None:
+        n = sum(ev.replaced.values())
+        detail = ", ".join(f"{v} {k}" for k, v in sorted(ev.replaced.items())) or "none"
+        log.info("mission %s flown (%d steps, t = %.3f s, %d of %d ticks replaced: %s): landing", self.mission.name,
+                 ev.steps, ev.t_s, n, ev.ticks, detail)
+        link = self.session.link_stats()
+        log.info("link: %d of %d frames from the autopilot lost (%.1f %%), %d missing ticks, %d foreign datagrams",
+                 link["lost"], link["received"] + link["lost"], 100.0 * link["loss_share"], ev.missing_ticks,
+                 link["foreign_datagrams"])
+        self._event("mission_end", ev.time_boot_ms, f"{ev.steps} steps, {n} of {ev.ticks} ticks replaced",
+                    steps=ev.steps, ticks=ev.ticks, replaced=ev.replaced, replaced_share=ev.replaced_share,
+                    missing_ticks=ev.missing_ticks, tilt_limited=ev.tilt_limited, link=link)
 
     # -- telemetry ---------------------------------------------------------------------
-
-    def _safety_event(self, what: str, t_ms: int) -> None:
-        n = self.counters.nonfinite_state if what == "nonfinite_state" else self.counters.nonfinite_command
-        if n == 1 or n % 250 == 0:  # the first, then one a second at 250 Hz
-            log.warning("%s (%d so far): hover command sent instead", what.replace("_", " "), n)
-            self._event("safety", t_ms, f"{what}: hover command sent", count=n)
 
     def _publish_step(self, sample: dict[str, Any]) -> None:
         try:
@@ -620,6 +464,7 @@ class _Flight:
         self.loop = ControlLoop(session, mission, self.controller, self.rate_hz, sink, trace, stop,
                                 config.stale_timeout_s, stale_s=config.stale_s,
                                 liftoff_timeout_s=config.liftoff_timeout_s)
+        self.phases = self.loop.machine
         session.handler = self.loop
         session.busy_poll = config.busy_poll
         self.changed_params: dict[str, float] = {}
@@ -632,10 +477,10 @@ class _Flight:
             try:
                 self._prepare()
                 self._take_off()
-                self.s.wait_for(lambda: self.loop.mission_done, math.inf)
+                self.s.wait_for(lambda: self.phases.mission_done, math.inf)
                 self._land()
             except (ModeTakenOver, AutopilotLost, AutopilotRebooted, VehicleDisarmed, StopNow, LinkError) as exc:
-                self.loop.phase = STOPPED
+                self.phases.stop()
                 raise FlightAborted(f"{exc}; stopped commanding", landed=False) from None
             except (Interrupted, SessionError) as exc:
                 raise self._abort(str(exc)) from None
@@ -648,19 +493,18 @@ class _Flight:
             self._restore_params()
             raise
         failed = self._restore_params()
-        self.loop.phase = STOPPED
         ap = self.s.autopilot
-        computer = self.loop.computer
+        m = self.phases
+        computer = m.computer
         if computer is not None and not self.mission.model_given:
             self._report_identified(computer)
-        loop = self.loop
-        return FlightReport(self.mission.name, self.controller, ap.name if ap else "", loop.steps,
-                            loop.counters, self.s.codec.bad_frames, loop.latencies_us, ticks=loop.mission_ticks,
-                            replaced=dict(loop.replaced), max_replaced_share=self.config.max_replaced_share,
-                            liftoff_s=loop.liftoff_s, model_warnings=list(self.model_warnings),
+        return FlightReport(self.mission.name, self.controller, ap.name if ap else "", m.steps,
+                            m.counters, self.s.codec.bad_frames, self.loop.latencies_us, ticks=m.mission_ticks,
+                            replaced=dict(m.replaced), max_replaced_share=self.config.max_replaced_share,
+                            liftoff_s=m.liftoff_s, model_warnings=list(self.model_warnings),
                             identified=computer.identified() if computer is not None else {},
-                            params_not_restored=failed, tilt_limited=loop.counters.tilt_limited,
-                            missing_ticks=loop.missing_ticks, link=self.s.link_stats())
+                            params_not_restored=failed, tilt_limited=m.counters.tilt_limited,
+                            missing_ticks=m.missing_ticks, link=self.s.link_stats())
 
     def _check_vehicle(self, params: dict[str, float]) -> None:
         """No [model]: warn loudly where the autopilot's parameters contradict the default model."""
@@ -712,7 +556,7 @@ class _Flight:
         s = self.s
         s.guard_mode = None
         s.guard_armed = False
-        self.loop.phase = STOPPED
+        self.phases.stop()
         failed = []
         for name, value in list(self.changed_params.items()):
             try:
@@ -726,30 +570,30 @@ class _Flight:
         return f"parameter(s) not restored: {', '.join(failed)}" if failed else ""
 
     def _prepare(self) -> None:
-        s, loop = self.s, self.loop
+        s, phases = self.s, self.phases
         ap = s.wait_autopilot()
         if s.armed:
             # Someone else flies it: refuse before sending it anything but HEARTBEAT.
-            loop.phase = STOPPED
+            phases.stop()
             raise FlightAborted("the vehicle is armed already: another controller or a pilot flies it; "
                                 "not touching it", landed=False)
         probes = {} if self.mission.model_given else vehicle_check.probe_params(ap.name)
         params = s.read_params(ap.required_params, {**ap.optional_params, **probes})
         hover = params[ap.hover_param]
         try:
-            loop.computer = FlightComputer(self.mission, self.controller, hover,
-                                           ap.actuation(params, self.mission.torque_scale_n_m), loop.counters,
-                                           self.mission.identification)
+            phases.computer = FlightComputer(self.mission, self.controller, hover,
+                                             ap.actuation(params, self.mission.torque_scale_n_m), phases.counters,
+                                             self.mission.identification)
         except (ActuationError, GainError, IdentificationError) as exc:
             raise SessionError(f"cannot fly with the autopilot's parameters ({ap.hover_param}={hover:g}): {exc}") from None
         if not self.mission.model_given:
             self._check_vehicle(params)
         keep_alive = ap.setpoint_timeout_s(params)
-        if loop.period_s * STALE_PERIODS >= 0.5 * keep_alive:
+        if phases.period_s * STALE_PERIODS >= 0.5 * keep_alive:
             raise SessionError(f"control rate {self.rate_hz:g} Hz is too slow for the autopilot's setpoint timeout "
                                f"of {keep_alive:g} s (need > {2.0 * STALE_PERIODS / keep_alive:g} Hz)")
-        if loop.watchdog_s >= 0.5 * keep_alive:
-            raise InputError(f"stale time {loop.stale_s:g} s is too long for the autopilot's setpoint timeout "
+        if phases.watchdog_s >= 0.5 * keep_alive:
+            raise InputError(f"stale time {phases.stale_s:g} s is too long for the autopilot's setpoint timeout "
                              f"of {keep_alive:g} s (need < {0.5 * keep_alive:g} s)")
         if ap is ARDUPILOT:
             options = int(params["GUID_OPTIONS"])
@@ -769,42 +613,42 @@ class _Flight:
             else:
                 s.check_setpoints = True
         s.request_readiness_streams()
-        s.wait_ready(lambda: loop.has_state)
+        s.wait_ready(lambda: phases.has_state)
 
     def _take_off(self) -> None:
-        s, loop = self.s, self.loop
+        s = self.s
         ap = s.autopilot
         assert ap is not None
-        s.tick_period_s = loop.period_s
+        s.tick_period_s = self.phases.period_s
         if s.armed:
             raise SecondController("the vehicle was armed by someone else while the companion prepared: another "
                                    "controller or a pilot flies it")
         s.set_mode(ap.control_mode)
         s.guard_mode = ap.control_mode
-        loop.expect_arm()
+        self.loop.expect_arm()
         s.arm()
         if not s.wait_confirmed(lambda: s.armed):
             raise CommandFailed("COMPONENT_ARM_DISARM(arm) accepted but HEARTBEAT still shows disarmed")
         s.guard_armed = True
 
     def _land(self) -> None:
-        s, loop = self.s, self.loop
-        loop.phase = LANDING
+        s, phases = self.s, self.phases
+        phases.begin_landing()
         s.land()
-        loop.land_confirmed = True
+        phases.on_land_mode()
         s.wait_landed_and_disarmed()
-        loop.phase = STOPPED
+        phases.stop()
 
     def _abort(self, reason: str) -> FlightAborted:
         s = self.s
-        if not (s.armed or self.loop.arm_accepted):
-            self.loop.phase = STOPPED
+        if not (s.armed or self.phases.arm_accepted):
+            self.phases.stop()
             return FlightAborted(reason, landed=False)
         log.warning("%s: landing", reason)
         try:
             self._land()
         except (SessionError, StopNow, LinkError) as exc:
-            self.loop.phase = STOPPED
+            self.phases.stop()
             return FlightAborted(f"{reason}; landing failed: {exc}", landed=False)
         return FlightAborted(f"{reason}; landed", landed=True)
 

@@ -23,8 +23,9 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
 from companion.autopilots import ARDUPILOT, PX4, Autopilot  # noqa: E402
-from companion.loop import MISSION, ControlLoop, StopRequest  # noqa: E402
+from companion.loop import ControlLoop, StopRequest  # noqa: E402
 from companion.mission_file import Mission, load  # noqa: E402
+from companion.phases import Phase  # noqa: E402
 from companion.readiness import Readiness  # noqa: E402
 from companion.session import Session  # noqa: E402
 from companion.tick import Counters, FlightComputer, StateAligner  # noqa: E402
@@ -115,7 +116,7 @@ def replay(folder: str, scenario: str, ap: Autopilot) -> Replay:
         if kind == "ATTITUDE":
             attitudes.append(m)
             loop.on_attitude(m, 0)
-            if armed_ack and loop.phase in ("liftoff", MISSION):
+            if armed_ack and loop.phase in (Phase.LIFTOFF, Phase.MISSION):
                 mission_attitudes.append(m.time_boot_ms)
         elif kind == "LOCAL_POSITION_NED":
             positions.append(m)
@@ -272,5 +273,5 @@ def test_a_gap_in_the_stamps_longer_than_the_stale_time_counts_its_missing_ticks
         tick(t)
     for t in range(2200, 2500, 4):  # 1996 -> 2200: 50 ticks missing
         tick(t)
-    assert loop.phase == MISSION and loop.replaced == {"gap": 50}
+    assert loop.phase is Phase.MISSION and loop.replaced == {"gap": 50}
     assert loop.mission_ticks == loop.steps + 50
