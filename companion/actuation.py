@@ -31,6 +31,8 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from mavwire import px4
+
 Vec3 = tuple[float, float, float]
 
 
@@ -42,13 +44,14 @@ class ActuationError(ValueError):
 class RateLoopModel:
     """The autopilot's rate controller (PX4 MC_*RATE_* units) and torque scale, FRD axes."""
 
-    p: Vec3 = (0.15, 0.15, 0.2)
-    i: Vec3 = (0.2, 0.2, 0.1)
-    d: Vec3 = (0.003, 0.003, 0.0)
-    ff: Vec3 = (0.0, 0.0, 0.0)
-    k: Vec3 = (1.0, 1.0, 1.0)
-    int_lim: Vec3 = (0.3, 0.3, 0.3)
-    rate_max_rad_s: Vec3 = (math.radians(220.0), math.radians(220.0), math.radians(200.0))
+    p: Vec3 = px4.RATE_P
+    i: Vec3 = px4.RATE_I
+    d: Vec3 = px4.RATE_D
+    ff: Vec3 = px4.RATE_FF
+    k: Vec3 = px4.RATE_K
+    int_lim: Vec3 = px4.RATE_INT_LIM
+    rate_max_rad_s: Vec3 = (math.radians(px4.RATE_MAX_DEG_S[0]), math.radians(px4.RATE_MAX_DEG_S[1]),
+                            math.radians(px4.RATE_MAX_DEG_S[2]))
     torque_scale_n_m: Vec3 = (1.152, 1.152, 0.120)
     """Physical torque [N m] of normalised torque 1 (full-range differential on a rotor pair)."""
 
@@ -127,7 +130,7 @@ def to_setpoint(
             integ.append(0.0)
         else:
             e = w_sp - rates_frd_rad_s[i]
-            factor = max(0.0, 1.0 - (e / math.radians(400.0)) ** 2)
+            factor = max(0.0, 1.0 - (e / px4.RATE_I_ATTENUATION_RAD_S) ** 2)
             acc = state.integral[i] + factor * loop.i[i] * e * dt_s
             integ.append(max(-loop.int_lim[i], min(loop.int_lim[i], acc)))
     return Setpoint(t, (sp[0], sp[1], sp[2])), ActuationState((integ[0], integ[1], integ[2]))

@@ -36,6 +36,7 @@ from typing import NamedTuple
 
 from companion.actuation import RateLoopModel
 from companion.actuation_ardupilot import ArduPilotAttitudeModel
+from mavwire import px4
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
@@ -182,13 +183,9 @@ class Autopilot:
 
 
 def _px4_rate_defaults() -> dict[str, float]:
-    out: dict[str, float] = {}
-    for axis, (p, i, d, mx) in {"ROLL": (0.15, 0.2, 0.003, 220.0), "PITCH": (0.15, 0.2, 0.003, 220.0),
-                                "YAW": (0.2, 0.1, 0.0, 200.0)}.items():
-        out.update({f"MC_{axis}RATE_P": p, f"MC_{axis}RATE_I": i, f"MC_{axis}RATE_D": d,
-                    f"MC_{axis}RATE_FF": 0.0, f"MC_{axis}RATE_K": 1.0, f"MC_{axis}RATE_MAX": mx})
-    out.update({"MC_RR_INT_LIM": 0.3, "MC_PR_INT_LIM": 0.3, "MC_YR_INT_LIM": 0.3, "COM_OF_LOSS_T": 1.0})
-    return out
+    """PX4's defaults of the rate loop and the offboard loss timeout, by parameter name."""
+    names = [f"MC_{axis}_{suffix}" for axis in px4.RATE_AXES for suffix in ("P", "I", "D", "FF", "K", "MAX")]
+    return {name: px4.DEFAULTS[name] for name in (*names, *px4.RATE_INT_LIM_PARAMS, "COM_OF_LOSS_T")}
 
 
 _ACCEL_MAX_DEFAULT_DEG_S2 = {"R": 1100.0, "P": 1100.0, "Y": 270.0}

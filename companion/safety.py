@@ -15,10 +15,11 @@ from __future__ import annotations
 import math
 
 from companion.actuation import Setpoint
+from mavwire import px4
 
 Vec3 = tuple[float, float, float]
 
-LEVEL_GAIN_PER_S = 4.0
+LEVEL_GAIN_PER_S = px4.DEFAULTS["MC_ROLL_P"]
 IDLE = Setpoint(0.0, (0.0, 0.0, 0.0))
 """Zero thrust, zero rates: what is streamed on the ground and while the autopilot lands."""
 

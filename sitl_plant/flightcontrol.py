@@ -23,11 +23,10 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from mavwire.px4 import RATE_I_ATTENUATION_RAD_S
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
-
-
-_I_FACTOR_RATE = math.radians(400.0)
 
 
 class RateGains(NamedTuple):
@@ -70,7 +69,7 @@ def rate_control(
             acc = 0.0
         elif not ((sat_pos[i] and e > 0.0) or (sat_neg[i] and e < 0.0)):
             # PX4 reduces the integration for large errors: factor 1 - (e / 400 deg/s)^2.
-            r = e / _I_FACTOR_RATE
+            r = e / RATE_I_ATTENUATION_RAD_S
             factor = max(0.0, 1.0 - r * r)
             acc = max(-g.int_lim[i], min(g.int_lim[i], acc + factor * g.i[i] * e * dt))
         integ.append(acc)

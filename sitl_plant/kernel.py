@@ -30,6 +30,8 @@ import os
 
 import numpy as np
 
+from mavwire.px4 import RATE_I_ATTENUATION_RAD_S
+
 try:  # numba is a dependency; the plain path stays the reference and the fallback.
     if os.environ.get("SITL_PLANT_PURE_PYTHON"):
         raise ImportError("disabled by SITL_PLANT_PURE_PYTHON")
@@ -38,7 +40,6 @@ except ImportError:  # pragma: no cover - exercised by the pure-Python test run
     njit = None
 
 CTL_SIZE = 21
-I_FACTOR_RATE = math.radians(400.0)
 
 
 def _derivative(x, cmd, prm, d, out):  # noqa: ANN001 - compiled
@@ -183,7 +184,7 @@ def _offboard_rate_steps(x, n, h, rate_cmd, thrust, prm, gains, ctl, wind):  # n
             sat_p = ctl[8 + i] != 0.0
             sat_n = ctl[11 + i] != 0.0
             if not ((sat_p and e > 0.0) or (sat_n and e < 0.0)):
-                r = e / I_FACTOR_RATE
+                r = e / RATE_I_ATTENUATION_RAD_S
                 factor = max(0.0, 1.0 - r * r)
                 lim = gains[15 + i]
                 ctl[i] = max(-lim, min(lim, ctl[i] + factor * gains[3 + i] * e * h))

@@ -20,6 +20,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from mavwire.px4 import DEFAULTS as PX4
 from sitl_plant.params import ParameterError, QuadParams
 
 INT32 = 6
@@ -65,7 +66,7 @@ SIM_FIELDS: dict[str, str] = {
 
 SPECS: tuple[ParamSpec, ...] = (
     # Commander and failsafe.
-    _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "Offboard loss timeout [s]"),
+    _f("COM_OF_LOSS_T", PX4["COM_OF_LOSS_T"], 0.0, 60.0, "Offboard loss timeout [s]"),
     _i("COM_OBL_RC_ACT", 0, 0, 7, "Offboard loss action: 0 position, 1 altitude, 2 stabilised (each descends in place "
        "without manual control), 3 return, 4 land, 5 hold, 6 terminate, 7 disarm"),
     _i("NAV_RCL_ACT", 2, 0, 6, "Manual control loss action: 1 hold, 2 return, 3 land, 6 terminate (never triggers: "
@@ -76,31 +77,31 @@ SPECS: tuple[ParamSpec, ...] = (
     _f("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "Delay of a deferrable failsafe's action [s]; PX4 never defers the "
        "offboard-loss fallback, the only failsafe here, so it has no effect"),
     # Multicopter attitude and rate control.
-    _f("MC_ROLL_P", 4.0, 0.0, 12.0, "Roll attitude gain [1/s]"),
-    _f("MC_PITCH_P", 4.0, 0.0, 12.0, "Pitch attitude gain [1/s]"),
-    _f("MC_YAW_P", 2.8, 0.0, 5.0, "Yaw attitude gain [1/s]"),
-    _f("MC_ROLLRATE_P", 0.15, 0.01, 0.5, "Roll rate P [normalised torque per rad/s]"),
-    _f("MC_ROLLRATE_I", 0.2, 0.0, math.inf, "Roll rate I"),
-    _f("MC_ROLLRATE_D", 0.003, 0.0, 0.01, "Roll rate D"),
-    _f("MC_ROLLRATE_FF", 0.0, 0.0, math.inf, "Roll rate feed-forward"),
-    _f("MC_ROLLRATE_K", 1.0, 0.01, 5.0, "Roll rate controller gain"),
-    _f("MC_PITCHRATE_P", 0.15, 0.01, 0.6, "Pitch rate P"),
-    _f("MC_PITCHRATE_I", 0.2, 0.0, math.inf, "Pitch rate I"),
-    _f("MC_PITCHRATE_D", 0.003, 0.0, math.inf, "Pitch rate D"),
-    _f("MC_PITCHRATE_FF", 0.0, 0.0, math.inf, "Pitch rate feed-forward"),
-    _f("MC_PITCHRATE_K", 1.0, 0.01, 5.0, "Pitch rate controller gain"),
-    _f("MC_YAWRATE_P", 0.2, 0.0, 0.6, "Yaw rate P"),
-    _f("MC_YAWRATE_I", 0.1, 0.0, math.inf, "Yaw rate I"),
-    _f("MC_YAWRATE_D", 0.0, 0.0, math.inf, "Yaw rate D"),
-    _f("MC_YAWRATE_FF", 0.0, 0.0, math.inf, "Yaw rate feed-forward"),
-    _f("MC_YAWRATE_K", 1.0, 0.01, 5.0, "Yaw rate controller gain"),
-    _f("MC_RR_INT_LIM", 0.3, 0.0, math.inf, "Roll rate integrator limit"),
-    _f("MC_PR_INT_LIM", 0.3, 0.0, math.inf, "Pitch rate integrator limit"),
-    _f("MC_YR_INT_LIM", 0.3, 0.0, math.inf, "Yaw rate integrator limit"),
-    _f("MC_ROLLRATE_MAX", 220.0, 0.0, 1800.0, "Max roll rate [deg/s]"),
-    _f("MC_PITCHRATE_MAX", 220.0, 0.0, 1800.0, "Max pitch rate [deg/s]"),
-    _f("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0, "Max yaw rate [deg/s]"),
-    _f("MC_YAW_TQ_CUTOFF", 2.0, 0.0, 10.0, "Yaw torque low-pass cut-off [Hz]; 0 disables"),
+    _f("MC_ROLL_P", PX4["MC_ROLL_P"], 0.0, 12.0, "Roll attitude gain [1/s]"),
+    _f("MC_PITCH_P", PX4["MC_PITCH_P"], 0.0, 12.0, "Pitch attitude gain [1/s]"),
+    _f("MC_YAW_P", PX4["MC_YAW_P"], 0.0, 5.0, "Yaw attitude gain [1/s]"),
+    _f("MC_ROLLRATE_P", PX4["MC_ROLLRATE_P"], 0.01, 0.5, "Roll rate P [normalised torque per rad/s]"),
+    _f("MC_ROLLRATE_I", PX4["MC_ROLLRATE_I"], 0.0, math.inf, "Roll rate I"),
+    _f("MC_ROLLRATE_D", PX4["MC_ROLLRATE_D"], 0.0, 0.01, "Roll rate D"),
+    _f("MC_ROLLRATE_FF", PX4["MC_ROLLRATE_FF"], 0.0, math.inf, "Roll rate feed-forward"),
+    _f("MC_ROLLRATE_K", PX4["MC_ROLLRATE_K"], 0.01, 5.0, "Roll rate controller gain"),
+    _f("MC_PITCHRATE_P", PX4["MC_PITCHRATE_P"], 0.01, 0.6, "Pitch rate P"),
+    _f("MC_PITCHRATE_I", PX4["MC_PITCHRATE_I"], 0.0, math.inf, "Pitch rate I"),
+    _f("MC_PITCHRATE_D", PX4["MC_PITCHRATE_D"], 0.0, math.inf, "Pitch rate D"),
+    _f("MC_PITCHRATE_FF", PX4["MC_PITCHRATE_FF"], 0.0, math.inf, "Pitch rate feed-forward"),
+    _f("MC_PITCHRATE_K", PX4["MC_PITCHRATE_K"], 0.01, 5.0, "Pitch rate controller gain"),
+    _f("MC_YAWRATE_P", PX4["MC_YAWRATE_P"], 0.0, 0.6, "Yaw rate P"),
+    _f("MC_YAWRATE_I", PX4["MC_YAWRATE_I"], 0.0, math.inf, "Yaw rate I"),
+    _f("MC_YAWRATE_D", PX4["MC_YAWRATE_D"], 0.0, math.inf, "Yaw rate D"),
+    _f("MC_YAWRATE_FF", PX4["MC_YAWRATE_FF"], 0.0, math.inf, "Yaw rate feed-forward"),
+    _f("MC_YAWRATE_K", PX4["MC_YAWRATE_K"], 0.01, 5.0, "Yaw rate controller gain"),
+    _f("MC_RR_INT_LIM", PX4["MC_RR_INT_LIM"], 0.0, math.inf, "Roll rate integrator limit"),
+    _f("MC_PR_INT_LIM", PX4["MC_PR_INT_LIM"], 0.0, math.inf, "Pitch rate integrator limit"),
+    _f("MC_YR_INT_LIM", PX4["MC_YR_INT_LIM"], 0.0, math.inf, "Yaw rate integrator limit"),
+    _f("MC_ROLLRATE_MAX", PX4["MC_ROLLRATE_MAX"], 0.0, 1800.0, "Max roll rate [deg/s]"),
+    _f("MC_PITCHRATE_MAX", PX4["MC_PITCHRATE_MAX"], 0.0, 1800.0, "Max pitch rate [deg/s]"),
+    _f("MC_YAWRATE_MAX", PX4["MC_YAWRATE_MAX"], 0.0, 1800.0, "Max yaw rate [deg/s]"),
+    _f("MC_YAW_TQ_CUTOFF", PX4["MC_YAW_TQ_CUTOFF"], 0.0, 10.0, "Yaw torque low-pass cut-off [Hz]; 0 disables"),
     # Multicopter position control (hold, land, return).
     _f("MPC_THR_HOVER", 0.0, 0.1, 0.8, "Hover thrust [0..1]; default: the simulated vehicle's"),
     _f("MPC_THR_MIN", 0.12, 0.05, 0.5, "Minimum collective thrust in position control"),

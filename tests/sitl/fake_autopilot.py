@@ -47,6 +47,8 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import ardupilotmega  # noqa: E402  (EKF_STATUS_REPORT only)
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from mavwire import px4  # noqa: E402
+
 PX4_OFFBOARD = 6 << 16
 PX4_LOITER = (4 << 16) | (3 << 24)
 PX4_LAND = (4 << 16) | (6 << 24)
@@ -54,14 +56,10 @@ PX4_POSCTL = 3 << 16
 AP_STABILIZE, AP_GUIDED, AP_LAND, AP_GUIDED_NOGPS = 0, 4, 9, 20
 ON_GROUND, IN_AIR = mavlink.MAV_LANDED_STATE_ON_GROUND, mavlink.MAV_LANDED_STATE_IN_AIR
 
-PX4_PARAMS = {
-    "MPC_THR_HOVER": 0.32, "COM_OF_LOSS_T": 1.0,
-    "MC_ROLLRATE_P": 0.15, "MC_ROLLRATE_I": 0.2, "MC_ROLLRATE_D": 0.003, "MC_ROLLRATE_FF": 0.0, "MC_ROLLRATE_K": 1.0,
-    "MC_PITCHRATE_P": 0.15, "MC_PITCHRATE_I": 0.2, "MC_PITCHRATE_D": 0.003, "MC_PITCHRATE_FF": 0.0,
-    "MC_PITCHRATE_K": 1.0, "MC_YAWRATE_P": 0.2, "MC_YAWRATE_I": 0.1, "MC_YAWRATE_D": 0.0, "MC_YAWRATE_FF": 0.0,
-    "MC_YAWRATE_K": 1.0, "MC_RR_INT_LIM": 0.3, "MC_PR_INT_LIM": 0.3, "MC_YR_INT_LIM": 0.3,
-    "MC_ROLLRATE_MAX": 220.0, "MC_PITCHRATE_MAX": 220.0, "MC_YAWRATE_MAX": 200.0,
-}
+PX4_RATE_PARAMS = ([f"MC_{axis}_{suffix}" for axis in px4.RATE_AXES for suffix in ("P", "I", "D", "FF", "K", "MAX")]
+                   + list(px4.RATE_INT_LIM_PARAMS))
+PX4_PARAMS = {"MPC_THR_HOVER": 0.32, "COM_OF_LOSS_T": px4.DEFAULTS["COM_OF_LOSS_T"],
+              **{name: px4.DEFAULTS[name] for name in PX4_RATE_PARAMS}}
 ARDUPILOT_PARAMS = {
     "MOT_THST_HOVER": 0.37, "GUID_OPTIONS": 1, "DISARM_DELAY": 10,
     "ATC_RAT_RLL_P": 0.135, "ATC_RAT_RLL_I": 0.135, "ATC_RAT_RLL_D": 0.0036, "ATC_RAT_RLL_FF": 0.0,
