@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 from companion.actuation import (
     ActuationState,
     RateLoopModel,
+    Setpoint,
     ThrustModel,
     rate_loop_torque,
     to_setpoint,
@@ -40,6 +41,7 @@ THRUST = ThrustModel.from_hover(VEHICLE.mass_kg, VEHICLE.gravity_m_s2, 0.32)
 PLANT_DT_S = 1e-3
 """The plant's rate loop period (1 kHz physics)."""
 NO_SAT = (False, False, False)
+Vec3 = tuple[float, float, float]
 SETTINGS = settings(max_examples=300, deadline=None)
 
 axis3 = st.tuples
@@ -64,25 +66,37 @@ def both_sides(params: dict[str, float]) -> tuple[RateLoopModel, fc.RateGains]:
     return companion, plant
 
 
-def plant_torque(gains: fc.RateGains, rate: tuple[float, ...], accel: tuple[float, ...],
-                 integral: tuple[float, ...], rate_sp: tuple[float, ...]) -> tuple[float, float, float]:
+def v3(x: tuple[float, ...] | list[float]) -> Vec3:
+    return (x[0], x[1], x[2])
+
+
+def plant_torque(gains: fc.RateGains, rate: Vec3, accel: Vec3, integral: Vec3, rate_sp: Vec3) -> Vec3:
     """The plant's rate PID output [normalised] measuring ``rate`` and, over one plant step,
     the angular acceleration ``accel``, with its integrator at ``integral``."""
-    prev = tuple(r - a * PLANT_DT_S for r, a in zip(rate, accel))
-    torque, _ = fc.rate_control(gains, fc.RateState(tuple(integral), prev), tuple(rate), tuple(rate_sp),  # type: ignore[arg-type]
-                                PLANT_DT_S, NO_SAT, NO_SAT, False)
+    prev = v3([r - a * PLANT_DT_S for r, a in zip(rate, accel)])
+    torque, _ = fc.rate_control(gains, fc.RateState(integral, prev), rate, rate_sp, PLANT_DT_S, NO_SAT, NO_SAT, False)
     return torque
 
 
-def inverse_case(params: dict[str, float], tau_n: tuple[float, ...], rates: tuple[float, ...],
-                 integral_share: tuple[float, ...], dt_s: float):  # noqa: ANN201 - a test helper
+def integral_at(share: Vec3, model: RateLoopModel) -> Vec3:
+    """An integrator state: ``share`` (-1..1) of each axis' limit."""
+    return v3([s * lim for s, lim in zip(share, model.int_lim)])
+
+
+def asked(tau_n: Vec3) -> tuple[float, float, float, float]:
+    """U1 (half the full thrust) and the FRD torques [N m] of normalised torques ``tau_n``."""
+    return (THRUST.max_thrust_n * 0.5, tau_n[0] * SCALE[0], tau_n[1] * SCALE[1], tau_n[2] * SCALE[2])
+
+
+def inverse_case(params: dict[str, float], tau_n: Vec3, rates: Vec3, integral_share: Vec3,
+                 dt_s: float) -> tuple[RateLoopModel, tuple[float, float, float, float], Setpoint, Vec3]:
     """The companion's setpoint for the normalised torques ``tau_n`` and the plant's answer to it."""
     companion, plant = both_sides(params)
-    integral = tuple(s * lim for s, lim in zip(integral_share, companion.int_lim))
-    u = (THRUST.max_thrust_n * 0.5,) + tuple(t * s for t, s in zip(tau_n, SCALE))
-    sp, _ = to_setpoint(u, rates, INERTIA, THRUST, companion, ActuationState(integral), dt_s, False)  # type: ignore[arg-type]
-    accel = tuple(u[i + 1] / INERTIA[i] for i in range(3))
-    predicted = tuple(rates[i] + 0.5 * dt_s * accel[i] for i in range(3))
+    integral = integral_at(integral_share, companion)
+    u = asked(tau_n)
+    sp, _ = to_setpoint(u, rates, INERTIA, THRUST, companion, ActuationState(integral), dt_s, False)
+    accel = v3([u[i + 1] / INERTIA[i] for i in range(3)])
+    predicted = v3([rates[i] + 0.5 * dt_s * accel[i] for i in range(3)])
     out = plant_torque(plant, predicted, accel, integral, sp.rates_frd_rad_s)
     return companion, u, sp, out
 
@@ -132,15 +146,15 @@ def test_the_reconstructed_integrator_is_the_plants_after_one_period_at_the_meas
         params, tau_n, rates, integral_share, steps):
     companion, plant = both_sides(params)
     dt_s = steps * PLANT_DT_S
-    integral = tuple(s * lim for s, lim in zip(integral_share, companion.int_lim))
-    u = (THRUST.max_thrust_n * 0.5,) + tuple(t * s for t, s in zip(tau_n, SCALE))
-    sp, after = to_setpoint(u, rates, INERTIA, THRUST, companion, ActuationState(integral), dt_s, False)  # type: ignore[arg-type]
-    state = fc.RateState(integral, rates)  # type: ignore[arg-type]
+    integral = integral_at(integral_share, companion)
+    u = asked(tau_n)
+    sp, after = to_setpoint(u, rates, INERTIA, THRUST, companion, ActuationState(integral), dt_s, False)
+    state = fc.RateState(integral, rates)
     for _ in range(steps):
         _, state = fc.rate_control(plant, state, rates, sp.rates_frd_rad_s, PLANT_DT_S, NO_SAT, NO_SAT, False)
     assert after.integral == pytest.approx(state.integral, abs=1e-12)
-    _, landed = to_setpoint(u, rates, INERTIA, THRUST, companion, ActuationState(integral), dt_s, True)  # type: ignore[arg-type]
-    _, plant_landed = fc.rate_control(plant, fc.RateState(integral, rates), rates, sp.rates_frd_rad_s,  # type: ignore[arg-type]
+    _, landed = to_setpoint(u, rates, INERTIA, THRUST, companion, ActuationState(integral), dt_s, True)
+    _, plant_landed = fc.rate_control(plant, fc.RateState(integral, rates), rates, sp.rates_frd_rad_s,
                                       PLANT_DT_S, NO_SAT, NO_SAT, True)
     assert landed.integral == plant_landed.integral == (0.0, 0.0, 0.0)
 
@@ -150,8 +164,8 @@ def test_the_reconstructed_integrator_is_the_plants_after_one_period_at_the_meas
        rates_rad_s, axis3(st.floats(-50.0, 50.0), st.floats(-50.0, 50.0), st.floats(-50.0, 50.0)), shares)
 def test_the_companions_forward_model_is_the_plants_rate_pid(params, rate_sp, rates, accel, integral_share):
     companion, plant = both_sides(params)
-    integral = tuple(s * lim for s, lim in zip(integral_share, companion.int_lim))
-    model = rate_loop_torque(companion, rate_sp, rates, accel, ActuationState(integral))  # type: ignore[arg-type]
+    integral = integral_at(integral_share, companion)
+    model = rate_loop_torque(companion, rate_sp, rates, accel, ActuationState(integral))
     out = plant_torque(plant, rates, accel, integral, rate_sp)
     for i in range(3):
         assert model[i] == pytest.approx(out[i] * SCALE[i], abs=1e-9)
