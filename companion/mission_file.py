@@ -58,7 +58,7 @@ from typing import Any
 
 from companion import envelope as envelope_mod
 from companion.control.common import GainError
-from companion.control.flight import CHANNELS, CONTROLLER_NAMES, FlightGains, VehicleModel
+from companion.control.flight import AUTOPILOTS, CHANNELS, CONTROLLER_NAMES, FlightGains, VehicleModel
 from companion.envelope import EnvelopeError
 from companion.errors import InputError
 from companion.identification import IdentificationConfig, IdentificationError
@@ -109,10 +109,12 @@ class Mission:
     identification: IdentificationConfig = IdentificationConfig()
     envelope: envelope_mod.Envelope = envelope_mod.Envelope()
 
-    def gains(self, controller: str | None = None) -> FlightGains:
-        """Gains of ``controller`` (default: the file's) with the file's overrides."""
+    def gains(self, controller: str | None = None, autopilot: str = "px4") -> FlightGains:
+        """Gains of ``controller`` (default: the file's) for the ``autopilot``'s actuation path
+        (``px4`` or ``ardupilot``, :data:`companion.control.flight.AUTOPILOTS`), with the
+        file's overrides on top (the same overrides for either path)."""
         name = controller or self.controller
-        return FlightGains.default(name, self.gain_overrides.get(name))
+        return FlightGains.default(name, self.gain_overrides.get(name), autopilot)
 
 
 def _table(doc: Mapping[str, Any], key: str, where: str) -> dict[str, Any]:
@@ -161,7 +163,8 @@ def _controller(doc: Mapping[str, Any], where: str) -> tuple[str, dict[str, dict
             raise MissionFileError(f"{where}: controller.gains.{cname} must hold one table per channel")
         overrides[cname] = {ch: dict(v) for ch, v in per_channel.items()}
         try:
-            FlightGains.default(cname, overrides[cname])
+            for autopilot in AUTOPILOTS:
+                FlightGains.default(cname, overrides[cname], autopilot)
         except GainError as exc:
             raise MissionFileError(f"{where}: controller.gains.{cname}: {exc}") from None
     return name, overrides

@@ -163,14 +163,16 @@ class FlightComputer:
     ``hover_thrust_norm`` is the autopilot's hover thrust (MPC_THR_HOVER or
     MOT_THST_HOVER, 0..1); ``actuation`` the model of its path from a rate and
     thrust setpoint to torque: PX4's rate controller (``companion.actuation``)
-    or ArduCopter's attitude controller (``companion.actuation_ardupilot``);
+    or ArduCopter's attitude controller (``companion.actuation_ardupilot``), which also
+    chooses the default gains (``Mission.gains``: the attitude defaults differ per path);
     ``ident`` the mission's identification settings (None: no identification).
     """
 
     def __init__(self, mission: Mission, controller: str | None, hover_thrust_norm: float,
                  actuation: Actuation, counters: Counters,
                  ident: identification.IdentificationConfig | None = None) -> None:
-        self.gains = mission.gains(controller)
+        # The attitude defaults depend on the path from setpoint to torque (their lag differs).
+        self.gains = mission.gains(controller, "ardupilot" if isinstance(actuation, ArduPilotAttitudeModel) else "px4")
         self._base_model = mission.model
         self.actuation = actuation
         self.rate_max_rad_s = actuation.rate_max_rad_s

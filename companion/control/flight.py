@@ -123,13 +123,18 @@ ALGORITHMS: dict[str, Algorithm] = {
 }
 CONTROLLER_NAMES = tuple(ALGORITHMS)
 
-# Default gains per controller and channel, tuned on the nominal vehicle
-# (docs/controller-derivation.md, "Gains").
+# Default gains per controller and channel (docs/controller-derivation.md, "Gains from
+# declared bounds"): chosen for the declared +-30 % mass and inertia and wind up to 1.0 at
+# 1 Hz, through PX4's rate loop (and on the ideal path, which applies the torque directly).
 _ITSMC3_Z = itsmc3.Itsmc3Gains(c1=1.0, c2=1.4, alpha=0.7, k1=4.5, k2=10.0, k3=0.86, eps=1e-3, xi_layer=0.03)
-# The attitude channels keep the gains tuned for the paper's wind: the robust set that holds
-# the declared +-30 % / wind 1.0 set (c2=2.3, k1=6.7, k2=10, k3=1.7, xi_layer=0.02; see
-# docs/controller-derivation.md) flies PX4's rate loop but not ArduCopter's attitude path.
-_ITSMC3_ATT = itsmc3.Itsmc3Gains(c1=1.0, c2=1.0, alpha=0.7, k1=3.0, k2=2.0, k3=1.0, eps=1e-3)
+_ITSMC3_ATT = itsmc3.Itsmc3Gains(c1=1.0, c2=2.3, alpha=0.7, k1=6.7, k2=10.0, k3=1.7, eps=1e-3, xi_layer=0.02)
+# Through ArduCopter's attitude-command path (input shaping, angle P, rate limits: a far
+# longer lag than PX4's rate loop) the attitude set above does not settle; there the
+# attitude channels fly the gains tuned for the paper's wind.
+_ITSMC3_ATT_ARDUPILOT = itsmc3.Itsmc3Gains(c1=1.0, c2=1.0, alpha=0.7, k1=3.0, k2=2.0, k3=1.0, eps=1e-3)
+AUTOPILOTS = ("px4", "ardupilot")
+"""The actuation paths gains are chosen for: ``px4`` (PX4's rate loop; also the ideal path)
+and ``ardupilot`` (ArduCopter's attitude-command path)."""
 DEFAULT_GAINS: dict[str, dict[str, object]] = {
     "itsmc3": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_ATT},
     "itsmc3-paper": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_ATT},
@@ -152,6 +157,14 @@ DEFAULT_GAINS: dict[str, dict[str, object]] = {
         "yaw": pid.PidGains(kp_outer=4.0, kp=15.0, ki=10.0, kd=0.1, rate_max=2.0, i_max=5.0),
     },
 }
+AUTOPILOT_GAINS: dict[str, dict[str, dict[str, object]]] = {
+    "px4": {},
+    "ardupilot": {
+        name: {"roll": _ITSMC3_ATT_ARDUPILOT, "pitch": _ITSMC3_ATT_ARDUPILOT, "yaw": _ITSMC3_ATT_ARDUPILOT}
+        for name in ("itsmc3", "itsmc3-paper")
+    },
+}
+"""Per actuation path, the channels whose defaults differ from :data:`DEFAULT_GAINS`."""
 
 
 @dataclass(frozen=True)
@@ -176,15 +189,19 @@ class FlightGains:
         object.__setattr__(self, "_algo", algo)
 
     @classmethod
-    def default(cls, controller: str, overrides: Mapping[str, Mapping[str, object]] | None = None) -> FlightGains:
-        """Default gains of ``controller``, with per-channel field overrides.
+    def default(cls, controller: str, overrides: Mapping[str, Mapping[str, object]] | None = None,
+                autopilot: str = "px4") -> FlightGains:
+        """Default gains of ``controller`` for the ``autopilot``'s actuation path (one of
+        :data:`AUTOPILOTS`), with per-channel field overrides on top.
 
         ``overrides`` maps a channel name to gain fields, e.g.
         ``{"z": {"k2": 30.0}}``; errors name the channel and field.
         """
         if controller not in ALGORITHMS:
             raise GainError(f"unknown controller {controller!r} (known: {', '.join(CONTROLLER_NAMES)})")
-        chans = dict(DEFAULT_GAINS[controller])
+        if autopilot not in AUTOPILOT_GAINS:
+            raise GainError(f"unknown autopilot {autopilot!r} (known: {', '.join(AUTOPILOTS)})")
+        chans = {**DEFAULT_GAINS[controller], **AUTOPILOT_GAINS[autopilot].get(controller, {})}
         for ch, fields in (overrides or {}).items():
             if ch not in CHANNELS:
                 raise GainError(f"gains: unknown channel {ch!r} (channels: {', '.join(CHANNELS)})")
