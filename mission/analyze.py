@@ -58,7 +58,9 @@ vehicles are counted in ``other_sysid``.
 
 Memory stays bounded however long the flight: the metrics are computed as the
 samples come (:mod:`mission.streaming`), nothing is kept per sample. A step sample
-waits for the plant's truth sample with its ``t_boot_ms`` (up to
+waits for the plant's truth sample with its ``t_boot_ms`` (or a later one: while
+truth samples come, however late, so that which truth a step is paired with does not
+depend on which publisher lags; with none ever received, up to
 :data:`TRUTH_WAIT_MS` of plant time), so the live document lags that much; seq gaps
 are kept as ranges.
 
@@ -337,8 +339,8 @@ class MissionEndWatch:
 
     That is the step sample ``last_step_seq`` and, if the plant publishes its truth,
     a truth sample at or after the event's ``t_boot_ms`` (the two come from different
-    processes, so either may lag); after ``grace_s`` without them, the run is over
-    anyway.
+    processes, so either may lag, by any time); once ``grace_s`` passed after the event
+    without any new step or truth sample, the run is over anyway.
     """
 
     def __init__(self, grace_s: float = END_GRACE_S) -> None:
@@ -348,10 +350,12 @@ class MissionEndWatch:
         self._last_step: int | None = None
         self._max_step = -1
         self._max_truth_ms: int | None = None
+        self._progress_at = 0.0
+        """When the newest step or truth sample came (from the event on) [s, monotonic]."""
 
     def note_event(self, event: dict[str, Any]) -> None:
         if event.get("kind") == "mission_end" and self._end_at is None:
-            self._end_at = time.monotonic()
+            self._end_at = self._progress_at = time.monotonic()
             last, boot = event.get("last_step_seq"), event.get("t_boot_ms")
             self._last_step = last if isinstance(last, int) else None
             self._end_boot_ms = boot if isinstance(boot, int) else None
@@ -364,10 +368,12 @@ class MissionEndWatch:
     def note_step(self, seq: int) -> None:
         if seq > self._max_step:
             self._max_step = seq
+            self._progress_at = time.monotonic()
 
     def note_truth(self, t_boot_ms: int) -> None:
         if self._max_truth_ms is None or t_boot_ms > self._max_truth_ms:
             self._max_truth_ms = t_boot_ms
+            self._progress_at = time.monotonic()
 
     def done(self) -> bool:
         if self._end_at is None:
@@ -375,7 +381,7 @@ class MissionEndWatch:
         steps_in = self._last_step is None or self._max_step >= self._last_step
         truth_in = (self._max_truth_ms is None or self._end_boot_ms is None
                     or self._max_truth_ms >= self._end_boot_ms)
-        return (steps_in and truth_in) or time.monotonic() - self._end_at > self.grace_s
+        return (steps_in and truth_in) or time.monotonic() - max(self._end_at, self._progress_at) > self.grace_s
 
 
 # ---------------------------------------------------------------------------------
@@ -602,8 +608,8 @@ class Analysis:
 
     Every sample first goes through a :class:`mission.intake.Intake` (schema, ranges, one
     publisher per key, rising seq; refusals counted). Step samples then wait (at most
-    :data:`TRUTH_WAIT_MS` of plant time, :data:`MAX_WAITING` samples) for the plant's truth
-    sample with their ``t_boot_ms``, and go into their run's streaming metrics: memory
+    :data:`MAX_WAITING` samples; :data:`TRUTH_WAIT_MS` of plant time while no truth came at all)
+    for the plant's truth sample with their ``t_boot_ms``, and go into their run's streaming metrics: memory
     stays bounded however long the flight. Thread-safe: ``feed`` may run on a receiving
     thread while another asks for :meth:`document`.
     """
@@ -620,6 +626,7 @@ class Analysis:
         self._waiting: collections.deque[StepRow] = collections.deque()
         self._truth: dict[int, TruthRow] = {}  # recent truth samples by t_boot_ms, oldest first
         self._truth_max_ms: int | None = None
+        self._step_max_ms: int | None = None
         self._runs: list[RunStream] = []
         self._unpaired: list[dict[str, Any]] = []  # mission_start events without a run yet
         self._prev_t: float | None = None
@@ -645,6 +652,7 @@ class Analysis:
         self.step_seqs.add(row.seq)
         self.end.note_step(row.seq)
         self._in_mission = self._in_mission or row.t_mission_s is not None
+        self._step_max_ms = row.t_boot_ms if self._step_max_ms is None else max(self._step_max_ms, row.t_boot_ms)
         self._waiting.append(row)
         self._settle()
 
@@ -660,19 +668,24 @@ class Analysis:
         for run in self._runs[-2:]:
             run.note_truth(t_boot, row)
         self._settle()
-        # Keep the truth only as long as a waiting step may need it.
-        oldest = self._waiting[0].t_boot_ms if self._waiting else t_boot
-        while len(self._truth) > MAX_WAITING or (self._truth and next(iter(self._truth)) < oldest - TRUTH_WAIT_MS):
+        # Keep the truth as long as a step may still need it: the steps come in t_boot_ms order,
+        # as late as the companion's telemetry lags (before the first one, up to MAX_WAITING).
+        oldest = self._waiting[0].t_boot_ms if self._waiting else self._step_max_ms
+        while len(self._truth) > MAX_WAITING or (
+                oldest is not None and self._truth and next(iter(self._truth)) < oldest - TRUTH_WAIT_MS):
             del self._truth[next(iter(self._truth))]
 
     def _settle(self, everything: bool = False) -> None:
-        """Hand on the waiting steps whose truth came, or cannot come any more."""
+        """Hand on the waiting steps whose truth came, or cannot come any more: a later one came
+        (however late: the pairing must not depend on how the two publishers' delays compare),
+        or none ever did and the steps have run :data:`TRUTH_WAIT_MS` ahead."""
         w = self._waiting
         while w:
             row = w[0]
+            truth_max = self._truth_max_ms
             if not (everything or len(w) > MAX_WAITING
-                    or (self._truth_max_ms is not None and self._truth_max_ms >= row.t_boot_ms)
-                    or w[-1].t_boot_ms - row.t_boot_ms > TRUTH_WAIT_MS):
+                    or (truth_max is not None and truth_max >= row.t_boot_ms)
+                    or (truth_max is None and w[-1].t_boot_ms - row.t_boot_ms > TRUTH_WAIT_MS)):
                 return
             w.popleft()
             self._to_run(row, self._truth.get(row.t_boot_ms))
