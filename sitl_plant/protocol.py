@@ -90,6 +90,11 @@ class Deferred:
             out.append((link, msgs))
         return out
 
+    def bring_forward(self, now_ms: float) -> None:
+        """Make everything due later than ``now_ms`` [ms] due at ``now_ms``, in the order scheduled."""
+        self._heap = [(min(due, now_ms), seq, link, msgs) for due, seq, link, msgs in self._heap]
+        heapq.heapify(self._heap)
+
     def __len__(self) -> int:
         return len(self._heap)
 

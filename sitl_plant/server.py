@@ -9,7 +9,10 @@ what is due. Clocks (see docs/protocol.md):
 * ``lockstep`` - after sending ATTITUDE on the API link (the first link), wait
   for the SET_ATTITUDE_TARGET that echoes its time_boot_ms, or for the wall-clock
   timeout, then go on at once. Before the first setpoint, and after a timeout,
-  it runs in realtime.
+  it runs in realtime. What the API link sends is handled in the order it was
+  sent, each message at the tick whose answer follows it (while that tick waits),
+  however the datagrams were grouped or timed: a run is a function of the seed
+  and of the sequence of messages, not of the wall clock.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import os
 import selectors
 import struct
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -174,6 +178,10 @@ class _Link:
         if self._outbox_bytes > 1200:  # keep datagrams within an Ethernet MTU
             self.flush()
 
+    def send_frame(self, frame: bytes) -> None:
+        """Send an already packed frame now, in a datagram of its own (what is queued stays queued)."""
+        self._send(frame)
+
     def queue_frame(self, frame: bytes) -> None:
         """Queue an already packed frame (see :meth:`Encoder.pack_scalars`)."""
         self._outbox.append(frame)
@@ -250,6 +258,8 @@ class Plant:
         self._lockstep = False
         self._gate_ms: int | None = None
         self._api_echo_ms = -1
+        self._api_inbox: deque[MAVLinkMessage] = deque()
+        """API-link messages received and not handled yet (lockstep: they wait for their tick)."""
         self.lockstep_timeouts = 0
         self.lockstep_superseded = 0
         """Setpoints dropped in lockstep because they echoed a tick already answered."""
@@ -314,12 +324,11 @@ class Plant:
             deadline = time.monotonic() + self.config.lockstep_timeout_s
             spin_until = time.perf_counter() + self.config.lockstep_spin_s
             api = self.api
+            self._drain_api()  # what came after the previous tick's answer belongs to this tick
             while self._api_echo_ms < self._gate_ms and time.perf_counter() < spin_until:
                 # Poll the API link without sleeping: the answer usually comes within
                 # tens of microseconds, and a sleeping process costs a wake-up each tick.
-                for data in api.receive():
-                    for msg in api.decoder.decode(data):
-                        self._handle(api, msg)
+                self._take(api, api.receive())
                 self._lost_answers()
                 if self._api_echo_ms < self._gate_ms:
                     os.sched_yield()
@@ -376,13 +385,31 @@ class Plant:
 
     # --- input ----------------------------------------------------------------------
     def _poll(self, timeout: float) -> None:
+        self._drain_api()
         for key, _ in self._sel.select(timeout):
             link: _Link = key.data
-            for data in link.receive():
-                for msg in link.decoder.decode(data):
-                    self._handle(link, msg)
+            self._take(link, link.receive())
             if link is self.api and self._lockstep:
                 self._lost_answers()
+
+    def _take(self, link: _Link, datagrams: list[bytes]) -> None:
+        """Decode and handle datagrams received on ``link`` (the API link's through its inbox)."""
+        if link is not self.api:
+            for data in datagrams:
+                for msg in link.decoder.decode(data):
+                    self._handle(link, msg)
+            return
+        for data in datagrams:
+            self._api_inbox.extend(link.decoder.decode(data))
+        self._drain_api()
+
+    def _drain_api(self) -> None:
+        """Handle the API link's messages in the order they were sent. In lockstep only while a
+        tick waits for its answer, up to that answer: whatever a client sends after it (in the
+        same datagram or a later one, at once or a while later) is handled at the next tick."""
+        inbox = self._api_inbox
+        while inbox and not (self._lockstep and (self._gate_ms is None or self._api_echo_ms >= self._gate_ms)):
+            self._handle(self.api, inbox.popleft())
 
     def _handle(self, link: _Link, msg: MAVLinkMessage) -> None:
         if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == COMPID:
@@ -391,10 +418,12 @@ class Plant:
         if t == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS:
             self._peers[link].gcs_heard = True
         if len(self.links) > 1 and self._forwardable(msg):
+            # At once, in a datagram of its own: what another program sends, whenever it
+            # sends it, never changes how the plant's own messages are grouped.
             frame = bytes(msg.get_msgbuf())
             for other in self.links:
                 if other is not link:
-                    other.queue_frame(frame)
+                    other.send_frame(frame)
         handler = self._handlers.get(t)
         if handler is None:
             return  # e.g. a GCS HEARTBEAT: nothing to answer
@@ -460,8 +489,13 @@ class Plant:
         for link in self.links:
             if link.faults is not None:
                 link.faults.restart()
+        # Answers to commands handled before (at a wall-clock-dependent distance) leave now.
+        self._deferred.bring_forward(now)
         if self.px4:
             self._px4_start(self.time_ms)
+            # The streams carry only the lockstep run's samples: every tick is newer than
+            # the states the client answered before, so each one waits for its answer.
+            self._topics = {px4timing.IMU: px4timing.Topic(), px4timing.EKF: px4timing.Topic()}
 
     def _px4_start(self, origin_ms: int) -> None:
         """(Re)start the px4 profile's clock steps, MAVLink loops and estimator at ``origin_ms``.
@@ -740,9 +774,7 @@ class Plant:
                         self.vehicle.t_s)
         for link in self.links:
             if link.faults is not None:
-                for data in link.release_held():
-                    for msg in link.decoder.decode(data):
-                        self._handle(link, msg)
+                self._take(link, link.release_held())
         names = self.params.names
         for link, peer in self._peers.items():
             for i in peer.params.take(elapsed, len(names)):
@@ -790,7 +822,9 @@ class Plant:
             msgs = [self.factory.statustext(severity, text)]
         for link, peer in self._peers.items():
             if peer.gcs_heard:
-                link.send(*msgs)
+                link.queue(*msgs)
+                if not self._lockstep:  # lockstep: with the next tick, as everything said between ticks
+                    link.flush()
 
     def _error_counts(self) -> tuple[int, int, int, int, int]:
         s = self.stats
