@@ -51,7 +51,8 @@ ATTITUDE stamp gaps (``missing_ticks``) and the link's figures
    EKF_STATUS_REPORT at 2 Hz;
 4. wait (``SessionTimeouts.ready_timeout_s``, 90 s) for a state and the
    autopilot's readiness (``companion.readiness``); idle setpoints stream from
-   the first state on;
+   the first state on (none before: a lockstep simulator starts its run at the
+   first setpoint, and its run then begins with the autopilot configured);
 5. the control mode (PX4 OFFBOARD, ArduPilot GUIDED_NOGPS), confirmed from
    HEARTBEAT; from then on a HEARTBEAT in another mode stops the flight;
 6. arm (ArduPilot: retried until ACCEPTED); lift-off within
@@ -581,9 +582,9 @@ class _Flight:
         params = s.read_params(ap.required_params, {**ap.optional_params, **probes})
         hover = params[ap.hover_param]
         try:
-            phases.computer = FlightComputer(self.mission, self.controller, hover,
-                                             ap.actuation(params, self.mission.torque_scale_n_m), phases.counters,
-                                             self.mission.identification)
+            computer = FlightComputer(self.mission, self.controller, hover,
+                                      ap.actuation(params, self.mission.torque_scale_n_m), phases.counters,
+                                      self.mission.identification)
         except (ActuationError, GainError, IdentificationError) as exc:
             raise SessionError(f"cannot fly with the autopilot's parameters ({ap.hover_param}={hover:g}): {exc}") from None
         if not self.mission.model_given:
@@ -613,6 +614,9 @@ class _Flight:
             else:
                 s.check_setpoints = True
         s.request_readiness_streams()
+        # Setpoints stream from here on, once the autopilot is configured: a lockstep simulator
+        # starts its run at the first one, so the run does not depend on when the answers came.
+        phases.computer = computer
         s.wait_ready(lambda: phases.has_state)
 
     def _take_off(self) -> None:

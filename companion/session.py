@@ -13,8 +13,10 @@ pump while they wait, so the control loop, attached as the session's
 :class:`MessageHandler`, keeps answering every ATTITUDE meanwhile.
 
 Commands (COMMAND_LONG) wait for the COMMAND_ACK of the same command from the
-autopilot, are sent again on timeout (``confirmation`` counting up) and fail with
-a message naming the command and the autopilot's answer. Modes are confirmed
+autopilot, are sent again on timeout (``confirmation`` counting up; the timeout
+runs on the wall clock and on the autopilot's ATTITUDE stamps, so that a slow
+lockstep simulation is not sent a command twice) and fail with a message naming
+the command and the autopilot's answer. Modes are confirmed
 from HEARTBEAT custom_mode, not from the ACK alone. While setpoints stream
 (:attr:`Session.tick_period_s` set), commands are held until the next tick and
 sent just before its setpoint (at most two control periods or 50 ms late, then
@@ -182,6 +184,11 @@ class SessionTimeouts:
     readiness_rate_hz: float = 2.0
     """SYS_STATUS and (ArduPilot) EKF_STATUS_REPORT rate asked for while waiting."""
     ack_timeout_s: float = 0.5
+    """A command unanswered this long is sent again: this long of wall time and, while the
+    autopilot streams ATTITUDE, of its time_boot_ms too, at most ``ack_wall_cap_s`` of wall
+    time. A simulator in lockstep may run slower than real time; sent again there, a command
+    would be handled twice, once at a tick that depends on the wall clock."""
+    ack_wall_cap_s: float = 10.0
     command_attempts: int = 8
     """Sends of a command before NoAck: at 30 % loss each way a command and its ACK get
     through 49 % of the time, so 8 attempts fail 0.5 % of the time (4 would fail 7 %)."""
@@ -562,23 +569,27 @@ class Session:
         time and of the autopilot's own time (its ATTITUDE stamps; wall time alone when they do not
         advance), or ``confirm_wall_cap_s`` of wall time. HEARTBEAT confirms at 1 Hz of its clock."""
         t = self.timeouts
-        start_wall, start_ms = self._clock(), self._boot_ms
-
-        def expired() -> bool:
-            wall = self._clock() - start_wall
-            if wall >= t.confirm_wall_cap_s:
-                return True
-            if wall < t.mode_confirm_s:
-                return False
-            if start_ms < 0 or self._boot_ms == start_ms:
-                return True  # no clock of its own to wait on (no ATTITUDE, or it stopped)
-            return self._boot_ms - start_ms >= 1000.0 * t.mode_confirm_s
-
+        start = (self._clock(), self._boot_ms)
         while not predicate():
-            if expired():
+            if self._waited(start, t.mode_confirm_s, t.confirm_wall_cap_s) <= 0.0:
                 return False
             self.pump(0.05)
         return True
+
+    def _waited(self, start: tuple[float, int], span_s: float, wall_cap_s: float) -> float:
+        """How much longer [s, > 0] to wait from ``start`` (wall clock [s], newest ATTITUDE stamp [ms])
+        until ``span_s`` [s] have passed of wall time and of the autopilot's own time (its ATTITUDE
+        stamps; wall time alone when they do not advance), or ``wall_cap_s`` [s] of wall time; <= 0
+        once they have. Before ``span_s`` of wall time, the wall time left; then a 50 ms slice."""
+        start_wall, start_ms = start
+        wall = self._clock() - start_wall
+        if wall >= wall_cap_s:
+            return 0.0
+        if wall < span_s:
+            return span_s - wall
+        if start_ms < 0 or self._boot_ms == start_ms:
+            return 0.0  # no clock of its own to wait on (no ATTITUDE, or it stopped)
+        return 0.05 if self._boot_ms - start_ms < 1000.0 * span_s else 0.0
 
     def wait_autopilot(self) -> Autopilot:
         """Wait for the autopilot's HEARTBEAT; HeartbeatTimeout after ``heartbeat_wait_s``."""
@@ -651,7 +662,7 @@ class Session:
     def command(self, command: int, params: tuple[float, ...], label: str) -> int:
         """Send COMMAND_LONG ``command`` and return the MAV_RESULT of its ACK.
 
-        Retries on timeout (``command_attempts``); IN_PROGRESS extends the wait.
+        Retries on timeout (``ack_timeout_s``, ``command_attempts``); IN_PROGRESS extends the wait.
         NoAck names ``label`` when no ACK ever came.
         """
         assert self.target is not None
@@ -659,17 +670,17 @@ class Session:
         self._acks.pop(command, None)
         for attempt in range(t.command_attempts):
             self._send_command(self.codec.command_long(*self.target, command, params, confirmation=attempt), command)
-            deadline = self._clock() + t.ack_timeout_s
+            start = (self._clock(), self._boot_ms)
             while True:
                 ack = self._acks.pop(command, None)
                 if ack is not None:
                     if ack.result != IN_PROGRESS:
                         return ack.result
-                    deadline = self._clock() + t.ack_timeout_s
-                now = self._clock()
-                if now >= deadline:
+                    start = (self._clock(), self._boot_ms)
+                left = self._waited(start, t.ack_timeout_s, t.ack_wall_cap_s)
+                if left <= 0.0:
                     break
-                self.pump(deadline - now)
+                self.pump(left)
             log.warning("%s: no COMMAND_ACK within %g s (attempt %d of %d)", label, t.ack_timeout_s,
                         attempt + 1, t.command_attempts)
         raise NoAck(f"{label}: no COMMAND_ACK from the autopilot after {t.command_attempts} attempts")
