@@ -1,18 +1,20 @@
-"""A Plant run in this process at full speed, with a loopback client recording what it sends."""
+"""A plant run in this process at full speed, with a loopback client recording what it sends.
+
+For tests of the plant's stream timing and fault injection over many simulated seconds:
+no process to start, no lockstep round trips; the plant runs flat out on a ``speedup``
+clock while a thread records what it sends.
+"""
 
 from __future__ import annotations
 
-import os
 import selectors
 import socket
 import threading
 from typing import Any
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
-
-from sitl_plant.link import parse_endpoint  # noqa: E402
-from sitl_plant.server import Plant, PlantConfig  # noqa: E402
+from mavtest.link import mavlink
+from sitl_plant.link import parse_endpoint
+from sitl_plant.server import Plant, PlantConfig
 
 
 class InProcessPlant:
