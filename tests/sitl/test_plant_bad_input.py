@@ -9,7 +9,7 @@ import random
 import pytest
 from pymavlink.dialects.v10 import common as mavlink1
 
-from tests.sitl.plant_harness import PlantProcess, mavlink
+from mavtest.link import mavlink
 
 pytestmark = pytest.mark.sitl
 
@@ -27,8 +27,8 @@ def assert_alive(plant):
     assert plant.proc.poll() is None
 
 
-def armed_offboard_plant():
-    plant = PlantProcess().__enter__()
+def armed_offboard_plant(start_plant):
+    plant = start_plant(clock="realtime")
     plant.stream_attitude(100.0)
     plant.offboard_and_arm(thrust=0.0)
     return plant
@@ -39,8 +39,8 @@ def good_frame(client):
 
 
 @pytest.mark.parametrize("kind", ["random", "bad_crc", "truncated", "mavlink1", "unknown_id", "wrong_target"])
-def test_malformed_or_foreign_frames_are_counted_and_ignored(kind):
-    with PlantProcess() as plant:
+def test_malformed_or_foreign_frames_are_counted_and_ignored(sitl_plant_factory, kind):
+    with sitl_plant_factory(clock="realtime") as plant:
         api = plant.api
         before = sys_status(api)
         rng = random.Random(7)
@@ -83,43 +83,37 @@ def test_malformed_or_foreign_frames_are_counted_and_ignored(kind):
     dict(thrust=0.3, mask=7, q=(math.nan, 0.0, 0.0, 0.0)),
     dict(thrust=0.3, target=(9, 1)),
 ])
-def test_a_bad_setpoint_never_reaches_the_motors(bad):
-    plant = armed_offboard_plant()
-    try:
-        api = plant.api
-        t = api.wait("ATTITUDE").time_boot_ms
-        api.setpoint(t, 0.25)  # the last good setpoint
-        before = sys_status(api)
-        for _ in range(20):
-            api.setpoint(t, **bad)
-        for _ in range(5):
-            target = api.wait("ATTITUDE_TARGET")
-            assert target.thrust == pytest.approx(0.25) and all(math.isfinite(v) for v in target.q)
-            assert all(abs(r) < 10.0 for r in (target.body_roll_rate, target.body_pitch_rate, target.body_yaw_rate))
-        after = sys_status(api)
-        assert after.errors_comm >= before.errors_comm + 20
-        assert_alive(plant)
-    finally:
-        plant.__exit__(None, None, None)
+def test_a_bad_setpoint_never_reaches_the_motors(sitl_plant_factory, bad):
+    plant = armed_offboard_plant(sitl_plant_factory)
+    api = plant.api
+    t = api.wait("ATTITUDE").time_boot_ms
+    api.setpoint(t, 0.25)  # the last good setpoint
+    before = sys_status(api)
+    for _ in range(20):
+        api.setpoint(t, **bad)
+    for _ in range(5):
+        target = api.wait("ATTITUDE_TARGET")
+        assert target.thrust == pytest.approx(0.25) and all(math.isfinite(v) for v in target.q)
+        assert all(abs(r) < 10.0 for r in (target.body_roll_rate, target.body_pitch_rate, target.body_yaw_rate))
+    after = sys_status(api)
+    assert after.errors_comm >= before.errors_comm + 20
+    assert_alive(plant)
 
 
-def test_a_flood_of_ten_thousand_messages_leaves_the_plant_running():
-    plant = armed_offboard_plant()
-    try:
-        api = plant.api
-        t = api.wait("ATTITUDE").time_boot_ms
-        api.setpoint(t, 0.0)
-        garbage = [os.urandom(64), mavlink.MAVLink_set_attitude_target_message(
-            t, 1, 1, 128, [1, 0, 0, 0], math.nan, 0, 0, math.nan).pack(api.tx)]
-        for i in range(10_000):
-            if i % 2:
-                api.setpoint(t, 0.0)
-            else:
-                api.send_raw(garbage[i % 4 // 2])
-        status = sys_status(api)
-        assert status.errors_comm >= 2_000  # the kernel may drop some of the flood; what arrives is counted
-        hb = api.wait("HEARTBEAT")
-        assert hb.custom_mode == 6 << 16 and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        assert_alive(plant)
-    finally:
-        plant.__exit__(None, None, None)
+def test_a_flood_of_ten_thousand_messages_leaves_the_plant_running(sitl_plant_factory):
+    plant = armed_offboard_plant(sitl_plant_factory)
+    api = plant.api
+    t = api.wait("ATTITUDE").time_boot_ms
+    api.setpoint(t, 0.0)
+    garbage = [os.urandom(64), mavlink.MAVLink_set_attitude_target_message(
+        t, 1, 1, 128, [1, 0, 0, 0], math.nan, 0, 0, math.nan).pack(api.tx)]
+    for i in range(10_000):
+        if i % 2:
+            api.setpoint(t, 0.0)
+        else:
+            api.send_raw(garbage[i % 4 // 2])
+    status = sys_status(api)
+    assert status.errors_comm >= 2_000  # the kernel may drop some of the flood; what arrives is counted
+    hb = api.wait("HEARTBEAT")
+    assert hb.custom_mode == 6 << 16 and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert_alive(plant)

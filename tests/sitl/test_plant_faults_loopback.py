@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from sitl_plant.faults import LinkFault, SensorFault
-from tests.sitl.inprocess_plant import InProcessPlant
+from mavtest.inprocess import InProcessPlant
 
 pytestmark = pytest.mark.sitl
 

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tests.sitl.plant_harness import PlantProcess, mavlink
+from mavtest.link import mavlink
 
 pytestmark = pytest.mark.sitl
 
@@ -36,8 +36,8 @@ FLOODS = {
 
 @pytest.mark.parametrize("kind,n", [("param_request_list", 5000), ("request_message", 3000),
                                     ("mission_request_list", 3000)])
-def test_flood_on_the_api_link_does_not_stall_streams(kind: str, n: int) -> None:
-    with PlantProcess("--profile", "ideal") as plant:
+def test_flood_on_the_api_link_does_not_stall_streams(sitl_plant_factory, kind: str, n: int) -> None:
+    with sitl_plant_factory("--profile", "ideal", clock="realtime") as plant:
         api = plant.api
         api.wait("ATTITUDE")
         frames = _frames(api, FLOODS[kind](), n)

@@ -7,16 +7,16 @@ import time
 
 import pytest
 
-from tests.sitl.plant_harness import PlantProcess, mavlink
+from mavtest.link import mavlink
 
 pytestmark = pytest.mark.sitl
 
 
-def scripted_flight(*extra: str, seconds_sim: float = 3.0) -> list[tuple]:
+def scripted_flight(start_plant, *extra: str, seconds_sim: float = 3.0) -> list[tuple]:
     """Fly a fixed script in lockstep on the ideal profile (every ATTITUDE has its position):
     a climb with a rate law computed from the state received."""
     trail = []
-    with PlantProcess("--clock", "lockstep", "--profile", "ideal", "--wind", "paper", "--set", "SIM_TURB_SIG=0.3",
+    with start_plant("--clock", "lockstep", "--profile", "ideal", "--wind", "paper", "--set", "SIM_TURB_SIG=0.3",
                       "--set", "SIM_TURB_AXES=63", "--seed", "11", *extra) as plant:
         api = plant.api
         plant.stream_attitude(250.0)
@@ -38,9 +38,9 @@ def scripted_flight(*extra: str, seconds_sim: float = 3.0) -> list[tuple]:
                         return trail
 
 
-def test_same_inputs_and_seed_give_a_bit_identical_trajectory():
-    first = scripted_flight()
-    second = scripted_flight()
+def test_same_inputs_and_seed_give_a_bit_identical_trajectory(sitl_plant_factory):
+    first = scripted_flight(sitl_plant_factory)
+    second = scripted_flight(sitl_plant_factory)
     assert len(first) >= 700  # 250 Hz for ~3 s
     assert first[-1][7] < -1.0  # it climbed (NED z is negative up)
     assert first == second
@@ -50,12 +50,12 @@ STATE_STREAMS = {"ATTITUDE", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "GLOBA
                  "HIGHRES_IMU", "VFR_HUD"}
 
 
-def scripted_flight_px4(*extra: str, seconds_sim: float = 2.0) -> list[tuple[str, str]]:
+def scripted_flight_px4(start_plant, *extra: str, seconds_sim: float = 2.0) -> list[tuple[str, str]]:
     """The same kind of script on the px4 profile: every state message the API link carried
     after arming, as (type, all fields with stamps counted from arming; floats as decoded
     from the bytes). The rate law uses the newest position."""
     sent = []
-    with PlantProcess("--clock", "lockstep", "--profile", "px4", "--wind", "paper", "--seed", "11", *extra) as plant:
+    with start_plant("--clock", "lockstep", "--profile", "px4", "--wind", "paper", "--seed", "11", *extra) as plant:
         api = plant.api
         plant.stream_attitude(250.0)
         armed_at = plant.offboard_and_arm(thrust=0.0)
@@ -84,23 +84,24 @@ def scripted_flight_px4(*extra: str, seconds_sim: float = 2.0) -> list[tuple[str
                         return sent
 
 
-def test_px4_profile_in_lockstep_repeats_bit_for_bit():
-    first = scripted_flight_px4()
-    second = scripted_flight_px4()
+def test_px4_profile_in_lockstep_repeats_bit_for_bit(sitl_plant_factory):
+    first = scripted_flight_px4(sitl_plant_factory)
+    second = scripted_flight_px4(sitl_plant_factory)
     kinds = {t for t, _ in first}
     assert STATE_STREAMS <= kinds  # the estimate-carrying streams all came
     assert sum(t == "ATTITUDE" for t, _ in first) > 350  # ~220 Hz for 2 s, irregular
     assert first == second
-    other = scripted_flight_px4("--seed", "12", seconds_sim=0.5)  # another seed: other timing and error
+    other = scripted_flight_px4(sitl_plant_factory, "--seed", "12", seconds_sim=0.5)  # other timing and error
     assert other != first[:len(other)]
 
 
-def test_a_different_seed_gives_a_different_trajectory():
-    assert scripted_flight(seconds_sim=1.0) != scripted_flight("--seed", "12", seconds_sim=1.0)
+def test_a_different_seed_gives_a_different_trajectory(sitl_plant_factory):
+    first = scripted_flight(sitl_plant_factory, seconds_sim=1.0)
+    assert first != scripted_flight(sitl_plant_factory, "--seed", "12", seconds_sim=1.0)
 
 
-def test_lockstep_waits_for_the_answer_then_falls_back_to_realtime():
-    with PlantProcess("--clock", "lockstep", "--lockstep-timeout", "0.5") as plant:
+def test_lockstep_waits_for_the_answer_then_falls_back_to_realtime(sitl_plant_factory):
+    with sitl_plant_factory("--clock", "lockstep", "--lockstep-timeout", "0.5") as plant:
         api = plant.api
         plant.stream_attitude(250.0)
         plant.offboard_and_arm()
@@ -119,10 +120,10 @@ def test_lockstep_waits_for_the_answer_then_falls_back_to_realtime():
         assert "running in realtime" in plant.log()
 
 
-def lossy_flight(seconds_sim: float = 2.0) -> tuple[list[int], str]:
+def lossy_flight(start_plant, seconds_sim: float = 2.0) -> tuple[list[int], str]:
     """Lockstep with 20 % of the outgoing datagrams lost (SIM_FLT_LOSS set once armed): the
     ATTITUDE stamps that arrived, counted from arming, and the plant's log."""
-    with PlantProcess("--clock", "lockstep", "--profile", "ideal", "--seed", "5") as plant:
+    with start_plant("--clock", "lockstep", "--profile", "ideal", "--seed", "5") as plant:
         api = plant.api
         plant.stream_attitude(250.0)
         armed_at = plant.offboard_and_arm(thrust=0.0)
@@ -138,17 +139,17 @@ def lossy_flight(seconds_sim: float = 2.0) -> tuple[list[int], str]:
         return stamps, plant.log()
 
 
-def test_lockstep_with_injected_loss_never_waits_for_a_lost_tick_and_repeats():
-    first, log = lossy_flight()
+def test_lockstep_with_injected_loss_never_waits_for_a_lost_tick_and_repeats(sitl_plant_factory):
+    first, log = lossy_flight(sitl_plant_factory)
     after = log.split("param SIM_FLT_LOSS = 0.2", 1)[1]  # (arming itself may meet the harness's one timeout)
     assert "lockstep: no setpoint" not in after
     assert 0.1 < 1 - len(first) / 500 < 0.3  # 250 Hz for 2 s, a fifth lost
-    second, _ = lossy_flight()
+    second, _ = lossy_flight(sitl_plant_factory)
     assert first == second
 
 
-def test_lockstep_with_answers_lost_on_the_way_in_does_not_wait_for_them():
-    with PlantProcess("--clock", "lockstep", "--profile", "ideal", "--fault", "link=api,dir=in,loss=0.3,seed=2") as plant:
+def test_lockstep_with_answers_lost_on_the_way_in_does_not_wait_for_them(sitl_plant_factory):
+    with sitl_plant_factory(profile="ideal", faults=["link=api,dir=in,loss=0.3,seed=2"]) as plant:
         api = plant.api
         api.wait("ATTITUDE")
 

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import fnmatch
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from mavtest.link import free_udp_port
+from mavtest.plant import PlantProcess
 from sitl_plant import probe as px4_probe
-from tests.sitl.plant_harness import free_udp_port
 
 pytestmark = pytest.mark.sitl
 
@@ -26,17 +25,12 @@ def plant_probe(request):
     """The probe of a plant (each realism profile) running twice as fast as real time; the probe
     times everything, ACK latencies too, on the plant's clock, so the machine's load does not enter."""
     api, gcs = free_udp_port(), free_udp_port()
-    plant = subprocess.Popen([sys.executable, "-m", "sitl_plant", "--mavlink", f"udpout:127.0.0.1:{api}",
-                              "--mavlink", f"udpout:127.0.0.1:{gcs}", "--clock", f"speedup:{SPEEDUP:g}",
-                              "--profile", request.param],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    p = px4_probe.Probe(api, gcs, time_scale=SPEEDUP)
-    try:
-        yield p.run()
-    finally:
-        p.close()
-        plant.terminate()
-        plant.wait(timeout=10)
+    with PlantProcess("--clock", f"speedup:{SPEEDUP:g}", "--profile", request.param, api_port=api, gcs_port=gcs):
+        p = px4_probe.Probe(api, gcs, time_scale=SPEEDUP)
+        try:
+            yield p.run()
+        finally:
+            p.close()
 
 
 def reference() -> dict:

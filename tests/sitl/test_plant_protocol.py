@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from tests.sitl.plant_harness import PlantProcess, mavlink
+from mavtest.link import mavlink
 
 pytestmark = pytest.mark.sitl
 
@@ -26,8 +26,8 @@ def heartbeat(client, pred=lambda hb: True, timeout=10.0):
                        and pred(m), timeout)
 
 
-def test_heartbeat_identifies_a_px4_quadrotor_on_every_link():
-    with PlantProcess() as plant:
+def test_heartbeat_identifies_a_px4_quadrotor_on_every_link(sitl_plant_factory):
+    with sitl_plant_factory(clock="realtime") as plant:
         for client in (plant.api, plant.gcs):
             hb = heartbeat(client)
             assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)
@@ -41,8 +41,8 @@ def test_heartbeat_identifies_a_px4_quadrotor_on_every_link():
         del a
 
 
-def test_every_command_is_acknowledged_as_px4_does():
-    with PlantProcess() as plant:
+def test_every_command_is_acknowledged_as_px4_does(sitl_plant_factory):
+    with sitl_plant_factory(clock="realtime") as plant:
         api = plant.api
         assert api.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ALTITUDE, 1e5).result == 0
         assert api.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 1e5).result == mavlink.MAV_RESULT_FAILED
@@ -70,8 +70,8 @@ def test_every_command_is_acknowledged_as_px4_does():
             api.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 3, target=(7, 1), timeout=1.0)
 
 
-def test_offboard_is_refused_without_a_setpoint_stream_and_accepted_with_one():
-    with PlantProcess() as plant:
+def test_offboard_is_refused_without_a_setpoint_stream_and_accepted_with_one(sitl_plant_factory):
+    with sitl_plant_factory(clock="realtime") as plant:
         api = plant.api
         # Disarmed: the mode is taken (as PX4), but arming is then refused.
         assert api.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == 0
@@ -99,9 +99,9 @@ def test_offboard_is_refused_without_a_setpoint_stream_and_accepted_with_one():
 
 
 @pytest.mark.parametrize("action, mode", [(None, POSCTL), (3, RTL), (4, LAND), (5, HOLD)])
-def test_offboard_loss_triggers_the_failsafe_within_the_timeout(action, mode):
+def test_offboard_loss_triggers_the_failsafe_within_the_timeout(sitl_plant_factory, action, mode):
     args = ["--set", f"COM_OBL_RC_ACT={action}"] if action is not None else []
-    with PlantProcess(*args) as plant:
+    with sitl_plant_factory(*args, clock="realtime") as plant:
         plant.api.heartbeat()  # a GCS on the API link too, to hear the failsafe's STATUSTEXT
         plant.stream_attitude(250.0)
         plant.offboard_and_arm(thrust=0.0)
@@ -138,8 +138,8 @@ def set_param(client, name, value, kind=mavlink.MAV_PARAM_TYPE_REAL32):
     return client.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, 3.0)
 
 
-def test_parameters_are_listed_read_and_set():
-    with PlantProcess() as plant:
+def test_parameters_are_listed_read_and_set(sitl_plant_factory):
+    with sitl_plant_factory(clock="realtime") as plant:
         gcs = plant.gcs
         gcs.send(mavlink.MAVLink_param_request_list_message(1, 1))
         first = gcs.wait("PARAM_VALUE")
@@ -175,8 +175,8 @@ def rate_of(client, type_name, seconds=1.0):
     return sum(1 for m in msgs if m.get_type() == type_name) / seconds
 
 
-def test_message_intervals_change_stop_and_restore():
-    with PlantProcess("--profile", "ideal") as plant:  # exact rates (px4: see test_plant_px4_profile)
+def test_message_intervals_change_stop_and_restore(sitl_plant_factory):
+    with sitl_plant_factory(profile="ideal", clock="realtime") as plant:  # exact rates (px4: test_plant_px4_profile)
         api = plant.api
         assert 80 <= rate_of(api, "ATTITUDE") <= 120  # PX4's onboard default, 100 Hz
         assert api.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 1e6 / 250).result == 0
@@ -189,8 +189,8 @@ def test_message_intervals_change_stop_and_restore():
         assert 10 <= rate_of(plant.gcs, "ATTITUDE") <= 20  # the GCS link's own default (15 Hz)
 
 
-def test_timesync_and_stream_timestamps_are_simulated_time():
-    with PlantProcess() as plant:
+def test_timesync_and_stream_timestamps_are_simulated_time(sitl_plant_factory):
+    with sitl_plant_factory(clock="realtime") as plant:
         api = plant.api
         att = api.wait("ATTITUDE")
         api.send(mavlink.MAVLink_timesync_message(0, 123456789))
@@ -202,8 +202,8 @@ def test_timesync_and_stream_timestamps_are_simulated_time():
         assert api.wait("EXTENDED_SYS_STATE").landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
 
 
-def test_land_then_auto_disarm():
-    with PlantProcess("--clock", "speedup:5", "--profile", "ideal") as plant:  # the true height, 0 on the ground
+def test_land_then_auto_disarm(sitl_plant_factory):
+    with sitl_plant_factory("--clock", "speedup:5", "--profile", "ideal") as plant:  # the true height, 0 on the ground
         plant.stream_attitude(250.0)
         plant.offboard_and_arm()
         plant.fly(2.0, thrust=0.5)
@@ -218,8 +218,8 @@ def test_land_then_auto_disarm():
         assert plant.api.wait("LOCAL_POSITION_NED").z == pytest.approx(0.0, abs=1e-6)
 
 
-def test_arming_without_take_off_disarms_after_the_preflight_timeout():
-    with PlantProcess("--set", "COM_DISARM_PRFLT=1") as plant:
+def test_arming_without_take_off_disarms_after_the_preflight_timeout(sitl_plant_factory):
+    with sitl_plant_factory("--set", "COM_DISARM_PRFLT=1", clock="realtime") as plant:
         assert plant.api.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
         assert heartbeat(plant.api, lambda hb: hb.base_mode & ARMED).base_mode & ARMED
         text = plant.gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and "Disarmed" in m.text, 5.0).text

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from tests.sitl.plant_harness import PlantProcess, mavlink
+from mavtest.link import mavlink
 
 pytestmark = pytest.mark.sitl
 
@@ -35,8 +35,8 @@ def texts_within(client, seconds: float) -> list[str]:
     return [m.text for m in client.collect(seconds) if m.get_type() == "STATUSTEXT"]
 
 
-def test_statustext_goes_only_to_links_that_heard_a_gcs_heartbeat():
-    with PlantProcess() as plant:
+def test_statustext_goes_only_to_links_that_heard_a_gcs_heartbeat(sitl_plant_factory):
+    with sitl_plant_factory(clock="realtime") as plant:
         api, gcs = plant.api, plant.gcs
         api.heartbeat(mavlink.MAV_TYPE_ONBOARD_CONTROLLER)  # a companion is no GCS
         api.collect(0.2)
@@ -49,8 +49,8 @@ def test_statustext_goes_only_to_links_that_heard_a_gcs_heartbeat():
         assert "Landing at current position" in api.texts()
 
 
-def test_other_components_messages_are_forwarded_to_the_other_links_once_and_never_back():
-    with PlantProcess() as plant:
+def test_other_components_messages_are_forwarded_to_the_other_links_once_and_never_back(sitl_plant_factory):
+    with sitl_plant_factory(clock="realtime") as plant:
         api, gcs = plant.api, plant.gcs
         api.drain()
         gcs.drain()
@@ -78,9 +78,9 @@ def stop_setpoints_after_climb(plant, seconds: float = 1.5, thrust: float = 0.42
 
 @pytest.mark.parametrize("args, mode", [((), POSCTL),
                                         (("--set", "COM_OBL_RC_ACT=1", "--set", "NAV_RCL_ACT=3"), ALTCTL)])
-def test_offboard_loss_without_rc_descends_in_place_then_disarms_back_into_offboard(args, mode):
+def test_offboard_loss_without_rc_descends_in_place_then_disarms_back_into_offboard(sitl_plant_factory, args, mode):
     # The ideal profile reports the true position, so "in place" and "on the ground" are judged on it.
-    with PlantProcess("--clock", "speedup:4", "--profile", "ideal", *args) as plant:
+    with sitl_plant_factory("--clock", "speedup:4", "--profile", "ideal", *args) as plant:
         api, gcs = plant.api, plant.gcs
         stop_setpoints_after_climb(plant, thrust=0.36)
         hb = plant_heartbeat(api, lambda h: h.custom_mode != OFFBOARD, timeout=10.0)
@@ -103,8 +103,8 @@ def test_offboard_loss_without_rc_descends_in_place_then_disarms_back_into_offbo
         assert hb.custom_mode == OFFBOARD and hb.system_status == UNINIT  # the intended mode, unarmable without setpoints
 
 
-def test_the_offboard_failsafe_ends_when_the_setpoints_come_back():
-    with PlantProcess("--clock", "speedup:2") as plant:
+def test_the_offboard_failsafe_ends_when_the_setpoints_come_back(sitl_plant_factory):
+    with sitl_plant_factory("--clock", "speedup:2") as plant:
         api = plant.api
         stop_setpoints_after_climb(plant, thrust=0.40)
         plant_heartbeat(api, lambda h: h.custom_mode == POSCTL)
@@ -113,15 +113,15 @@ def test_the_offboard_failsafe_ends_when_the_setpoints_come_back():
         assert hb.base_mode & ARMED and hb.system_status == ACTIVE
 
 
-def test_offboard_loss_with_the_disarm_action_stops_the_motors():
-    with PlantProcess("--clock", "speedup:2", "--set", "COM_OBL_RC_ACT=7") as plant:
+def test_offboard_loss_with_the_disarm_action_stops_the_motors(sitl_plant_factory):
+    with sitl_plant_factory("--clock", "speedup:2", "--set", "COM_OBL_RC_ACT=7") as plant:
         stop_setpoints_after_climb(plant, seconds=0.5)
         hb = plant_heartbeat(plant.api, lambda h: not h.base_mode & ARMED)
         assert hb.custom_mode == OFFBOARD
 
 
-def test_system_status_is_uninit_while_an_arming_check_fails():
-    with PlantProcess() as plant:
+def test_system_status_is_uninit_while_an_arming_check_fails(sitl_plant_factory):
+    with sitl_plant_factory(clock="realtime") as plant:
         api = plant.api
         assert plant_heartbeat(api).system_status == STANDBY  # Hold, ready to arm
         for params, mode, status in (((1, 4, 6), LAND, UNINIT), ((1, 6, 0), OFFBOARD, UNINIT),
@@ -140,10 +140,10 @@ def test_system_status_is_uninit_while_an_arming_check_fails():
             pytest.fail("OFFBOARD with setpoints never showed STANDBY")
 
 
-def test_nav_takeoff_is_accepted_disarmed_and_the_climb_starts_when_armed():
+def test_nav_takeoff_is_accepted_disarmed_and_the_climb_starts_when_armed(sitl_plant_factory):
     # The ideal profile reports the true altitude, so the climb is judged on it (the px4 profile's
     # estimate wanders by ~0.25 m).
-    with PlantProcess("--clock", "speedup:3", "--profile", "ideal") as plant:
+    with sitl_plant_factory("--clock", "speedup:3", "--profile", "ideal") as plant:
         api, gcs = plant.api, plant.gcs
         assert api.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"),
                            float("nan")).result == 0
@@ -157,8 +157,8 @@ def test_nav_takeoff_is_accepted_disarmed_and_the_climb_starts_when_armed():
         assert api.wait("LOCAL_POSITION_NED").z == pytest.approx(-2.5, abs=0.25)
 
 
-def test_get_message_interval_and_protocol_version_are_answered_before_their_ack():
-    with PlantProcess() as plant:
+def test_get_message_interval_and_protocol_version_are_answered_before_their_ack(sitl_plant_factory):
+    with sitl_plant_factory(clock="realtime") as plant:
         api = plant.api
         intervals = {}
         for mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 0):
@@ -183,8 +183,8 @@ def test_get_message_interval_and_protocol_version_are_answered_before_their_ack
         assert struct.unpack_from("<H", frame, 10 + frame[1])[0] == crc  # PROTOCOL_VERSION's CRC extra
 
 
-def test_mission_download_upload_read_back_and_clear():
-    with PlantProcess() as plant:
+def test_mission_download_upload_read_back_and_clear(sitl_plant_factory):
+    with sitl_plant_factory(clock="realtime") as plant:
         gcs = plant.gcs
 
         def mission(kind, timeout=3.0):
@@ -220,9 +220,9 @@ def test_mission_download_upload_read_back_and_clear():
         assert text(gcs, "Operation timeout", timeout=10.0)
 
 
-def ack_latencies_in_lockstep(n: int = 12) -> list[int]:
+def ack_latencies_in_lockstep(start_plant, n: int = 12) -> list[int]:
     """Simulated milliseconds from the tick a command was sent at to the tick its ACK came with."""
-    with PlantProcess("--clock", "lockstep", "--seed", "5") as plant:
+    with start_plant("--clock", "lockstep", "--seed", "5") as plant:
         api = plant.api
         plant.stream_attitude(250.0)
         plant.offboard_and_arm(thrust=0.0)
@@ -253,15 +253,15 @@ def ack_latencies_in_lockstep(n: int = 12) -> list[int]:
         return out
 
 
-def test_command_acks_come_2_to_18_ms_later_in_simulated_time_and_the_same_each_run():
-    first = ack_latencies_in_lockstep()
+def test_command_acks_come_2_to_18_ms_later_in_simulated_time_and_the_same_each_run(sitl_plant_factory):
+    first = ack_latencies_in_lockstep(sitl_plant_factory)
     assert all(2 <= d <= 22 for d in first), first  # 2-18 ms, sent with the next 4 ms tick
     assert len(set(first)) > 1  # not one fixed delay
-    assert ack_latencies_in_lockstep() == first
+    assert ack_latencies_in_lockstep(sitl_plant_factory) == first
 
 
-def test_the_parameter_list_is_streamed_over_many_steps_and_a_flood_of_requests_never_stalls_time():
-    with PlantProcess("--clock", "lockstep") as plant:
+def test_the_parameter_list_is_streamed_over_many_steps_and_a_flood_of_requests_never_stalls_time(sitl_plant_factory):
+    with sitl_plant_factory("--clock", "lockstep") as plant:
         api = plant.api
         plant.stream_attitude(250.0)
         tick = plant.offboard_and_arm(thrust=0.0)
@@ -281,7 +281,7 @@ def test_the_parameter_list_is_streamed_over_many_steps_and_a_flood_of_requests_
             if params and len(names) == params[0].param_count:
                 break
         assert max(per_tick) <= 20 and ticks[-1] - ticks[0] >= 40  # a few per step, over tens of milliseconds
-    with PlantProcess() as plant:
+    with sitl_plant_factory(clock="realtime") as plant:
         api = plant.api
         t0 = api.wait("ATTITUDE").time_boot_ms
         wall0 = time.monotonic()

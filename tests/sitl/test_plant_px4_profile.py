@@ -15,7 +15,7 @@ from sitl_plant.server import px4_seed_sequences
 from tests.reference_stats import PX4_SIH, STEPS_MS, error_stats, position_ages, recorded_altitude_error, \
     recorded_position_ages, recorded_roughness, recorded_timing, roughness, stamp_ms, step_shares, stream_timing, \
     tlog_sequence
-from tests.sitl.inprocess_plant import InProcessPlant, mavlink
+from mavtest.inprocess import InProcessPlant, mavlink
 
 pytestmark = pytest.mark.sitl
 needs_recordings = pytest.mark.skipif(not PX4_SIH.is_dir(), reason="reference recordings not available")

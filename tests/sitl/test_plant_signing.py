@@ -8,7 +8,7 @@ import time
 import pytest
 
 from sitl_plant.signing import unix_to_signing_time
-from tests.sitl.plant_harness import MavClient, PlantProcess, mavlink
+from mavtest.link import MavClient, mavlink
 
 pytestmark = pytest.mark.sitl
 KEY = bytes(range(100, 132))
@@ -21,10 +21,10 @@ def sign(client: MavClient, key: bytes, link_id: int = 0) -> None:
     client.tx.signing.timestamp = unix_to_signing_time(time.time())
 
 
-def test_forged_frames_have_no_effect_and_the_key_holder_flies(tmp_path) -> None:
+def test_forged_frames_have_no_effect_and_the_key_holder_flies(sitl_plant_factory, tmp_path) -> None:
     key_file = tmp_path / "key"
     key_file.write_text(KEY.hex() + "\n")
-    with PlantProcess("--signing-key", str(key_file), "--profile", "ideal") as plant:
+    with sitl_plant_factory("--signing-key", str(key_file), "--profile", "ideal", clock="realtime") as plant:
         api = plant.api
         api.rx.signing.secret_key = KEY  # pymavlink's own check of what the plant sends
         # The GCS client's unsigned HEARTBEAT is forwarded as it came (HEARTBEAT may be unsigned).

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.sitl.plant_harness import PlantProcess, free_udp_port, mavlink
+from mavtest.link import free_udp_port, mavlink
 
 pytestmark = pytest.mark.sitl
 HERE = Path(__file__).parent
@@ -23,9 +23,9 @@ MAVPROXY = shutil.which("mavproxy.py", path=os.pathsep.join([str(Path(sys.execut
 
 
 @pytest.mark.skipif(importlib.util.find_spec("mavsdk") is None, reason="the mavsdk package is not installed")
-def test_mavsdk_discovers_reads_telemetry_arms_and_climbs_in_offboard():
+def test_mavsdk_discovers_reads_telemetry_arms_and_climbs_in_offboard(sitl_plant_factory):
     port = free_udp_port()
-    with PlantProcess(api_port=port) as plant:
+    with sitl_plant_factory(api_port=port, clock="realtime") as plant:
         run = subprocess.run(
             [sys.executable, str(HERE / "mavsdk_offboard_climb.py"), "--url", f"udpin://127.0.0.1:{port}",
              "--climb-m", "1.0", "--timeout", "30"],
@@ -42,7 +42,7 @@ def test_mavsdk_discovers_reads_telemetry_arms_and_climbs_in_offboard():
 
 
 @pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy (mavproxy.py) is not installed")
-def test_mavproxy_on_the_gcs_link_sees_the_vehicle_its_mode_and_arming(tmp_path):
+def test_mavproxy_on_the_gcs_link_sees_the_vehicle_its_mode_and_arming(sitl_plant_factory, tmp_path):
     port = free_udp_port()
     mavproxy = subprocess.Popen(
         [MAVPROXY, "--master", f"udpin:127.0.0.1:{port}", "--daemon", "--non-interactive",
@@ -62,7 +62,7 @@ def test_mavproxy_on_the_gcs_link_sees_the_vehicle_its_mode_and_arming(tmp_path)
         raise AssertionError(f"MAVProxy never printed {text!r}; it printed: {''.join(out)[-1500:]}")
 
     try:
-        with PlantProcess(gcs_port=port) as plant:
+        with sitl_plant_factory(gcs_port=port, clock="realtime") as plant:
             wait_for("online system 1")
             wait_for("Mode LOITER")  # MAVProxy's name for PX4's Hold
             assert plant.api.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
