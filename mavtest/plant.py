@@ -14,10 +14,12 @@ from __future__ import annotations
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from mavtest.link import MavClient, Tlog, mavlink
+from mavtest.zygote import ForkedPlant, Zygote
 
 
 def plant_args(profile: str | None = None, clock: str | None = None, seed: int | None = None,
@@ -61,8 +63,9 @@ class PlantProcess:
     """
 
     def __init__(self, *args: str, gcs: bool = True, api_port: int | None = None, gcs_port: int | None = None,
-                 extra_ports: Sequence[int] = (), tlog: Path | None = None) -> None:
-        """``args``: further ``sitl-plant`` options (see :func:`plant_args`)."""
+                 extra_ports: Sequence[int] = (), tlog: Path | None = None, zygote: Zygote | None = None) -> None:
+        """``args``: further ``sitl-plant`` options (see :func:`plant_args`); ``zygote``: fork the
+        plant from it instead of starting a new interpreter (:mod:`mavtest.zygote`)."""
         self.args = list(args)
         self.tlog = Tlog(tlog) if tlog is not None else None
         self.api = MavClient(tlog=self.tlog) if api_port is None else None
@@ -73,8 +76,11 @@ class PlantProcess:
             cmd += ["--mavlink", f"udpout:127.0.0.1:{gcs_port if gcs_port is not None else self.gcs.port}"]
         for port in extra_ports:
             cmd += ["--mavlink", f"udpout:127.0.0.1:{port}"]
-        self._log = tempfile.TemporaryFile(mode="w+")
-        self.proc = subprocess.Popen(cmd + self.args, stderr=self._log, stdout=subprocess.DEVNULL)
+        self._log = tempfile.NamedTemporaryFile(mode="w+", prefix="sitl-plant-", suffix=".log")  # noqa: SIM115
+        if zygote is not None:
+            self.proc: subprocess.Popen | ForkedPlant = zygote.start(cmd[3:] + self.args, Path(self._log.name))
+        else:
+            self.proc = subprocess.Popen(cmd + self.args, stderr=self._log, stdout=subprocess.DEVNULL)
         self.lockstep = "lockstep" in self.args or any(a == "--clock=lockstep" for a in self.args)
         if self.api is not None:
             self.api.lockstep = self.lockstep
@@ -86,16 +92,22 @@ class PlantProcess:
         as a GCS. Entering a started plant again returns it as it is."""
         if self._entered:
             return self
-        try:
-            for client in (self.api, self.gcs):
-                if client is not None:
-                    client.wait("HEARTBEAT", timeout=30.0)
-            if self.gcs is not None:
-                self.gcs.heartbeat()
-        except AssertionError:
-            self.__exit__(None, None, None)
-            raise AssertionError(f"the plant sent no HEARTBEAT within 30 s; its log:\n{self.log()[-2000:]}") \
-                from None
+        for client in (self.api, self.gcs):
+            if client is None:
+                continue
+            end = time.monotonic() + 30.0
+            while True:
+                try:
+                    client.wait("HEARTBEAT", timeout=0.5)
+                    break
+                except AssertionError:
+                    if self.proc.poll() is not None or time.monotonic() > end:
+                        log = self.log()
+                        self.close()
+                        raise AssertionError(f"the plant sent no HEARTBEAT (exit status {self.proc.returncode}); "
+                                             f"its log:\n{log[-2000:]}") from None
+        if self.gcs is not None:
+            self.gcs.heartbeat()
         self._entered = True
         return self
 

@@ -31,6 +31,7 @@ import pytest
 from mavtest.link import free_udp_port
 from mavtest.plant import PlantProcess, plant_args
 from mavtest.tap import LinkTap
+from mavtest.zygote import Zygote
 
 _PLANTS = pytest.StashKey[list]()
 
@@ -46,9 +47,10 @@ def pytest_configure(config: pytest.Config) -> None:
 class PlantFactory:
     """Starts plants for one test (``__call__``) and stops and reaps them at its end."""
 
-    def __init__(self, tmp_path: Path, plants: list) -> None:
+    def __init__(self, tmp_path: Path, plants: list, zygote: Zygote | None) -> None:
         self._tmp = tmp_path
         self._plants = plants
+        self._zygote = zygote
 
     def __call__(self, *args: str, gcs: bool = True, api_port: int | None = None, gcs_port: int | None = None,
                  extra_ports: Sequence[int] = (), **choices: Any) -> PlantProcess:
@@ -63,7 +65,7 @@ class PlantFactory:
             choices["clock"] = "lockstep"
         tlog = self._tmp / f"plant{len(self._plants)}.tlog"
         plant = PlantProcess(*plant_args(**choices), *args, gcs=gcs, api_port=api_port, gcs_port=gcs_port,
-                             extra_ports=extra_ports, tlog=tlog)
+                             extra_ports=extra_ports, tlog=tlog, zygote=self._zygote)
         self._plants.append(plant)
         return plant.__enter__()
 
@@ -72,12 +74,24 @@ class PlantFactory:
             plant.close()
 
 
+@pytest.fixture(scope="session")
+def _mavtest_zygote() -> Iterator[Zygote | None]:
+    """One process that forks every plant of the session (None where pidfds are missing)."""
+    if not Zygote.available():
+        yield None
+        return
+    zygote = Zygote()
+    yield zygote
+    zygote.close()
+
+
 @pytest.fixture
-def sitl_plant_factory(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[PlantFactory]:
+def sitl_plant_factory(request: pytest.FixtureRequest, tmp_path: Path,
+                       _mavtest_zygote: Zygote | None) -> Iterator[PlantFactory]:
     """A factory of plants (see :class:`PlantFactory`), all stopped and reaped at the end of the test."""
     plants: list[PlantProcess] = []
     request.node.stash[_PLANTS] = plants
-    factory = PlantFactory(tmp_path, plants)
+    factory = PlantFactory(tmp_path, plants, _mavtest_zygote)
     yield factory
     factory.close()
 
