@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+
 import pytest
 
 from mavtest import assert_altitude_held, assert_failsafe, assert_landed_and_disarmed, assert_mode, faults
@@ -105,3 +107,19 @@ def test_the_tlog_reads_back_with_pymavlink(sitl_plant):
         types.add(m.get_type())
     assert {"HEARTBEAT", "ATTITUDE"} <= types
 
+
+
+@pytest.mark.skipif(importlib.util.find_spec("mavsdk") is None, reason="the mavsdk package is not installed")
+def test_mavsdk_system_arms_the_plant(sitl_plant, mavsdk_system):
+    from mavsdk.plugins.action import Action
+
+    Action(mavsdk_system).arm()
+    sitl_plant.gcs.until(lambda m: m.get_type() == "HEARTBEAT" and sitl_plant.gcs.armed, within_s=5.0)
+
+
+def test_zenoh_telemetry_captures_the_plants_truth(sitl_plant_factory, zenoh_telemetry):
+    sitl_plant_factory("--zenoh-truth", "--zenoh-connect", zenoh_telemetry.endpoint, profile="ideal",
+                       clock="realtime")
+    truth = zenoh_telemetry.wait("plant/truth", count=5)
+    assert len(truth) >= 5
+    assert "uav/1/plant/truth" in zenoh_telemetry.keys()
