@@ -153,15 +153,25 @@ class MavClient:
         start = self.sim_ms
         deadline_ms = start + within_s * 1000.0
         end = time.monotonic() + wall_timeout_s
+        now = start
         while time.monotonic() < end:
             msgs = self.recv(min(1.0, end - time.monotonic()))
-            found = next((m for m in msgs if match(m) and getattr(m, "time_boot_ms", start) <= deadline_ms), None)
+            found = None
+            for m in msgs:  # in order: what came after the deadline does not count
+                stamp = getattr(m, "time_boot_ms", None)
+                if isinstance(stamp, int) and m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1:
+                    now = max(now, stamp)
+                if now > deadline_ms:
+                    break
+                if match(m):
+                    found = m
+                    break
             self._answer_ticks(msgs)
             if found is not None:
                 return found
-            if self.sim_ms > deadline_ms:
+            if now > deadline_ms:
                 raise AssertionError(f"no message matching {pred!r} within {within_s} s of simulated time "
-                                     f"(t={start / 1e3:.3f}..{self.sim_ms / 1e3:.3f} s)")
+                                     f"(t={start / 1e3:.3f}..{now / 1e3:.3f} s)")
         raise AssertionError(f"the plant sent nothing matching {pred!r} within {wall_timeout_s} s of wall time "
                              f"(simulated time stood at {self.sim_ms / 1e3:.3f} s)")
 
@@ -199,6 +209,11 @@ class MavClient:
     def armed(self) -> bool:
         hb = self.last.get("HEARTBEAT")
         return hb is not None and bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def last_setpoint(self) -> tuple | None:
+        """(thrust, rates, mask, q, target) of the last setpoint sent, None before one."""
+        return self._last_setpoint
 
     # --- sending ---------------------------------------------------------------------------
     def send(self, msg) -> None:

@@ -17,8 +17,10 @@ import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from mavtest.link import MavClient, Tlog, mavlink
+from mavtest.tap import LinkTap
 from mavtest.zygote import ForkedPlant, Zygote
 
 
@@ -84,6 +86,10 @@ class PlantProcess:
         self.lockstep = "lockstep" in self.args or any(a == "--clock=lockstep" for a in self.args)
         if self.api is not None:
             self.api.lockstep = self.lockstep
+        self.tap: LinkTap | None = None
+        """The relay the API link goes through to a program of the test's (plugin: ``tap=True``)."""
+        self.mavlink_connection: Any = None
+        """The plugin's pymavlink connection to this plant (the ``mavlink`` fixture), if any."""
         self._entered = False
         self._children: list[tuple[subprocess.Popen, object]] = []
 
@@ -236,9 +242,9 @@ class PlantProcess:
             raise ValueError(f"ticks must be >= 1, got {ticks}")
         api = self.api
         if thrust is None:
-            if api._last_setpoint is None:
+            if api.last_setpoint is None:
                 raise ValueError("step: no setpoint sent yet, give thrust")
-            thrust, rates = api._last_setpoint[0], api._last_setpoint[1]
+            thrust, rates = api.last_setpoint[0], api.last_setpoint[1]
         last = None
         for _ in range(ticks):
             last = api.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms > api.answered_ms)

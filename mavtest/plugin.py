@@ -24,14 +24,13 @@ from __future__ import annotations
 import importlib.util
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
-from mavtest.link import free_udp_port
-from mavtest.plant import PlantProcess, plant_args
-from mavtest.tap import LinkTap
-from mavtest.zygote import Zygote
+if TYPE_CHECKING:  # loaded by the fixtures, so that runs without them do not import pymavlink
+    from mavtest.plant import PlantProcess
+    from mavtest.zygote import Zygote
 
 _PLANTS = pytest.StashKey[list]()
 
@@ -63,6 +62,8 @@ class PlantFactory:
                             f"(known: {', '.join(sorted(_CHOICES))})")
         if choices.get("clock") is None and not any(a == "--clock" or a.startswith("--clock=") for a in args):
             choices["clock"] = "lockstep"
+        from mavtest.plant import PlantProcess, plant_args
+
         tlog = self._tmp / f"plant{len(self._plants)}.tlog"
         plant = PlantProcess(*plant_args(**choices), *args, gcs=gcs, api_port=api_port, gcs_port=gcs_port,
                              extra_ports=extra_ports, tlog=tlog, zygote=self._zygote)
@@ -77,6 +78,8 @@ class PlantFactory:
 @pytest.fixture(scope="session")
 def _mavtest_zygote() -> Iterator[Zygote | None]:
     """One process that forks every plant of the session (None where pidfds are missing)."""
+    from mavtest.zygote import Zygote
+
     if not Zygote.available():
         yield None
         return
@@ -99,6 +102,9 @@ def sitl_plant_factory(request: pytest.FixtureRequest, tmp_path: Path,
 @pytest.fixture
 def sitl_plant(request: pytest.FixtureRequest, sitl_plant_factory: PlantFactory) -> Iterator[PlantProcess]:
     """A plant with the choices of the test's ``sitl_plant`` marker (lockstep, px4 profile by default)."""
+    from mavtest.link import free_udp_port
+    from mavtest.tap import LinkTap
+
     marker = request.node.get_closest_marker("sitl_plant")
     choices = dict(marker.kwargs) if marker is not None else {}
     if marker is not None and marker.args:
@@ -113,9 +119,13 @@ def sitl_plant(request: pytest.FixtureRequest, sitl_plant_factory: PlantFactory)
         conn = _mavutil_connection()
         port = conn.port.getsockname()[1]
         kwargs = {"api_port": port} if on == "api" else {"extra_ports": [port]}
+        if on == "api":
+            choices.setdefault("clock", "realtime")  # nobody of ours answers the lockstep ticks
     if "mavsdk_system" in request.fixturenames:
         if importlib.util.find_spec("mavsdk") is None:
             pytest.skip("mavsdk_system: the mavsdk package is not installed (pip install mavsdk)")
+        if "api_port" in kwargs:
+            raise ValueError("sitl_plant marker: mavlink='api' and mavsdk_system both want the API link")
         kwargs["api_port"] = free_udp_port()
         choices.setdefault("clock", "realtime")
     if tap is not None:
@@ -130,10 +140,10 @@ def sitl_plant(request: pytest.FixtureRequest, sitl_plant_factory: PlantFactory)
         if conn is not None:
             conn.close()
         raise
-    plant.tap = tap  # type: ignore[attr-defined]
-    plant.mavlink_connection = conn  # type: ignore[attr-defined]
+    plant.tap = tap
+    plant.mavlink_connection = conn
     if tap is not None:
-        tap._tlog = plant.tlog
+        tap.tlog = plant.tlog
     if conn is not None:
         conn.setup_logfile(str(plant.tlog.path.with_suffix(".mavlink.tlog")))
     yield plant
@@ -153,7 +163,7 @@ def _mavutil_connection() -> Any:
 def mavlink(sitl_plant: PlantProcess) -> Any:
     """A pymavlink ``mavutil`` connection to ``sitl_plant`` (a GCS link unless the marker says
     ``mavlink="api"``), its HEARTBEAT already received."""
-    conn = sitl_plant.mavlink_connection  # type: ignore[attr-defined]
+    conn = sitl_plant.mavlink_connection
     if conn.wait_heartbeat(timeout=30) is None:
         raise AssertionError("mavlink: no HEARTBEAT from the plant within 30 s")
     return conn

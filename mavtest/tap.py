@@ -32,7 +32,8 @@ class LinkTap:
         self.program_port = free_udp_port()
         self.program_endpoint = f"udpin:127.0.0.1:{self.program_port}"
         """The endpoint the program under test listens on (e.g. ``companion --connect``)."""
-        self._tlog = tlog
+        self.tlog = tlog
+        """Where every relayed frame is written (None: nowhere); may be set once the test's tlog exists."""
         self._plant: tuple[str, int] | None = None
         self._from_plant = mavlink.MAVLink(None)
         self._from_program = mavlink.MAVLink(None)
@@ -109,8 +110,8 @@ class LinkTap:
     def _record(self, data: bytes, from_program: bool) -> None:
         parser = self._from_program if from_program else self._from_plant
         for m in parser.parse_buffer(data) or []:
-            if self._tlog is not None:
-                self._tlog.write(bytes(m.get_msgbuf()))
+            if self.tlog is not None:
+                self.tlog.write(bytes(m.get_msgbuf()))
             t = m.get_type()
             with self._lock:
                 self._order += 1
