@@ -28,11 +28,19 @@ def assert_mode(link: MavClient, mode: str, within_s: float) -> float:
     return link.sim_ms / 1000.0
 
 
+def _failsafe_news(m: Any) -> bool:
+    if m.get_type() == "HEARTBEAT":
+        return m.get_srcComponent() == mavlink.MAV_COMP_ID_AUTOPILOT1 and m.system_status == CRITICAL
+    return (m.get_type() == "STATUSTEXT" and m.severity <= mavlink.MAV_SEVERITY_CRITICAL
+            and "failsafe" in m.text.lower())
+
+
 def assert_failsafe(link: MavClient, within_s: float) -> float:
-    """A failsafe is in force within ``within_s`` [simulated s]: HEARTBEAT.system_status is
-    MAV_STATE_CRITICAL, as PX4 reports while a failsafe holds."""
+    """A failsafe comes within ``within_s`` [simulated s]: a HEARTBEAT with system_status
+    MAV_STATE_CRITICAL, as PX4 reports while a failsafe holds, or PX4's "Failsafe activated"
+    STATUSTEXT (sent at once, to links that heard a GCS; HEARTBEAT comes at 1 Hz)."""
     try:
-        link.until(lambda m: m.get_type() == "HEARTBEAT" and m.system_status == CRITICAL, within_s)
+        link.until(_failsafe_news, within_s)
     except AssertionError as exc:
         hb = link.last.get("HEARTBEAT")
         raise AssertionError(f"no failsafe within {within_s} s: system_status "

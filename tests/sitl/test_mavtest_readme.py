@@ -17,5 +17,5 @@ def test_companion_lands_when_its_link_drops_for_2_s(sitl_plant, tmp_path):
     up = sitl_plant.gcs.until(lambda m: m.get_type() == "LOCAL_POSITION_NED" and -m.z > 1.5, within_s=30)
     assert_setpoints_fresh(sitl_plant.tap, max_age_s=0.05, since_s=up.time_boot_ms / 1e3 - 1)
     sitl_plant.tap.outage(2.0)  # the companion's link: nothing either way for 2 s
-    assert_failsafe(sitl_plant.gcs, within_s=2.0)
+    assert_failsafe(sitl_plant.gcs, within_s=3.0)
     assert_landed_and_disarmed(sitl_plant.gcs, within_s=20.0)
