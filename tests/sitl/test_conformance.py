@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from sitl_plant.probe import documented_patterns
-from tests.sitl.plant_harness import free_udp_port
+from mavtest.link import free_udp_port
 
 pytestmark = pytest.mark.sitl
 
