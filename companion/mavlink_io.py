@@ -63,6 +63,7 @@ HANDLED = frozenset({MSG_HEARTBEAT, MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_EX
 """The message ids the companion reads; others are skipped on the fast path."""
 
 _NO_ATTITUDE = (1.0, 0.0, 0.0, 0.0)
+_SET_ATTITUDE_TARGET = mavlink.MAVLink_set_attitude_target_message
 
 
 class EkfStatusReport(mavlink.MAVLink_message):
@@ -270,6 +271,7 @@ class MavlinkCodec:
         r0, r1, r2 = rates_frd_rad_s
         if not (math.isfinite(r0) and math.isfinite(r1) and math.isfinite(r2) and math.isfinite(thrust)):
             raise ValueError(f"non-finite setpoint: rates {rates_frd_rad_s}, thrust {thrust}")
-        return self._pack(self._mav.set_attitude_target_encode(
-            time_boot_ms & 0xFFFFFFFF, target_system, target_component, TYPE_MASK_RATES_THRUST,
-            _NO_ATTITUDE, r0, r1, r2, thrust))
+        # Every control tick: the bytes pymavlink's packer gives (MAVLink 2, trailing zeros
+        # trimmed, signed with a key), without building the message object.
+        return self._enc.pack_scalars(_SET_ATTITUDE_TARGET, time_boot_ms & 0xFFFFFFFF, *_NO_ATTITUDE, r0, r1, r2,
+                                      thrust, target_system, target_component, TYPE_MASK_RATES_THRUST)

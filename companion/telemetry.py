@@ -19,7 +19,8 @@ Congestion policy
 -----------------
 :class:`ZenohTelemetry` never lets the network touch the control loop: ``step()``
 and ``event()`` only put the caller's dict on the background publisher's queue
-(:class:`mavwire.zenoh_session.BackgroundPublisher`). When
+(:class:`mavwire.zenoh_session.BackgroundPublisher`), which sends what came in
+:data:`~mavwire.zenoh_session.BURST_S` as one burst. When
 :data:`~mavwire.zenoh_session.DEFAULT_QUEUE_SIZE` step samples are waiting, a new one
 is dropped and counted (events are never dropped). Steps go at priority DATA
 (batched), events at DATA_HIGH, sent at once (express), both with

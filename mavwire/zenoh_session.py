@@ -24,9 +24,11 @@ Publishing
 ----------
 :class:`BackgroundPublisher` never lets the network touch the caller's loop: its
 ``offer()`` only puts the value on an in-memory queue (a few microseconds: the cost
-of waking a thread); a background thread, once the caller has had
-:data:`HANDOFF_DEFER_S` to reach its next wait, encodes the JSON of everything queued
-(:func:`encode`) and puts it on Zenoh. When ``queue_size`` droppable values are
+of waking a thread, paid once per burst); a background thread, woken by the first
+value of a burst, waits :data:`BURST_S`, then encodes the JSON of everything queued
+meanwhile (:func:`encode`) and puts it on Zenoh, one value after the other: Zenoh
+batches them into a few TCP writes, so every subscriber wakes once per burst, not
+once per control tick. When ``queue_size`` droppable values are
 waiting, a new one is dropped and counted (values of channels that are not droppable,
 such as events, never are). Publishers should be declared with
 ``CongestionControl.BLOCK`` and reliable transport, so that no sample is lost while
@@ -62,8 +64,9 @@ log = logging.getLogger(__name__)
 JSON_ENCODING = zenoh.Encoding.APPLICATION_JSON
 DEFAULT_QUEUE_SIZE = 4096
 """Values that may wait for the publishing thread (~4 s at 1 kHz); beyond, new ones are dropped."""
-HANDOFF_DEFER_S = 2e-4
-"""How long the publishing thread waits after being woken before it encodes and puts [s]."""
+BURST_S = 1e-2
+"""How long the publishing thread waits after being woken before it encodes and puts [s]: the
+values of that time go out as one burst (at 250 Hz in real time 2-3 samples, in lockstep tens)."""
 
 
 def _finite(obj: Any) -> Any:
@@ -237,9 +240,10 @@ class BackgroundPublisher:
 
     def _drain(self) -> None:
         while (item := self._queue.get()) is not None:
-            # Let the caller's thread reach its next wait before this thread takes the
-            # interpreter: measured, it halves what the hand-off costs the loop.
-            time.sleep(HANDOFF_DEFER_S)
+            # Collect a burst: the caller's thread reaches its next wait before this thread
+            # takes the interpreter, and this thread, Zenoh and the subscribers wake once
+            # per burst instead of once per tick.
+            time.sleep(BURST_S)
             while item is not None:
                 self._publish(*item)
                 try:

@@ -8,8 +8,8 @@ Once per control tick, when the tick's ATTITUDE goes out, the plant calls
 ``telemetry.truth(truth_from_vehicle(vehicle, time_boot_ms, armed, mode))`` with
 that ATTITUDE's time_boot_ms (or builds the dict from plain values with
 :func:`truth_sample`). ``truth()`` never blocks: it queues the dict, which belongs
-to the publisher from then on, for a background thread that encodes and puts it
-(queue full: the new sample is dropped and counted; puts use
+to the publisher from then on, for a background thread that encodes and puts the
+samples of each :data:`~mavwire.zenoh_session.BURST_S` as one burst (queue full: the new sample is dropped and counted; puts use
 ``CongestionControl.BLOCK``, as the companion's publisher does). Every put carries
 Zenoh ``source_info`` (the publisher's id and the sample's ``seq``), by which the
 subscribers admit one publisher per key.
