@@ -25,9 +25,11 @@ vehicle follow the estimate's wander; above it the gyro. The rate handed on,
 ``r_f + b``, has no direct term of the reported angle (``b`` integrates it), so the
 estimate's per-tick roughness reaches the torque only integrated.
 
-Each step is the exact zero-order-hold solution over the step's dt (from the
-stamps), so irregular ticks (4, 8, 16 ms) are handled without a kick; yaw's
-innovation is wrapped to (-pi, pi].
+Each step solves the equations exactly over the step's dt (from the stamps): the
+low-pass for the reported rate held over the step, then the observer for the reported
+angle and the new filtered rate held over it. Irregular ticks (4, 8, 16 ms) are
+therefore handled without a kick (with a still gyro one 8 ms step is two 4 ms steps to
+rounding); yaw's innovation is wrapped to (-pi, pi].
 """
 
 from __future__ import annotations
