@@ -61,6 +61,10 @@ FORCE_MAGIC = 21196
 TAKEOFF_TRIGGER_M = 0.2
 """Flying on the estimate, a landed vehicle leaves idle only for a setpoint this far above it (as PX4's
 takeoff handling triggers a takeoff) [m]."""
+TAKEOFF_DONE_M = 0.2
+"""Takeoff hands over to Hold within this height of its target [m]."""
+RTL_HOME_REACHED_M = 1.0
+"""Return starts its descent within this horizontal distance of home [m]."""
 ARMING_DENIED_TEXT = "Arming denied: Resolve system health failures first"
 """PX4's STATUSTEXT for a refused arm (the reason itself travels as a MAVLink event)."""
 
@@ -170,6 +174,10 @@ class Autopilot:
         self._ctl = np.zeros(kernel.CTL_SIZE)
         self._ctl_live = False
         """Whether ``_ctl`` (the compiled path's copy) is newer than the Python controller state."""
+        self._pctl = np.zeros(kernel.PCTL_SIZE)
+        self._pctl_live = False
+        """Whether ``_pctl`` (the compiled position modes' copy) is newer than ``_pos_state``."""
+        self._nav = np.zeros(kernel.NAV_SIZE)
         self._yaw_torque_lp = 0.0
         self._texts: list[tuple[int, str]] = []
         self.denial_reason = ""
@@ -198,6 +206,11 @@ class Autopilot:
             vp.mass_kg, vp.ixx_kg_m2, vp.iyy_kg_m2, vp.izz_kg_m2, vp.arm_length_m, vp.kf_n_s2, vp.km_n_m_s2,
             vp.jr_kg_m2, vp.omega_max_rad_s, vp.omega_min_rad_s, vp.motor_tau_s, vp.drag_x_n_s_m,
             vp.drag_y_n_s_m, vp.drag_z_n_s_m, vp.gravity_m_s2, *self.vehicle.rotor_efficiency])
+        pg = self._pg
+        self._kernel_pos_gains = np.array([
+            pg.xy_p, pg.z_p, pg.xy_vel_p, pg.xy_vel_i, pg.xy_vel_d, pg.z_vel_p, pg.z_vel_i, pg.z_vel_d,
+            pg.xy_vel_max, pg.z_vel_max_up, pg.z_vel_max_dn, pg.hover_thrust, pg.thrust_min, pg.thrust_max,
+            vp.gravity_m_s2 * math.tan(pg.tilt_max_rad), *self._att_p, *self._limits])
 
     # --- state read-outs ------------------------------------------------------
     def navigation_estimate(self, position_ned_m: tuple[float, float, float],
@@ -364,6 +377,7 @@ class Autopilot:
         self._hold = _Hold(self._takeoff_target() if self.nav_state == "AUTO_TAKEOFF" else self.home_ned,
                            self._yaw_ned())
         self._ctl_live = False
+        self._pctl_live = False
         self._rate_state = fc.RateState()
         self._pos_state = fc.PosState()
         self.vehicle.wind_start_s = self.vehicle.t_s
@@ -423,6 +437,7 @@ class Autopilot:
 
     def _enter(self, name: str) -> None:
         self._pos_state = fc.PosState()
+        self._pctl_live = False
         self._rtl_descending = False
         pos = self._takeoff_target() if name == "AUTO_TAKEOFF" else self._pos_ned()
         self._hold = _Hold(pos, self._yaw_ned())
@@ -455,7 +470,12 @@ class Autopilot:
     def advance(self, n_steps: int) -> None:
         """Run ``n_steps`` physics steps of the commander, controllers and vehicle."""
         while n_steps > 0:
-            done = self._advance_compiled(n_steps) if self._compiled_path_holds(n_steps) else 0
+            if self._compiled_path_holds(n_steps):
+                done = self._advance_compiled(n_steps)
+            elif self._position_path_holds():
+                done = self._advance_position(n_steps)
+            else:
+                done = 0
             if done == 0:
                 self._step()
                 done = 1
@@ -470,9 +490,8 @@ class Autopilot:
         t_last = (v.steps + n - 1) * v.dt_s
         return self.last_setpoint_s is not None and t_last - self.last_setpoint_s < self.params["COM_OF_LOSS_T"]
 
-    def _advance_compiled(self, n: int) -> int:
-        """Up to ``n`` steps in :mod:`sitl_plant.kernel`; returns how many it ran (it stops before touchdown)."""
-        v = self.vehicle
+    def _load_ctl(self) -> np.ndarray:
+        """The compiled rate loop's state, from the Python controller state unless the kernel's is newer."""
         ctl = self._ctl
         if not self._ctl_live:
             rs = self._rate_state
@@ -482,6 +501,12 @@ class Autopilot:
             ctl[7] = self._yaw_torque_lp
             ctl[8:11] = self._sat_pos
             ctl[11:14] = self._sat_neg
+        return ctl
+
+    def _advance_compiled(self, n: int) -> int:
+        """Up to ``n`` steps in :mod:`sitl_plant.kernel`; returns how many it ran (it stops before touchdown)."""
+        v = self.vehicle
+        ctl = self._load_ctl()
         x = np.array(v.x)
         done = kernel.offboard_rate_steps(x, n, v.dt_s, self.sp.rates_array, self.sp.thrust, self._kernel_prm,
                                           self._kernel_gains, ctl, v.wind_samples(n))
@@ -495,8 +520,76 @@ class Autopilot:
             self.landed_state = IN_AIR
         return done
 
+    def _position_path_holds(self) -> bool:
+        """Whether the next steps are a position-controlled mode in the air that :func:`kernel.position_steps`
+        can fly with its setpoint fixed and nothing for the commander to do (it stops at Takeoff's altitude)."""
+        if not (kernel.AVAILABLE and self.armed and not (self.nav_state == "OFFBOARD" and not self.failsafe)
+                and not self.landed and not self.vehicle.on_ground):
+            return False
+        if self.user_intended_mode == "OFFBOARD" and self.failsafe and self.offboard_signal(self.vehicle.t_s):
+            return False  # the signal is back: the commander ends the failsafe
+        if self._estimate is None:
+            # On the truth the setpoint of Return's cruise moves with the vehicle at every step.
+            return not (self.nav_state == "AUTO_RTL" and not self._rtl_descending)
+        # On the estimate, which holds still over the call, the hand-overs are decided once.
+        pos = self._estimate[0]
+        if self.nav_state == "AUTO_TAKEOFF":
+            return not abs(pos[2] - self._hold.pos[2]) < TAKEOFF_DONE_M
+        if self.nav_state == "AUTO_RTL" and not self._rtl_descending:
+            return not math.hypot(pos[0] - self.home_ned[0], pos[1] - self.home_ned[1]) < RTL_HOME_REACHED_M
+        return True
+
+    def _advance_position(self, n: int) -> int:
+        """Up to ``n`` steps of a position-controlled mode in :func:`kernel.position_steps`; returns how many ran."""
+        v = self.vehicle
+        ctl = self._load_ctl()
+        pctl = self._pctl
+        if not self._pctl_live:
+            ps = self._pos_state
+            pctl[0:3] = ps.vel_integral
+            pctl[3:6] = ps.vel_prev if ps.vel_prev is not None else (0.0, 0.0, 0.0)
+            pctl[6] = 1.0 if ps.vel_prev is not None else 0.0
+        nav = self._nav
+        pos_sp, vel_ff = self._position_setpoint()
+        yaw = self._hold.yaw
+        nav[0:3] = pos_sp
+        nav[3:6] = vel_ff
+        nav[6] = -math.sin(yaw)
+        nav[7] = math.cos(yaw)
+        on_estimate = self._estimate is not None
+        nav[8] = 1.0 if on_estimate else 0.0
+        if self._estimate is not None:
+            nav[9:12] = self._estimate[0]
+            nav[12:15] = self._estimate[1]
+        nav[15] = 1.0 if self.nav_state == "AUTO_TAKEOFF" and not on_estimate else 0.0
+        nav[16] = TAKEOFF_DONE_M
+        x = np.array(v.x)
+        done = kernel.position_steps(x, n, v.dt_s, nav, self._kernel_prm, self._kernel_gains, self._kernel_pos_gains,
+                                     ctl, pctl, v.wind_samples(n))
+        if done:
+            self._ctl_live = True
+            self._pctl_live = True
+            v.commit_steps(done, x.tolist(), (float(ctl[18]), float(ctl[19]), float(ctl[20])))
+            self.thrust_in_force = float(pctl[7])
+            self.rates_sp_in_force = (float(ctl[15]), float(ctl[16]), float(ctl[17]))
+            self.q_sp_in_force = (float(pctl[8]), float(pctl[9]), float(pctl[10]), float(pctl[11]))
+            self._took_off = True
+            s = self.nav_state
+            if s == "AUTO_LAND" or (s == "AUTO_RTL" and self._rtl_descending):
+                self.landed_state = LANDING
+            elif s == "AUTO_TAKEOFF":
+                self.landed_state = TAKEOFF
+            else:
+                self.landed_state = IN_AIR
+        return done
+
     def _sync_from_compiled(self) -> None:
         """Hand the controller state the kernel kept back to the Python path."""
+        if self._pctl_live:
+            p = self._pctl
+            self._pos_state = fc.PosState((float(p[0]), float(p[1]), float(p[2])),
+                                          (float(p[3]), float(p[4]), float(p[5])))
+            self._pctl_live = False
         if self._ctl_live:
             ctl = self._ctl
             self._rate_state = fc.RateState((float(ctl[0]), float(ctl[1]), float(ctl[2])),
@@ -571,11 +664,11 @@ class Autopilot:
                 self._end_failsafe()
         # Auto modes that hand over.
         if self.nav_state == "AUTO_TAKEOFF":
-            if abs(self._pos_ned()[2] - self._hold.pos[2]) < 0.2:
+            if abs(self._pos_ned()[2] - self._hold.pos[2]) < TAKEOFF_DONE_M:
                 self._command_mode("AUTO_LOITER")  # the navigator switches to Hold (the intended mode too)
         elif self.nav_state == "AUTO_RTL" and not self._rtl_descending:
             pos = self._pos_ned()
-            if math.hypot(pos[0] - self.home_ned[0], pos[1] - self.home_ned[1]) < 1.0:
+            if math.hypot(pos[0] - self.home_ned[0], pos[1] - self.home_ned[1]) < RTL_HOME_REACHED_M:
                 # Home reached: Return lands there (PX4 stays in Return while it does).
                 self._rtl_descending = True
                 self._hold = _Hold((self.home_ned[0], self.home_ned[1], pos[2]), self._hold.yaw)

@@ -6,10 +6,17 @@ the yaw-torque filter of :meth:`sitl_plant.autopilot.Autopilot._control`,
 and :func:`sitl_plant.dynamics.rk4_step`, stepped one millisecond at a time in
 Python. :func:`offboard_rate_steps` fuses them for the case that dominates a
 companion-flown flight (armed, airborne, OFFBOARD with a body-rate setpoint held
-between two control ticks) and runs several steps per call. It mirrors the
-reference operation for operation, so both give the same floating-point results
-(tests compare them); it is used only when numba is importable and
-``SITL_PLANT_PURE_PYTHON`` is not set.
+between two control ticks) and runs several steps per call. :func:`position_steps`
+puts :func:`sitl_plant.flightcontrol.position_control`,
+:func:`~sitl_plant.flightcontrol.quaternion_from_thrust_and_yaw` and
+:func:`~sitl_plant.flightcontrol.attitude_control` in front of the same rate loop and
+physics, for the autopilot's own position-controlled modes in the air (Hold, Takeoff,
+Land, Return, the failsafe's descent in place) with the position setpoint fixed over
+the call. Both mirror the reference operation for operation (``math.hypot`` as
+CPython computes it, Python's ``min``/``max``), so both give the same floating-point
+results (tests compare them); both stop before a step that ends below the ground,
+leaving the controller state as it was before that step. They are used only when
+numba is importable and ``SITL_PLANT_PURE_PYTHON`` is not set.
 
 Array layouts (float64):
 
@@ -20,7 +27,17 @@ Array layouts (float64):
 * ``ctl``: integral(3), previous rate(3), has previous rate, yaw low-pass state,
   saturation positive(3), saturation negative(3), thrust shifted, rate setpoint
   in force(3), acceleration of the last step(3) (21), updated in place;
-* ``wind``: disturbance accelerations per step at its start, middle and end (n, 3, 6).
+* ``wind``: disturbance accelerations per step at its start, middle and end (n, 3, 6);
+* ``nav`` (position modes): position setpoint NED [m] (3, NaN: velocity only), velocity
+  feed-forward NED [m/s] (3), -sin and cos of the held heading, flies on the estimate
+  (0/1), the estimate's NED position [m] (3) and velocity [m/s] (3), stop at the Takeoff
+  altitude (0/1), its tolerance [m] (17);
+* ``pg`` (position modes): MPC_XY_P, MPC_Z_P, the velocity PID's xy P, I, D and z P, I, D,
+  MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN, hover, minimum and maximum thrust,
+  the largest horizontal acceleration ``g tan(MPC_TILTMAX_AIR)`` [m/s^2], the attitude P
+  gains (3), the rate limits [rad/s] (3) (21);
+* ``pctl`` (position modes): velocity integral (3), previous velocity (3), has previous
+  velocity, thrust and attitude setpoint (4, NED) of the last step (12), updated in place.
 """
 
 from __future__ import annotations
@@ -40,6 +57,9 @@ except ImportError:  # pragma: no cover - exercised by the pure-Python test run
     njit = None
 
 CTL_SIZE = 21
+NAV_SIZE = 17
+POS_GAINS_SIZE = 21
+PCTL_SIZE = 12
 
 
 def _derivative(x, cmd, prm, d, out):  # noqa: ANN001 - compiled
@@ -155,6 +175,46 @@ def _allocate(thrust, roll, pitch, yaw, m, ctl):  # noqa: ANN001 - compiled
     ctl[14] = 1.0 if shift != 0.0 else 0.0
 
 
+def _rate_step(x, h, rate, rate_sp, thrust, prm, gains, ctl, wind, xn, k1, k2, k3, k4, tmp, torque, m, cmd):  # noqa: ANN001
+    """Rate PID, yaw-torque filter, allocation, rotor commands and one RK4 step of ``x`` into ``xn``."""
+    for i in range(3):
+        e = rate_sp[i] - rate[i]
+        accel = 0.0
+        if ctl[6] != 0.0 and h > 0.0:
+            accel = (rate[i] - ctl[3 + i]) / h
+        torque[i] = gains[12 + i] * (gains[i] * e + ctl[i] - gains[6 + i] * accel + gains[9 + i] * rate_sp[i])
+        sat_p = ctl[8 + i] != 0.0
+        sat_n = ctl[11 + i] != 0.0
+        if not ((sat_p and e > 0.0) or (sat_n and e < 0.0)):
+            r = e / RATE_I_ATTENUATION_RAD_S
+            factor = max(0.0, 1.0 - r * r)
+            lim = gains[15 + i]
+            ctl[i] = max(-lim, min(lim, ctl[i] + factor * gains[3 + i] * e * h))
+    for i in range(3):
+        ctl[3 + i] = rate[i]
+    ctl[6] = 1.0
+    yaw_t = torque[2]
+    a = gains[18]
+    if a > 0.0:
+        ctl[7] += a * (yaw_t - ctl[7])
+        yaw_t = ctl[7]
+    _allocate(thrust, torque[0], torque[1], yaw_t, m, ctl)
+    for i in range(4):
+        cmd[i] = max(prm[9], prm[8] * math.sqrt(m[i]))
+    _rk4(x, cmd, prm, h, wind[0], wind[1], wind[2], xn, k1, k2, k3, k4, tmp)
+
+
+def _accept_step(x, xn, h, rate_sp, ctl):  # noqa: ANN001 - compiled
+    inv_h = 1.0 / h
+    ctl[18] = (xn[3] - x[3]) * inv_h
+    ctl[19] = (xn[4] - x[4]) * inv_h
+    ctl[20] = (xn[5] - x[5]) * inv_h
+    for i in range(3):
+        ctl[15 + i] = rate_sp[i]
+    for i in range(x.shape[0]):
+        x[i] = xn[i]
+
+
 def _offboard_rate_steps(x, n, h, rate_cmd, thrust, prm, gains, ctl, wind):  # noqa: ANN001 - compiled
     xn = np.empty_like(x)
     k1 = np.empty_like(x)
@@ -167,6 +227,7 @@ def _offboard_rate_steps(x, n, h, rate_cmd, thrust, prm, gains, ctl, wind):  # n
     torque = np.empty(3)
     m = np.empty(4)
     cmd = np.empty(4)
+    saved = np.empty_like(ctl)
     done = 0
     for step in range(n):
         # Body rates FRD from the paper-frame state.
@@ -175,41 +236,220 @@ def _offboard_rate_steps(x, n, h, rate_cmd, thrust, prm, gains, ctl, wind):  # n
         rate[2] = -x[12]
         for i in range(3):
             rate_sp[i] = rate[i] if math.isnan(rate_cmd[i]) else rate_cmd[i]
-        for i in range(3):
-            e = rate_sp[i] - rate[i]
-            accel = 0.0
-            if ctl[6] != 0.0 and h > 0.0:
-                accel = (rate[i] - ctl[3 + i]) / h
-            torque[i] = gains[12 + i] * (gains[i] * e + ctl[i] - gains[6 + i] * accel + gains[9 + i] * rate_sp[i])
-            sat_p = ctl[8 + i] != 0.0
-            sat_n = ctl[11 + i] != 0.0
-            if not ((sat_p and e > 0.0) or (sat_n and e < 0.0)):
-                r = e / RATE_I_ATTENUATION_RAD_S
-                factor = max(0.0, 1.0 - r * r)
-                lim = gains[15 + i]
-                ctl[i] = max(-lim, min(lim, ctl[i] + factor * gains[3 + i] * e * h))
-        for i in range(3):
-            ctl[3 + i] = rate[i]
-        ctl[6] = 1.0
-        yaw_t = torque[2]
-        a = gains[18]
-        if a > 0.0:
-            ctl[7] += a * (yaw_t - ctl[7])
-            yaw_t = ctl[7]
-        _allocate(thrust, torque[0], torque[1], yaw_t, m, ctl)
-        for i in range(4):
-            cmd[i] = max(prm[9], prm[8] * math.sqrt(m[i]))
-        _rk4(x, cmd, prm, h, wind[step, 0], wind[step, 1], wind[step, 2], xn, k1, k2, k3, k4, tmp)
+        saved[:] = ctl
+        _rate_step(x, h, rate, rate_sp, thrust, prm, gains, ctl, wind[step], xn, k1, k2, k3, k4, tmp, torque, m, cmd)
         if xn[2] < 0.0:
-            break  # touching down: the reference path handles the ground
-        inv_h = 1.0 / h
-        ctl[18] = (xn[3] - x[3]) * inv_h
-        ctl[19] = (xn[4] - x[4]) * inv_h
-        ctl[20] = (xn[5] - x[5]) * inv_h
-        for i in range(3):
-            ctl[15 + i] = rate_sp[i]
-        for i in range(x.shape[0]):
-            x[i] = xn[i]
+            ctl[:] = saved
+            break  # touching down: the reference path handles the ground (and runs this step again)
+        _accept_step(x, xn, h, rate_sp, ctl)
+        done += 1
+    return done
+
+
+def _pmin(a, b):  # noqa: ANN001 - compiled
+    """Python's ``min(a, b)``: the first unless the second is smaller."""
+    return b if b < a else a
+
+
+def _pmax(a, b):  # noqa: ANN001 - compiled
+    """Python's ``max(a, b)``: the first unless the second is larger."""
+    return b if b > a else a
+
+
+def _split(x):  # noqa: ANN001 - compiled
+    t = x * 134217729.0  # Veltkamp's constant, 2**27 + 1
+    hi = t - (t - x)
+    return hi, x - hi
+
+
+def _mul_exact(x, y):  # noqa: ANN001 - compiled
+    """Dekker's product: (hi, lo) with hi + lo == x * y exactly."""
+    xh, xl = _split(x)
+    yh, yl = _split(y)
+    p = xh * yh
+    q = xh * yl + xl * yh
+    z = p + q
+    return z, p - z + q + xl * yl
+
+
+def _hypot(a, b):  # noqa: ANN001 - compiled
+    """CPython's ``math.hypot(a, b)`` to the last bit (its vector_norm); the C library's differs by an ulp at times."""
+    a = abs(a)
+    b = abs(b)
+    mx = 0.0
+    if a > mx:
+        mx = a
+    if b > mx:
+        mx = b
+    if math.isinf(mx):
+        return mx
+    if math.isnan(a) or math.isnan(b):
+        return math.nan
+    if mx == 0.0:
+        return mx
+    factor = 1.0
+    _, e = math.frexp(mx)
+    if e < -1023:  # subnormal: scale to normal first, as CPython does
+        dbl_min = 2.2250738585072014e-308
+        a /= dbl_min
+        b /= dbl_min
+        mx /= dbl_min
+        factor = dbl_min
+        _, e = math.frexp(mx)
+    scale = math.ldexp(1.0, -e)
+    csum = 1.0
+    frac1 = 0.0
+    frac2 = 0.0
+    for v in (a, b):
+        v *= scale
+        hi, lo = _mul_exact(v, v)
+        s = csum + hi
+        frac2 += (csum - s) + hi
+        csum = s
+        frac1 += lo
+    r = math.sqrt(csum - 1.0 + (frac1 + frac2))
+    hi, lo = _mul_exact(-r, r)
+    s = csum + hi
+    frac2 += (csum - s) + hi
+    csum = s
+    frac1 += lo
+    d = csum - 1.0 + (frac1 + frac2)
+    r += d / (2.0 * r)
+    return factor * (r / scale)
+
+
+def _position_control(pg, nav, pos, vel, h, g, pctl, direction):  # noqa: ANN001 - compiled
+    """:func:`sitl_plant.flightcontrol.position_control`: the thrust direction into ``direction``; returns the thrust."""
+    vsp0 = nav[3] if math.isnan(nav[0]) else pg[0] * (nav[0] - pos[0]) + nav[3]
+    vsp1 = nav[4] if math.isnan(nav[1]) else pg[0] * (nav[1] - pos[1]) + nav[4]
+    vsp2 = nav[5] if math.isnan(nav[2]) else pg[1] * (nav[2] - pos[2]) + nav[5]
+    hv = _hypot(vsp0, vsp1)
+    if hv > pg[8]:
+        vsp0 *= pg[8] / hv
+        vsp1 *= pg[8] / hv
+    vsp2 = _pmax(-pg[9], _pmin(pg[10], vsp2))
+    e0 = vsp0 - vel[0]
+    e1 = vsp1 - vel[1]
+    e2 = vsp2 - vel[2]
+    dv0 = dv1 = dv2 = 0.0
+    if pctl[6] != 0.0 and h > 0.0:
+        dv0 = (vel[0] - pctl[3]) / h
+        dv1 = (vel[1] - pctl[4]) / h
+        dv2 = (vel[2] - pctl[5]) / h
+    acc0 = pg[2] * e0 + pctl[0] - pg[4] * dv0
+    acc1 = pg[2] * e1 + pctl[1] - pg[4] * dv1
+    acc2 = pg[5] * e2 + pctl[2] - pg[7] * dv2
+    fx, fy, fz = acc0, acc1, -g
+    horiz = _hypot(fx, fy)
+    max_h = pg[14]
+    if horiz > max_h:
+        fx *= max_h / horiz
+        fy *= max_h / horiz
+    norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+    direction[0] = fx / norm
+    direction[1] = fy / norm
+    direction[2] = fz / norm
+    thrust = pg[11] * (1.0 - acc2 / g) / -direction[2]
+    thrust = _pmax(pg[12], _pmin(pg[13], thrust))
+    if (thrust <= pg[12] and e2 >= 0.0) or (thrust >= pg[13] and e2 <= 0.0):
+        e2 = 0.0
+    pctl[0] = _pmax(-g, _pmin(g, pctl[0] + pg[3] * e0 * h))
+    pctl[1] = _pmax(-g, _pmin(g, pctl[1] + pg[3] * e1 * h))
+    pctl[2] = _pmax(-g, _pmin(g, pctl[2] + pg[6] * e2 * h))
+    pctl[3] = vel[0]
+    pctl[4] = vel[1]
+    pctl[5] = vel[2]
+    pctl[6] = 1.0
+    return thrust
+
+
+def _quaternion_from_thrust_and_yaw(d, ycx, ycy, q):  # noqa: ANN001 - compiled
+    """:func:`sitl_plant.flightcontrol.quaternion_from_thrust_and_yaw` with the heading's (-sin, cos) given."""
+    zx, zy, zz = -d[0], -d[1], -d[2]
+    n = math.sqrt(zx * zx + zy * zy + zz * zz)
+    zx, zy, zz = zx / n, zy / n, zz / n
+    ycz = 0.0
+    xx, xy, xz = ycy * zz - ycz * zy, ycz * zx - ycx * zz, ycx * zy - ycy * zx
+    n = math.sqrt(xx * xx + xy * xy + xz * xz)
+    xx, xy, xz = xx / n, xy / n, xz / n
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+    m00, m11, m22 = xx, yy, zz
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        q[0], q[1], q[2], q[3] = 0.25 * s, (yz - zy) / s, (zx - xz) / s, (xy - yx) / s
+    elif m00 > m11 and m00 > m22:
+        s = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
+        q[0], q[1], q[2], q[3] = (yz - zy) / s, 0.25 * s, (yx + xy) / s, (zx + xz) / s
+    elif m11 > m22:
+        s = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
+        q[0], q[1], q[2], q[3] = (zx - xz) / s, (yx + xy) / s, 0.25 * s, (zy + yz) / s
+    else:
+        s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
+        q[0], q[1], q[2], q[3] = (xy - yx) / s, (zx + xz) / s, (zy + yz) / s, 0.25 * s
+
+
+def _attitude_control(x, q_sp, pg, rate_sp):  # noqa: ANN001 - compiled
+    """:func:`sitl_plant.flightcontrol.attitude_control` without feed-forward, from the paper-frame state."""
+    aw, ax, ay, az = x[6], -x[7], x[8], x[9]  # conjugate of the NED attitude (w, x, -y, -z)
+    bw, bx, by, bz = q_sp[0], q_sp[1], q_sp[2], q_sp[3]
+    qe0 = aw * bw - ax * bx - ay * by - az * bz
+    qe1 = aw * bx + ax * bw + ay * bz - az * by
+    qe2 = aw * by - ax * bz + ay * bw + az * bx
+    qe3 = aw * bz + ax * by - ay * bx + az * bw
+    s = 2.0 if qe0 >= 0.0 else -2.0
+    rate_sp[0] = _pmax(-pg[18], _pmin(pg[18], pg[15] * s * qe1 + 0.0))
+    rate_sp[1] = _pmax(-pg[19], _pmin(pg[19], pg[16] * s * qe2 + 0.0))
+    rate_sp[2] = _pmax(-pg[20], _pmin(pg[20], pg[17] * s * qe3 + 0.0))
+
+
+def _position_steps(x, n, h, nav, prm, gains, pg, ctl, pctl, wind):  # noqa: ANN001 - compiled
+    xn = np.empty_like(x)
+    k1 = np.empty_like(x)
+    k2 = np.empty_like(x)
+    k3 = np.empty_like(x)
+    k4 = np.empty_like(x)
+    tmp = np.empty_like(x)
+    rate = np.empty(3)
+    rate_sp = np.empty(3)
+    torque = np.empty(3)
+    m = np.empty(4)
+    cmd = np.empty(4)
+    pos = np.empty(3)
+    vel = np.empty(3)
+    direction = np.empty(3)
+    q_sp = np.empty(4)
+    saved = np.empty_like(ctl)
+    saved_p = np.empty_like(pctl)
+    g = prm[14]
+    done = 0
+    for step in range(n):
+        if nav[8] != 0.0:  # flying on the estimate: it holds still between two of them
+            for i in range(3):
+                pos[i] = nav[9 + i]
+                vel[i] = nav[12 + i]
+        else:
+            pos[0], pos[1], pos[2] = x[0], -x[1], -x[2]
+            vel[0], vel[1], vel[2] = x[3], -x[4], -x[5]
+        if nav[15] != 0.0 and abs(pos[2] - nav[2]) < nav[16]:
+            break  # Takeoff has reached its altitude: the commander hands over to Hold
+        saved[:] = ctl
+        saved_p[:] = pctl
+        thrust = _position_control(pg, nav, pos, vel, h, g, pctl, direction)
+        _quaternion_from_thrust_and_yaw(direction, nav[6], nav[7], q_sp)
+        _attitude_control(x, q_sp, pg, rate_sp)
+        rate[0] = x[10]
+        rate[1] = -x[11]
+        rate[2] = -x[12]
+        _rate_step(x, h, rate, rate_sp, thrust, prm, gains, ctl, wind[step], xn, k1, k2, k3, k4, tmp, torque, m, cmd)
+        if xn[2] < 0.0:
+            ctl[:] = saved
+            pctl[:] = saved_p
+            break  # touching down: the reference path handles the ground (and runs this step again)
+        _accept_step(x, xn, h, rate_sp, ctl)
+        pctl[7] = thrust
+        for i in range(4):
+            pctl[8 + i] = q_sp[i]
         done += 1
     return done
 
@@ -223,6 +463,9 @@ def warm_up() -> None:
     x[6] = 1.0
     prm = np.array([0.65, 7.5e-3, 7.5e-3, 1.3e-2, 0.23, 3.13e-5, 7.5e-7, 6e-5, 400.0, 0.0, 0.02, 0.01, 0.01, 0.01, 9.81, 1.0, 1.0, 1.0, 1.0])
     offboard_rate_steps(x, 1, 1e-3, np.zeros(3), 0.3, prm, np.zeros(19), np.zeros(CTL_SIZE), np.zeros((1, 3, 6)))
+    pg = np.ones(POS_GAINS_SIZE)
+    position_steps(x, 1, 1e-3, np.zeros(NAV_SIZE), prm, np.zeros(19), pg, np.zeros(CTL_SIZE), np.zeros(PCTL_SIZE),
+                   np.zeros((1, 3, 6)))
 
 
 if njit is not None:
@@ -230,8 +473,20 @@ if njit is not None:
     _rk4 = njit(cache=True)(_rk4)
     _mix = njit(cache=True)(_mix)
     _allocate = njit(cache=True)(_allocate)
+    _rate_step = njit(cache=True)(_rate_step)
+    _accept_step = njit(cache=True)(_accept_step)
+    _pmin = njit(cache=True)(_pmin)
+    _pmax = njit(cache=True)(_pmax)
+    _split = njit(cache=True)(_split)
+    _mul_exact = njit(cache=True)(_mul_exact)
+    _hypot = njit(cache=True)(_hypot)
+    _position_control = njit(cache=True)(_position_control)
+    _quaternion_from_thrust_and_yaw = njit(cache=True)(_quaternion_from_thrust_and_yaw)
+    _attitude_control = njit(cache=True)(_attitude_control)
     offboard_rate_steps = njit(cache=True)(_offboard_rate_steps)
+    position_steps = njit(cache=True)(_position_steps)
     AVAILABLE = True
 else:
     offboard_rate_steps = None
+    position_steps = None
     AVAILABLE = False
