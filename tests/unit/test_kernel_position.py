@@ -97,3 +97,7 @@ def test_hypot_is_cpythons():
     hyp = kernel._hypot
     for x, y in list(zip(a.tolist(), b.tolist())) + [(0.0, 0.0), (-0.0, 3.0), (1e-310, 2e-310), (math.inf, 1.0)]:
         assert hyp(x, y) == math.hypot(x, y), (x, y)
+
+
+def test_warm_up_runs_both_kernels():
+    kernel.warm_up()  # the plant calls it before flying; a failure here would stop the plant at start-up
