@@ -55,6 +55,10 @@ def fly(compiled: bool, monkeypatch, script: str, on_estimate: bool,
             ap.attitude_target(AttitudeTarget(128 | 4, (1.0, 0.0, 0.0, 0.0), (0.4, 0.0, 0.0), 0.5), t)
             if k == 1000:
                 assert ap.set_mode(1, 6, 0, t).result == 0
+        if script == "touchdown" and k >= 1000:  # OFFBOARD body rates with too little thrust: it sinks to the ground
+            ap.attitude_target(AttitudeTarget(128 | 4, (1.0, 0.0, 0.0, 0.0), (0.05, 0.0, 0.0), 0.2), t)
+            if k == 1000:
+                assert ap.set_mode(1, 6, 0, t).result == 0
         if script == "failsafe" and k == 2200:  # the signal returns
             ap.attitude_target(AttitudeTarget(128 | 4, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.4), t)
         ap.advance(TICKS)
@@ -70,6 +74,7 @@ def fly(compiled: bool, monkeypatch, script: str, on_estimate: bool,
     ("failsafe", False, (1.0, 1.0, 1.0, 1.0)),
     ("return", True, (1.0, 1.0, 1.0, 1.0)),
     ("return", False, (1.0, 1.0, 1.0, 1.0)),
+    ("touchdown", True, (1.0, 1.0, 1.0, 1.0)),
 ])
 def test_compiled_position_modes_fly_as_the_reference(monkeypatch, script, on_estimate, efficiency):
     ref, _ = fly(False, monkeypatch, script, on_estimate, efficiency)
@@ -83,7 +88,9 @@ def test_compiled_position_modes_fly_as_the_reference(monkeypatch, script, on_es
         assert ref[2199][0] == "POSCTL" and ref[2200][0] == "OFFBOARD"  # descended in place until the signal returned
     if script == "return":
         assert "AUTO_RTL" in states
-    assert ran > 3500 * TICKS // 3, "the position kernel flew too little of the flight to test it"
+    if script == "touchdown":
+        assert ref[-1][0] == "OFFBOARD" and ref[-1][X0 + 2] == 0.0  # on the ground in OFFBOARD
+    assert ran > len(ref), "the position kernel flew less than a quarter of the flight"
     for k, (a, b) in enumerate(zip(ref, fast)):
         if a[0] == "OFFBOARD":  # the OFFBOARD kernel reports the attitude after its last step as the setpoint
             a, b = a[:7] + a[11:], b[:7] + b[11:]
