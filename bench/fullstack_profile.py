@@ -4,7 +4,8 @@ Flies one scenario through ``mission run --path sitl`` (plant in lockstep, compa
 ``mission analyze``, ``mission record``: one process each on loopback) with every
 Python thread of every process under cProfile (wall clock: a thread's waits show as
 the time of the call that waits, ``select``/``recvfrom``/``get``; a per-thread CPU
-clock would cost a system call per function call and slow the run below real time). The profiling is switched on by a ``sitecustomize``
+clock would cost a system call per function call and slow the run below real time). The profiling is switched on
+by a ``sitecustomize``
 module this script puts first on ``PYTHONPATH`` for the run only; nothing in the
 stack knows about it. cProfile slows pure-Python code down (about 1.5-2x), so read
 the figures as shares and ratios within one run, not as absolute costs.
@@ -205,7 +206,7 @@ def inclusive(stats: dict, suffix: str, name: str) -> tuple[float, int]:
     (recursion counted once: the outermost calls' time)."""
     ct = 0.0
     calls = 0
-    for (path, _line, fn), (cc, nc, _tt, c, _callers) in stats.items():
+    for (path, _line, fn), (cc, _nc, _tt, c, _callers) in stats.items():
         if fn == name and path.endswith(suffix):
             ct += c
             calls += cc

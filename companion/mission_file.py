@@ -158,7 +158,8 @@ def _controller(doc: Mapping[str, Any], where: str) -> tuple[str, dict[str, dict
     overrides: dict[str, dict[str, dict[str, object]]] = {}
     for cname, per_channel in gains_doc.items():
         if cname not in CONTROLLER_NAMES:
-            raise MissionFileError(f"{where}: controller.gains.{cname}: unknown controller (known: {', '.join(CONTROLLER_NAMES)})")
+            known = ", ".join(CONTROLLER_NAMES)
+            raise MissionFileError(f"{where}: controller.gains.{cname}: unknown controller (known: {known})")
         if not isinstance(per_channel, Mapping) or not all(isinstance(v, Mapping) for v in per_channel.values()):
             raise MissionFileError(f"{where}: controller.gains.{cname} must hold one table per channel")
         overrides[cname] = {ch: dict(v) for ch, v in per_channel.items()}

@@ -75,7 +75,6 @@ from companion.autopilots import Autopilot, Mode
 from companion.errors import SessionError
 from companion.mavlink_io import (
     HANDLED,
-    command_name,
     MSG_ATTITUDE,
     MSG_COMMAND_ACK,
     MSG_EKF_STATUS_REPORT,
@@ -87,6 +86,7 @@ from companion.mavlink_io import (
     MSG_SYS_STATUS,
     MavlinkCodec,
     Message,
+    command_name,
     mavlink,
     result_name,
 )
@@ -793,7 +793,7 @@ class Session:
         for _ in range(t.param_attempts):
             for n in missing:
                 self._send_command(self.codec.param_request_read(*self.target, n))
-            self.wait_for(lambda: all(n in self.params for n in missing), t.param_timeout_s)
+            self.wait_for(lambda want=missing: all(n in self.params for n in want), t.param_timeout_s)
             missing = [n for n in missing if n not in self.params]
             if not missing:
                 break

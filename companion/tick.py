@@ -42,8 +42,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from companion import safety
-from companion import actuation_ardupilot, identification
+from companion import actuation_ardupilot, identification, safety
 from companion.actuation import ActuationState, RateLoopModel, Setpoint, ThrustModel, thrust_envelope_n, to_setpoint
 from companion.actuation_ardupilot import ArduPilotAttitudeModel, ArduPilotState
 from companion.control import flight

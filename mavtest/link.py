@@ -101,7 +101,7 @@ class MavClient:
         self.sock.settimeout(max(timeout, 1e-4))
         try:
             data, self.peer = self.sock.recvfrom(65536)
-        except (TimeoutError, socket.timeout):
+        except TimeoutError:
             return []
         msgs = self.rx.parse_buffer(data) or []
         for m in msgs:

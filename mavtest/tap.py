@@ -15,7 +15,6 @@ import threading
 
 from mavtest.link import Tlog, free_udp_port, mavlink
 
-
 _SCRATCH = mavlink.MAVLink(None)
 """Reads the plant's tick stamps while an outage lasts (used by the relay thread only)."""
 

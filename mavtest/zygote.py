@@ -25,7 +25,6 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 
-
 _SERVE = "import sys; from mavtest.zygote import serve; sys.exit(serve())"
 
 

@@ -29,7 +29,8 @@ from typing import Any, TextIO
 
 import zenoh
 
-from mavwire import schema, zenoh_session as zs
+from mavwire import schema
+from mavwire import zenoh_session as zs
 from mavwire.errors import TelemetryError
 from mission.analysis import Analysis, format_summary
 

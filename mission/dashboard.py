@@ -44,7 +44,8 @@ import zenoh
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from mavwire import schema, zenoh_session as zs
+from mavwire import schema
+from mavwire import zenoh_session as zs
 from mavwire.errors import TelemetryError
 from mission.analyze import Lifetime, TelemetryStream, ZenohOptions, open_waiting
 from mission.intake import Intake

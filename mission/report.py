@@ -36,7 +36,6 @@ from mission.metrics import METRIC_NAMES, Metrics
 from mission.scenario import PAPER_SCENARIOS
 from mission.trace import METRIC_CHANNELS
 
-
 # The paper's Tables 1-4 as printed: (RMS, SS_error, Energy) for SMC and 3-ITSMC.
 PAPER_TABLES: dict[str, dict[str, tuple[float, float, float]]] = {
     "paper-z-step": {"smc": (1.2076, -0.0019015, 140.11), "itsmc3": (1.2564, 0.00046393, 68.355)},

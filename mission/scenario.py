@@ -61,10 +61,10 @@ from companion import mission_file
 from companion.control.flight import FlightGains, VehicleModel
 from companion.mission_file import Mission, MissionFileError
 from companion.references import ChannelReference
+from sitl_plant.airframe import ParameterError, QuadParams
 from sitl_plant.allocation import torque_scale_n_m
 from sitl_plant.disturbance import DisturbanceError, Wind, wind_from_mapping
 from sitl_plant.faults import FaultError, LinkFault, SensorFault, parse_fault
-from sitl_plant.airframe import ParameterError, QuadParams
 from sitl_plant.vehicle import check_step
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"

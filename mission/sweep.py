@@ -13,7 +13,8 @@ Distributions (text, in the scenario's ``[sweep.vary]`` or on ``--vary``)::
 
 Names that can be varied (the namespace):
 
-``mass_kg``, ``ixx_kg_m2``, ``iyy_kg_m2``, ``izz_kg_m2``, ``arm_length_m``, ``kf_n_s2``, ``km_n_m_s2``, ``motor_tau_s``, ... (every :class:`sitl_plant.airframe.QuadParams` field)
+``mass_kg``, ``ixx_kg_m2``, ``iyy_kg_m2``, ``izz_kg_m2``, ``arm_length_m``, ``kf_n_s2``, ``km_n_m_s2``,
+``motor_tau_s``, ... (every :class:`sitl_plant.airframe.QuadParams` field)
     the field's entry of ``[uncertainty]``: a fraction in (-1, 1), the true
     vehicle is nominal * (1 + fraction); the controller's belief stays nominal.
     (The ideal path applies U1..U4 directly: rotor constants change only how
@@ -72,8 +73,8 @@ from companion.control.flight import CONTROLLER_NAMES
 from mission.metrics import METRIC_NAMES, Metrics
 from mission.scenario import Scenario, ScenarioError, from_mapping
 from mission.trace import METRIC_CHANNELS
-from sitl_plant.disturbance import AXES
 from sitl_plant.airframe import QuadParams
+from sitl_plant.disturbance import AXES
 
 DEFAULT_DRAWS = 100
 VEHICLE_NAMES = tuple(f.name for f in dataclasses.fields(QuadParams))

@@ -27,9 +27,17 @@ from typing import IO, Any
 from mission.batch import fly_ideal_batch
 from mission.metrics import METRIC_NAMES
 from mission.scenario import Scenario, from_mapping
+from mission.sweep import (
+    SweepError,
+    SweepSpec,
+    draw_parameters,
+    draw_scenario,
+    flight_seed,
+    judge,
+    metrics_document,
+    sweep_document,
+)
 from mission.trace import METRIC_CHANNELS
-from mission.sweep import SweepError, SweepSpec, draw_parameters, draw_scenario, flight_seed, judge, \
-    metrics_document, sweep_document
 
 log = logging.getLogger(__name__)
 
@@ -273,7 +281,8 @@ def write_report(doc: dict[str, Any], out_dir: Path, source: str, cli_vary: Sequ
     ax.bar(controllers, rates)
     ax.set_ylabel("success rate [%]")
     ax.set_ylim(0, 100)
-    ax.set_title(f"{doc['scenario']}: success against {', '.join(f'{k} <= {v:g}' for k, v in doc['criteria'].items()) or 'finite metrics'}",
+    against = ", ".join(f"{k} <= {v:g}" for k, v in doc["criteria"].items()) or "finite metrics"
+    ax.set_title(f"{doc['scenario']}: success against {against}",
                  fontsize=9)
     fig.tight_layout()
     fig.savefig(out_dir / "success.png", dpi=110)

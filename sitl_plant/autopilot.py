@@ -48,7 +48,8 @@ from typing import NamedTuple
 import numpy as np
 
 from mavwire.codec import mavlink
-from sitl_plant import allocation, flightcontrol as fc, frames, kernel
+from sitl_plant import allocation, frames, kernel
+from sitl_plant import flightcontrol as fc
 from sitl_plant.parameters import ParamTable
 from sitl_plant.vehicle import Vehicle
 

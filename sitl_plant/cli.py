@@ -14,10 +14,10 @@ import numpy as np
 from mavwire.errors import LinkError, TelemetryError
 from mavwire.link import parse_endpoint
 from mavwire.signing import load_key
+from sitl_plant.airframe import ParameterError
 from sitl_plant.disturbance import DisturbanceError, parse_wind_spec
 from sitl_plant.faults import parse_fault
 from sitl_plant.parameters import load_param_file, parse_assignment
-from sitl_plant.airframe import ParameterError
 from sitl_plant.server import PROFILES, Plant, PlantConfig
 
 log = logging.getLogger(__name__)

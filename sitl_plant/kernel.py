@@ -484,7 +484,8 @@ def warm_up() -> None:
     x = np.zeros(18)
     x[2] = 10.0
     x[6] = 1.0
-    prm = np.array([0.65, 7.5e-3, 7.5e-3, 1.3e-2, 0.23, 3.13e-5, 7.5e-7, 6e-5, 400.0, 0.0, 0.02, 0.01, 0.01, 0.01, 9.81, 1.0, 1.0, 1.0, 1.0])
+    prm = np.array([0.65, 7.5e-3, 7.5e-3, 1.3e-2, 0.23, 3.13e-5, 7.5e-7, 6e-5, 400.0, 0.0, 0.02, 0.01, 0.01, 0.01, 9.81,
+                    1.0, 1.0, 1.0, 1.0])
     offboard_rate_steps(x, 1, 1e-3, np.zeros(3), 0.3, prm, np.zeros(19), np.zeros(CTL_SIZE), np.zeros((1, 3, 6)))
     pg = np.ones(POS_GAINS_SIZE)
     nav = np.zeros(NAV_SIZE)

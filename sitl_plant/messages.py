@@ -14,10 +14,11 @@ import re
 import struct
 from collections.abc import Callable
 
+from mavwire.codec import Message as MAVLinkMessage
+from mavwire.codec import mavlink
 from sitl_plant import frames
 from sitl_plant.autopilot import Autopilot
 from sitl_plant.estimator import AttitudeEstimate, PositionEstimate
-from mavwire.codec import Message as MAVLinkMessage, mavlink
 
 LAT0_DEG, LON0_DEG, ALT0_M = 47.397742, 8.545594, 489.4
 EARTH_RADIUS_M = 6378137.0

@@ -23,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from mavwire.codec import Message as MAVLinkMessage, mavlink
+from mavwire.codec import Message as MAVLinkMessage
+from mavwire.codec import mavlink
 
 COMMANDER_PERIOD_MS = 10.0
 """PX4's commander handles commands in its 100 Hz cycle."""

@@ -34,17 +34,18 @@ import numpy as np
 from mavwire.codec import Encoder, InputStats, mavlink
 from mavwire.link import Endpoint, UdpLink
 from mavwire.signing import KEY_LEN, Signer
-from sitl_plant import autopilot as apm, frames, kernel, protocol, px4timing
+from sitl_plant import autopilot as apm
+from sitl_plant import frames, kernel, protocol, px4timing
+from sitl_plant.airframe import ParameterError
 from sitl_plant.autopilot import AttitudeTarget, Autopilot, CommandResult
-from sitl_plant.disturbance import AxisModel, Sine, Turbulence, Wind, AXES
-from sitl_plant.faults import LinkFault, LinkFaults, RotorFault, SensorFault, SensorFaults, faults_of_link
+from sitl_plant.disturbance import AXES, AxisModel, Sine, Turbulence, Wind
 from sitl_plant.estimator import AttitudeEstimate, Estimator, PositionEstimate
+from sitl_plant.faults import LinkFault, LinkFaults, RotorFault, SensorFault, SensorFaults, faults_of_link
 from sitl_plant.mavlink_io import DatagramDecoder, MAVLinkMessage
 from sitl_plant.messages import DEFAULT_RATES_HZ, IDEAL_RATES_HZ, REQUEST_ONLY, STREAMS, MessageFactory
-from sitl_plant.parameters import FAULT_PARAMS, INT32, SIM_FIELDS, WIND_PARAMS, BY_NAME, ParamTable
-from sitl_plant.telemetry import truth_from_vehicle
-from sitl_plant.airframe import ParameterError
+from sitl_plant.parameters import BY_NAME, FAULT_PARAMS, INT32, SIM_FIELDS, WIND_PARAMS, ParamTable
 from sitl_plant.protocol import Deferred, MissionManager, PeerState
+from sitl_plant.telemetry import truth_from_vehicle
 from sitl_plant.vehicle import Vehicle
 
 log = logging.getLogger(__name__)

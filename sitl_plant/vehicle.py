@@ -23,9 +23,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from sitl_plant import dynamics as dyn
-from sitl_plant.disturbance import Wind
 from sitl_plant.airframe import ParameterError, QuadParams
-
+from sitl_plant.disturbance import Wind
 
 _NO_COMMAND = (0.0, 0.0, 0.0, 0.0)
 

@@ -67,7 +67,7 @@ def position_ages(sequence: Sequence[tuple[str, int]]) -> dict[int, float]:
 def stamp_ms(msg: object) -> int:
     """A message's time_boot_ms, or its time_usec in ms."""
     t = getattr(msg, "time_boot_ms", None)
-    return int(t) if t is not None else int(getattr(msg, "time_usec")) // 1000
+    return int(t) if t is not None else int(msg.time_usec) // 1000
 
 
 def step_shares(stamps: Sequence[int]) -> dict[int, float]:

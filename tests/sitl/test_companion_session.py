@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from mavwire.link import open_link
 from companion.session import HeartbeatTimeout, Session, SessionTimeouts
+from mavwire.link import open_link
 from tests.sitl.conftest import FAST
 from tests.sitl.fake_autopilot import (
     AP_GUIDED_NOGPS,

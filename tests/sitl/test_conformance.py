@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from sitl_plant.probe import documented_patterns
 from mavtest.link import free_udp_port
+from sitl_plant.probe import documented_patterns
 
 pytestmark = pytest.mark.sitl
 

@@ -14,7 +14,6 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-
 from mission import cli
 from mission.metrics import METRIC_NAMES
 from mission.processes import ProcessFailed, free_port
@@ -22,7 +21,6 @@ from mission.scenario import load
 from mission.sitl import STEP_TOPIC, fly_sitl
 from mission.trace import Trace
 from tests.sitl.zenoh_router import ROUTER
-
 
 pytestmark = pytest.mark.sitl
 

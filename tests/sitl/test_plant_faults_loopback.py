@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from sitl_plant.faults import LinkFault, SensorFault
 from mavtest.inprocess import InProcessPlant
+from sitl_plant.faults import LinkFault, SensorFault
 
 pytestmark = pytest.mark.sitl
 

@@ -10,7 +10,8 @@ import math
 import struct
 
 import pytest
-from hypothesis import HealthCheck, assume, given, settings, strategies as st
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
 
 from mavwire.codec import Encoder, mavlink
 from mavwire.link import Endpoint

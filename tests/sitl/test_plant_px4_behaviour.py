@@ -127,7 +127,7 @@ def test_system_status_is_uninit_while_an_arming_check_fails(sitl_plant_factory)
         for params, mode, status in (((1, 4, 6), LAND, UNINIT), ((1, 6, 0), OFFBOARD, UNINIT),
                                      ((1, 4, 2), TAKEOFF, STANDBY), ((1, 4, 3), HOLD, STANDBY)):
             assert api.command(mavlink.MAV_CMD_DO_SET_MODE, *params).result == 0
-            assert plant_heartbeat(api, lambda h: h.custom_mode == mode).system_status == status
+            assert plant_heartbeat(api, lambda h, mode=mode: h.custom_mode == mode).system_status == status
         # OFFBOARD with a setpoint stream can arm: STANDBY.
         assert api.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == 0
         end = time.monotonic() + 2.5

@@ -10,12 +10,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mavtest.inprocess import InProcessPlant, mavlink
 from sitl_plant.estimator import Estimator
 from sitl_plant.server import px4_seed_sequences
-from tests.reference_stats import PX4_SIH, STEPS_MS, error_stats, position_ages, recorded_altitude_error, \
-    recorded_position_ages, recorded_roughness, recorded_timing, roughness, stamp_ms, step_shares, stream_timing, \
-    tlog_sequence
-from mavtest.inprocess import InProcessPlant, mavlink
+from tests.reference_stats import (
+    PX4_SIH,
+    STEPS_MS,
+    error_stats,
+    position_ages,
+    recorded_altitude_error,
+    recorded_position_ages,
+    recorded_roughness,
+    recorded_timing,
+    roughness,
+    stamp_ms,
+    step_shares,
+    stream_timing,
+    tlog_sequence,
+)
 
 pytestmark = pytest.mark.sitl
 needs_recordings = pytest.mark.skipif(not PX4_SIH.is_dir(), reason="reference recordings not available")

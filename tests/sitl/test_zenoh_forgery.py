@@ -12,7 +12,8 @@ import pytest
 import zenoh
 
 from companion import telemetry as tm
-from mavwire import schema, zenoh_session as zs
+from mavwire import schema
+from mavwire import zenoh_session as zs
 from tests.sitl.test_zenoh_flight import MISSION, ROOT, free_port, procs, read_mcap_steps, tcp, zenoh_args
 from tests.sitl.test_zenoh_tls import _flight_samples
 

@@ -9,8 +9,8 @@ import pytest
 from companion import envelope
 from companion.envelope import Envelope, EnvelopeError
 from companion.frames import PaperMeasurement
-from mavwire.codec import SeqStats
 from companion.references import ChannelReference, segments_from_list
+from mavwire.codec import SeqStats
 
 
 def ref(*segments: dict) -> ChannelReference:

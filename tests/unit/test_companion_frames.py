@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from companion.frames import to_paper_frame, torques_to_frd
 from companion.control import flight
+from companion.frames import to_paper_frame, torques_to_frd
 
 
 def test_ned_frd_measurement_maps_to_z_up_flu():

@@ -10,13 +10,13 @@ import pytest
 from companion.identification import (
     IdentificationConfig,
     IdentificationError,
+    Rls1,
+    Rls2,
     adopt,
     estimates,
     initial_state,
     rls1_update,
     rls2_update,
-    Rls1,
-    Rls2,
     update,
 )
 
@@ -73,7 +73,7 @@ def test_effectiveness_converges_within_5_percent_in_2_s_with_an_unknown_constan
     true_k = (0.5, 0.55, 1.3)  # a 3 kg vehicle flown with a 0.65 kg model (roll, pitch), yaw off too
     series = fly(G / 0.37, true_k, 0.37, 4.0, rng)
     for i in range(3):
-        assert first_within(series, lambda e: e.effectiveness[i], true_k[i], 0.05) <= 2.0, f"axis {i}"
+        assert first_within(series, lambda e, i=i: e.effectiveness[i], true_k[i], 0.05) <= 2.0, f"axis {i}"
 
 
 def test_nothing_is_reported_before_convergence_and_on_the_ground_nothing_is_learned():
@@ -89,7 +89,7 @@ def test_effectiveness_is_opt_in():
     cfg = IdentificationConfig()
     rng = np.random.default_rng(3)
     s = initial_state(0.37, G)
-    for k in range(1000):
+    for _k in range(1000):
         s = update(cfg, s, 0.0, tuple(rng.normal(0, 0.01, 3)), 1.0, 0.37, (1.0, -1.0, 0.5), DT, airborne=True,
                    gravity_m_s2=G)
     assert estimates(cfg, s).effectiveness == (None, None, None)

@@ -30,7 +30,7 @@ def simulate(step, gains, state, x_ref, t_end=10.0, dt=1e-3, u_lim=INF, x0=0.0, 
         out.append((t, cmd, state))
         h = dt / sub
         for _ in range(sub):  # RK4 of x_ddot = u + d(t) with u held
-            def f(tt, xx, vv):
+            def f(tt, xx, vv, cmd=cmd):
                 return vv, cmd.u + disturbance(tt)
             k1 = f(t, x, v)
             k2 = f(t + h / 2, x + h / 2 * k1[0], v + h / 2 * k1[1])
@@ -214,7 +214,7 @@ def _hold_error(gains, beta, amp, freq_hz, t_end=12.0, dt=0.004, sub=4):
             tail = max(tail, abs(cmd.e))
         h = dt / sub
         for _ in range(sub):
-            def f(tt, vv):
+            def f(tt, vv, cmd=cmd):
                 return vv, beta * cmd.u + amp * math.sin(w * tt)
             k1 = f(t, v)
             k2 = f(t + h / 2, v + h / 2 * k1[1])

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from sitl_plant import dynamics as dyn
-from sitl_plant.disturbance import Wind, paper_wind
 from sitl_plant.airframe import ParameterError, QuadParams
+from sitl_plant.disturbance import Wind, paper_wind
 from sitl_plant.vehicle import Vehicle
 
 P = QuadParams()

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from sitl_plant.estimator import PX4_SIH, ErrorModel, Estimator
-from tests.reference_stats import (PX4_SIH as REFERENCE, error_stats, recorded_altitude_error, recorded_roll_error,
-                                   recorded_roughness, roughness)
+from tests.reference_stats import PX4_SIH as REFERENCE
+from tests.reference_stats import error_stats, recorded_altitude_error, recorded_roll_error, recorded_roughness, roughness
 
 needs_recordings = pytest.mark.skipif(not REFERENCE.is_dir(), reason="reference recordings not available")
 EKF_DT_MS = 8

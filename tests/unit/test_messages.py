@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mavwire.codec import Encoder
 from sitl_plant import dynamics as dyn
 from sitl_plant.autopilot import Autopilot
 from sitl_plant.estimator import Estimator
-from mavwire.codec import Encoder
 from sitl_plant.messages import STREAMS, MessageFactory
 from sitl_plant.parameters import ParamTable
 from sitl_plant.vehicle import Vehicle

@@ -111,7 +111,7 @@ def test_a_trace_window_starting_between_samples_covers_its_start_with_the_value
     trace = Trace()
     # Samples at 0, 0.9, 1.012, 1.02 ... every 8 ms: the window [1, 2) starts 12 ms before its first sample.
     times = [0.0, 0.9] + [1.012 + 0.008 * k for k in range(124)]
-    for k, tk in enumerate(times):
+    for _k, tk in enumerate(times):
         z = 2.0 if tk < 1.0 else 1.0
         trace.append(tk, {"z": z, "roll": 0.0, "pitch": 0.0, "yaw": 0.0},
                      {"z": 1.0, "roll": 0.0, "pitch": 0.0, "yaw": 0.0}, (z, 0.0, 0.0, 0.0), None)

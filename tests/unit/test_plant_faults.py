@@ -7,8 +7,16 @@ import math
 import pytest
 
 from sitl_plant.estimator import PositionEstimate
-from sitl_plant.faults import (FaultError, LinkFault, LinkFaults, RotorFault, SensorFault, SensorFaults, faults_of_link,
-                               parse_fault)
+from sitl_plant.faults import (
+    FaultError,
+    LinkFault,
+    LinkFaults,
+    RotorFault,
+    SensorFault,
+    SensorFaults,
+    faults_of_link,
+    parse_fault,
+)
 
 
 def test_grammar() -> None:
@@ -100,9 +108,9 @@ def test_rotor_fault_grammar() -> None:
 
 
 def test_a_weak_rotor_tilts_and_weakens_the_vehicle() -> None:
+    from sitl_plant import dynamics as dyn
     from sitl_plant.airframe import QuadParams
     from sitl_plant.vehicle import Vehicle
-    from sitl_plant import dynamics as dyn
 
     def hover(eff):
         p = QuadParams()

@@ -31,8 +31,8 @@ from companion.mission_file import DEFAULT_TORQUE_SCALE_N_M
 from mavwire import px4
 from sitl_plant import allocation, dynamics
 from sitl_plant import flightcontrol as fc
-from sitl_plant.autopilot import Autopilot
 from sitl_plant.airframe import QuadParams
+from sitl_plant.autopilot import Autopilot
 
 VEHICLE = QuadParams()
 INERTIA = (VEHICLE.ixx_kg_m2, VEHICLE.iyy_kg_m2, VEHICLE.izz_kg_m2)

@@ -36,7 +36,8 @@ def test_bundled_paper_scenarios_load():
         (VALID + '[wind]\npreset = "storm"\n', r"wind\.preset must be 'paper'"),
         (VALID + '[wind.z]\nkind = "sine"\namplitude = 1.0\n', r"wind\.z: sine needs frequency_hz"),
         (VALID + '[controller]\nname = "lqr"\n', r"controller\.name must be one of"),
-        (VALID + "[controller.gains.itsmc3.z]\nalpha = 1.5\n", r"controller\.gains\.itsmc3: gains\.z: Itsmc3Gains\.alpha must be in"),
+        (VALID + "[controller.gains.itsmc3.z]\nalpha = 1.5\n",
+         r"controller\.gains\.itsmc3: gains\.z: Itsmc3Gains\.alpha must be in"),
         (VALID + "[controller.gains.itsmc3.z]\nk7 = 1.5\n", r"gains\.z: unknown gain\(s\) k7"),
         (VALID.replace("z = [", "roll = ["), r"reference\.z is required"),
         (VALID + 'yawn = [{kind = "hold"}]\n', r"reference: unknown channel\(s\) yawn"),
@@ -69,8 +70,8 @@ def test_companion_defaults_describe_the_nominal_simulated_vehicle():
     from companion.control.flight import VehicleModel
     from companion.mission_file import DEFAULT_TORQUE_SCALE_N_M
     from mission.scenario import model_from_params
-    from sitl_plant.allocation import torque_scale_n_m
     from sitl_plant.airframe import QuadParams
+    from sitl_plant.allocation import torque_scale_n_m
 
     derived = dataclasses.asdict(model_from_params(QuadParams()))
     for name, value in dataclasses.asdict(VehicleModel()).items():

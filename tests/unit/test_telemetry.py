@@ -9,11 +9,12 @@ import random
 import numpy as np
 import pytest
 
-from mavwire import schema, zenoh_session as zs
+from mavwire import schema
+from mavwire import zenoh_session as zs
 from mavwire.errors import TelemetryError
 from sitl_plant import telemetry as plant_tm
-from sitl_plant.disturbance import paper_wind
 from sitl_plant.airframe import QuadParams
+from sitl_plant.disturbance import paper_wind
 from sitl_plant.vehicle import Vehicle
 
 
@@ -60,8 +61,8 @@ def test_default_sessions_are_loopback_peers_without_multicast():
 
 
 def test_given_endpoints_replace_the_defaults_and_one_connect_alone_means_client():
-    for build in (lambda c, l: zs.session_config(c, l, default_listen=["tcp/127.0.0.1:7447"]),
-                  lambda c, l: plant_tm.session_config(c, l)):
+    for build in (lambda c, listen: zs.session_config(c, listen, default_listen=["tcp/127.0.0.1:7447"]),
+                  lambda c, listen: plant_tm.session_config(c, listen)):
         assert _conf(build(["tcp/10.0.0.2:7447"], [])) == {
             "mode": "client", "connect/endpoints": ["tcp/10.0.0.2:7447"], "listen/endpoints": [],
             "scouting/multicast/enabled": False}

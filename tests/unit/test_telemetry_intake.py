@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from mission.analysis import Analysis, format_summary
 from mission.dashboard import History, plot_messages, render_png
-from mission.intake import REASONS, Intake, decode, Refused
+from mission.intake import REASONS, Intake, Refused, decode
 from mission.record import McapRecorder
 from tests.unit.test_telemetry_analysis import flight
 
@@ -76,7 +76,7 @@ def test_one_forged_mission_end_does_not_end_the_run_early():
 @pytest.mark.parametrize("duration", [math.inf, -math.inf, math.nan, 1e308, -1.0])
 def test_a_mission_start_with_an_impossible_duration_is_refused_and_the_document_still_written(duration):
     msgs, _, _ = flight(n=300)
-    for key, obj in msgs:
+    for _key, obj in msgs:
         if obj.get("kind") == "mission_start":
             obj["duration_s"] = duration
     a = Analysis(1)

@@ -38,7 +38,7 @@ def test_the_recorder_writes_one_typed_channel_per_key_readable_by_mcap():
     counts = summary.statistics.channel_message_counts
     assert counts[step_ch.id] == 55 and counts[topics["/uav/1/companion/event"].id] == 2
     seqs = []
-    for _, channel, message in reader.iter_messages(topics=["/uav/1/companion/step"]):
+    for _, _channel, message in reader.iter_messages(topics=["/uav/1/companion/step"]):
         obj = json.loads(message.data)
         assert message.publish_time == obj["t_boot_ms"] * 1_000_000 and message.sequence == obj["seq"]
         assert message.log_time >= 1_700_000_000_000_000_000
