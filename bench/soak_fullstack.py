@@ -11,7 +11,7 @@ the RSS of each of the run's processes. At the end it reports:
 - each process's RSS one simulated minute into the flight, its peak after that and
   its growth (target <= 10 %). Simulated time advances evenly with wall time in a
   lockstep run, so "one simulated minute in" is taken as the sample 1/N of the way
-  through the plant's life for an N-minute flight;
+  through the plant's life for a flight of N minutes (of mission time flown);
 - what the analysis accounted for: received and missing seq of the companion's step
   and event streams and of the plant's truth (target: 0 missing), refused samples,
   and the companion's replaced ticks.
@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -105,6 +106,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sim-minutes", type=float, default=60.0)
     ap.add_argument("--controller", default="itsmc3")
+    ap.add_argument("--keep", type=Path, metavar="DIR", help="keep the run's folder (logs, telemetry) in DIR")
     args = ap.parse_args()
     if args.sim_minutes < 1.0:
         ap.error("--sim-minutes must be at least 1 (memory is judged from the first simulated minute on)")
@@ -136,9 +138,13 @@ def main() -> int:
         reader.join(timeout=10.0)
         metrics_path = next(out.glob("runs/*/metrics.json"), None)
         metrics = json.loads(metrics_path.read_text()) if metrics_path else None
-    sim_s = args.sim_minutes * 60.0
+        if args.keep is not None:
+            shutil.copytree(out, args.keep, dirs_exist_ok=True)
+    runs = metrics["runs"] if metrics else []
+    sim_s = runs[0]["t_mission_s"] if runs and runs[0].get("t_mission_s") is not None else float("nan")
     ok = run.returncode == 0
-    print(f"soak (full stack, {args.controller}): {sim_s:.0f} s simulated in {wall:.0f} s wall "
+    print(f"soak (full stack, {args.controller}): {sim_s:.0f} s of mission time flown (of {args.sim_minutes * 60.0:.0f}) "
+          f"in {wall:.0f} s wall "
           f"({sim_s / max(wall, 1e-9):.1f}x); mission run exit {run.returncode}")
     print(f"  faults: {'; '.join(FAULTS)}")
     plant = samples.get("plant", [])
@@ -147,7 +153,8 @@ def main() -> int:
         ok = False
     else:
         t0, t1 = plant[0][0], plant[-1][0]
-        base_t = t0 + (t1 - t0) / args.sim_minutes
+        flown_s = sim_s if sim_s == sim_s and sim_s > 60.0 else args.sim_minutes * 60.0  # NaN: no metrics
+        base_t = t0 + (t1 - t0) * 60.0 / flown_s
         print("  process     RSS at 1 sim-min [kB]  peak after [kB]  end [kB]  growth (target <= 10 %)")
         for name in ("plant", "companion", "analyze", "record"):
             after = [kb for t, kb in samples.get(name, []) if t >= base_t]
