@@ -90,7 +90,7 @@ def main() -> int:
                 t.join()
             page.wait_for_timeout(1000)
             drawn = page.evaluate("() => window.dash_drawn || []")
-            print("page:", page.evaluate("() => [Bokeh.documents[0].get_model_by_name('steps').data.seq.length, window.dash_calls]"))
+            print("page:", page.evaluate("() => [Bokeh.documents[0].get_model_by_name('steps').data.seq.length, (window.dash_drawn || []).length]"))
             health = page.evaluate("() => Bokeh.documents[0].get_model_by_name('health').text")
             browser.close()
         stop.set()

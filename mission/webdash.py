@@ -390,20 +390,23 @@ class DownloadHandler(web.RequestHandler):
 # ---------------------------------------------------------------------------------
 # The page
 # ---------------------------------------------------------------------------------
-_LATENCY_JS = """
-window.dash_calls = (window.dash_calls || 0) + 1;
-const seq = source.data.seq, rx = source.data.rx_ms;
-if (seq.length == 0) return;
-const last = seq[seq.length - 1], rx_ms = rx[rx.length - 1];
-const drawn = window.dash_drawn = window.dash_drawn || [];
-requestAnimationFrame(() => setTimeout(() => {
-    const now = Date.now();
-    drawn.push([vehicle.value, last, now, now - rx_ms]);
-    if (drawn.length > 20000) drawn.splice(0, 10000);
-}, 0));
+_DRAWN_JS = """
+const drawn = window.dash_drawn = [];
+let last = null;
+function frame() {
+    const seq = source.data.seq, n = seq.length;
+    if (n && seq[n - 1] !== last) {
+        last = seq[n - 1];
+        const now = Date.now();
+        drawn.push([vehicle.value, last, now, now - source.data.rx_ms[n - 1]]);
+        if (drawn.length > 20000) drawn.splice(0, 10000);
+    }
+    requestAnimationFrame(frame);
+}
+requestAnimationFrame(frame);
 """
-"""Records in ``window.dash_drawn``, for tests and the bench, [vehicle, newest seq, wall ms, ms since the
-dashboard received it] once the frame with the new points has been drawn."""
+"""Notes in ``window.dash_drawn``, for tests and the bench, [vehicle, newest seq, wall ms, ms since the
+dashboard received that sample] for every animation frame whose plots hold a new newest point."""
 
 
 def _fmt(v: Any, digits: int = 4) -> str:
@@ -514,8 +517,7 @@ def make_app(store: LiveStore, foxglove_url: str):  # -> bokeh.application.Appli
             f.legend.location = "top_left"
             f.legend.click_policy = "hide"
             f.legend.background_fill_alpha = 0.5
-        source.js_on_change("streaming", CustomJS(args={"source": source, "vehicle": vehicle}, code=_LATENCY_JS))
-        source.js_on_change("data", CustomJS(args={"source": source, "vehicle": vehicle}, code=_LATENCY_JS))
+        doc.js_on_event("document_ready", CustomJS(args={"source": source, "vehicle": vehicle}, code=_DRAWN_JS))
 
         def window_s() -> float:
             return float(window.value)
