@@ -81,7 +81,7 @@ def main() -> int:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
             page = browser.new_page(viewport={"width": 1400, "height": 1600})
             page.goto(f"http://127.0.0.1:{web_port}/", timeout=120_000)
-            page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=60_000)
+            page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=120_000)
             threads = [threading.Thread(target=publish, args=(t, args.rate, args.seconds, s, stop), daemon=True)
                        for t, s in zip(tels, sent)]
             for t in threads:
@@ -92,7 +92,9 @@ def main() -> int:
             drawn = page.evaluate("() => window.dash_drawn || []")
             print("page:", page.evaluate("() => [Bokeh.documents[0].get_model_by_name('steps').data.seq.length, (window.dash_drawn || []).length]"))
             health = page.evaluate("() => Bokeh.documents[0].get_model_by_name('health').text")
-            browser.close()
+            page.close()
+            page.close()
+        browser.close()
         stop.set()
         for t in tels:
             t.close()

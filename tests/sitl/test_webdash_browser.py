@@ -97,7 +97,7 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
         requests: list[str] = []
         page.on("request", lambda r: requests.append(r.url))
         page.goto(url, timeout=120_000)  # the page inlines BokehJS (4 MB): slow on a loaded machine
-        page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=30_000)
+        page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=120_000)
 
         first = _wait(page, lambda s: s["n"] > 50 and s["vehicle"] == "1", "vehicle 1's steps", 60)
         later = _wait(page, lambda s: s["last"]["t_s"] > first["last"]["t_s"] + 0.5, "the plots advancing")
@@ -151,6 +151,7 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
         page.screenshot(path=str(shot), full_page=True)
         print(f"screenshot: {shot}")
         assert shot.stat().st_size > 20_000
+        page.close()
         browser.close()
     outside = [u for u in requests if not u.startswith(("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:"))]
     assert not outside, f"the page fetched from outside: {outside[:5]}"
