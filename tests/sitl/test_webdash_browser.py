@@ -91,13 +91,15 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
     dash.wait_line(r"^PNG snapshots", 30)  # subscribed: the vehicles can connect
     url = f"http://127.0.0.1:{web_port}/"
     with ProcessGroup(tmp_path) as group, sync_playwright() as pw:
-        trace1 = start_vehicle(group, tmp_path / "uav1", 1, tcp(zport), duration_s=20.0)
+        # The page first, waiting for data (it inlines BokehJS, 4 MB: slow to load on a loaded machine).
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
         page = browser.new_page(viewport={"width": 1400, "height": 2000})
         requests: list[str] = []
         page.on("request", lambda r: requests.append(r.url))
-        page.goto(url, timeout=120_000)  # the page inlines BokehJS (4 MB): slow on a loaded machine
+        page.goto(url, timeout=120_000)
         page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=120_000)
+        assert "waiting for telemetry" in page.evaluate(JS_STATE)["readout"]
+        trace1 = start_vehicle(group, tmp_path / "uav1", 1, tcp(zport), duration_s=20.0)
 
         first = _wait(page, lambda s: s["n"] > 50 and s["vehicle"] == "1", "vehicle 1's steps", 60)
         later = _wait(page, lambda s: s["last"]["t_s"] > first["last"]["t_s"] + 0.5, "the plots advancing")
