@@ -37,13 +37,17 @@ import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tornado import web, websocket
 from tornado.ioloop import IOLoop
 
 from mission.analyze import replaced_count
 from mission.intake import Admitted
+
+if TYPE_CHECKING:
+    from bokeh.application import Application
+    from bokeh.document import Document
 
 log = logging.getLogger(__name__)
 
@@ -461,7 +465,7 @@ _STYLE = ("<style>table.dash{border-collapse:collapse;font:12px monospace}"
           "table.dash td,table.dash th{border:1px solid #ccc;padding:1px 6px;text-align:right}</style>")
 
 
-def make_app(store: LiveStore, foxglove_url: str):  # -> bokeh.application.Application
+def make_app(store: LiveStore, foxglove_url: str) -> Application:
     """The Bokeh application of the page, reading ``store``."""
     from bokeh.application import Application
     from bokeh.application.handlers.function import FunctionHandler
@@ -470,7 +474,7 @@ def make_app(store: LiveStore, foxglove_url: str):  # -> bokeh.application.Appli
     from bokeh.palettes import Category10_4
     from bokeh.plotting import figure
 
-    def build(doc) -> None:  # bokeh.document.Document
+    def build(doc: Document) -> None:
         state: dict[str, Any] = {"sysid": None, "have": 0, "until_s": None}
         empty = {c: [] for c in STEP_COLUMNS}
         source = ColumnDataSource(dict(empty), name="steps")

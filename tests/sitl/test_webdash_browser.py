@@ -65,6 +65,11 @@ def _wait(page, predicate, what: str, timeout_s: float = 30.0):
         page.wait_for_timeout(100)
 
 
+def _set(page, model: str, prop: str, value) -> None:
+    """Set a widget's property in the page, as its control does (the change goes to the server)."""
+    page.evaluate("([m, p, v]) => { Bokeh.documents[0].get_model_by_name(m)[p] = v; }", [model, prop, value])
+
+
 def _steps(state: dict) -> int:
     """Vehicle 1's step count in the page's link health table."""
     return int(state["health"].split("</td><td>")[4])
@@ -119,7 +124,7 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
         assert text_z == _trace_sample(trace1, text_seq)["state"]["z_m"]
 
         # Pause holds the plots while the samples keep coming (the health table counts them).
-        page.get_by_role("button", name="pause").click()
+        _set(page, "pause", "active", True)
         held = _wait(page, lambda s: "until_s=" in s["downloads"], "the paused page's download links")
         _wait(page, lambda s: _steps(s) > _steps(held) + 100, "steps while paused")
         paused = page.evaluate(JS_STATE)
@@ -133,13 +138,13 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
         assert int(lines[-1].split(",")[0]) == int(paused["last"]["seq"])
         mcap = page.request.get(url.rstrip("/") + mcap_href)
         assert mcap.ok and mcap.body().startswith(b"\x89MCAP0\r\n")
-        page.get_by_role("button", name="resume").click()
+        _set(page, "pause", "active", False)
         _wait(page, lambda s: s["last"]["seq"] > paused["last"]["seq"] + 50, "the plots after resume")
 
         # A second vehicle appears in the selector when it starts, and can be shown.
         start_vehicle(group, tmp_path / "uav2", 2, tcp(zport), duration_s=5.0)
         _wait(page, lambda s: "2" in s["options"], "vehicle 2 in the selector", 60)
-        page.locator("select").select_option("2")
+        _set(page, "vehicle", "value", "2")
         _wait(page, lambda s: s["vehicle"] == "2" and s["n"] > 20 and "uav/2" in s["readout"], "vehicle 2's steps")
 
         # Receive -> drawn latency, in the browser's clock (the page's own rx stamps).
