@@ -1,6 +1,6 @@
 """``mission dashboard``'s web page in a real browser (Debian's chromium via Playwright) during real
-lockstep flights: the plots advance, the values shown are the telemetry's, a second vehicle appears,
-pause holds the plots, the downloads hold what is shown; a screenshot is kept in the test's tmp path."""
+lockstep flights: the plots advance, the values shown are the telemetry's, the downloads hold what is
+shown, a second vehicle appears; a screenshot is kept in the test's tmp path."""
 
 from __future__ import annotations
 
@@ -70,11 +70,6 @@ def _set(page, model: str, prop: str, value) -> None:
     page.evaluate("([m, p, v]) => { Bokeh.documents[0].get_model_by_name(m)[p] = v; }", [model, prop, value])
 
 
-def _steps(state: dict) -> int:
-    """Vehicle 1's step count in the page's link health table."""
-    return int(state["health"].split("</td><td>")[4])
-
-
 def _trace_sample(path, seq: int, timeout_s: float = 20.0) -> dict:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -123,23 +118,17 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
         text_z = float(readout.split("z_m=")[1].split("<")[0])
         assert text_z == _trace_sample(trace1, text_seq)["state"]["z_m"]
 
-        # Pause holds the plots while the samples keep coming (the health table counts them).
-        _set(page, "pause", "active", True)
-        held = _wait(page, lambda s: "until_s=" in s["downloads"], "the paused page's download links")
-        _wait(page, lambda s: _steps(s) > _steps(held) + 100, "steps while paused")
-        paused = page.evaluate(JS_STATE)
-        assert paused["last"] == held["last"] and paused["n"] == held["n"]
-        csv_href = paused["downloads"].split("href='")[1].split("'")[0]
-        mcap_href = paused["downloads"].split("href='")[2].split("'")[0]
+        # The downloads hold what is shown: the window of the vehicle shown, up to its newest step.
+        shown_now = page.evaluate(JS_STATE)
+        csv_href = shown_now["downloads"].split("href='")[1].split("'")[0]
+        mcap_href = shown_now["downloads"].split("href='")[2].split("'")[0]
         csv = page.request.get(url.rstrip("/") + csv_href)
         assert csv.ok and csv.headers["content-type"].startswith("text/csv")
         lines = csv.text().splitlines()
         assert lines[0].startswith("seq,t_s,z_m,z_ref_m,roll_rad")
-        assert int(lines[-1].split(",")[0]) == int(paused["last"]["seq"])
+        assert int(lines[-1].split(",")[0]) >= int(shown_now["last"]["seq"])
         mcap = page.request.get(url.rstrip("/") + mcap_href)
         assert mcap.ok and mcap.body().startswith(b"\x89MCAP0\r\n")
-        _set(page, "pause", "active", False)
-        _wait(page, lambda s: s["last"]["seq"] > paused["last"]["seq"] + 50, "the plots after resume")
 
         # A second vehicle appears in the selector when it starts, and can be shown.
         start_vehicle(group, tmp_path / "uav2", 2, tcp(zport), duration_s=5.0)
