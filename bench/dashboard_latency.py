@@ -90,17 +90,20 @@ def main() -> int:
                 t.join()
             page.wait_for_timeout(1000)
             drawn = page.evaluate("() => window.dash_drawn || []")
-            print("page:", page.evaluate("() => [Bokeh.documents[0].get_model_by_name('steps').data.seq.length, (window.dash_drawn || []).length]"))
             health = page.evaluate("() => Bokeh.documents[0].get_model_by_name('health').text")
             page.close()
-            page.close()
-        browser.close()
-        stop.set()
+            browser.close()
         for t in tels:
             t.close()
     finally:
+        stop.set()
         dash.terminate()
-        dash.wait(30)
+        try:
+            dash.wait(30)
+        except subprocess.TimeoutExpired:
+            dash.kill()
+            dash.wait()
+            print("the dashboard did not stop within 30 s of SIGTERM: killed", file=sys.stderr)
     lat = [now - sent[int(v) - 1][int(seq)] for v, seq, now, _ in drawn if int(seq) in sent[int(v) - 1]]
     rx = [d[3] for d in drawn]
     if len(lat) < 20:

@@ -3,8 +3,8 @@
 ``mission dashboard`` serves, on one thread with its own Tornado loop:
 
 - a Bokeh server page (default ``http://127.0.0.1:8766/``) that works with no
-  internet: BokehJS is inlined into the page from the installed wheel (no CDN, no
-  build step). Per vehicle seen under ``uav/*`` (a selector lists them as they
+  internet: BokehJS comes from the installed wheel through the server's own
+  ``/static/`` route (no CDN, no build step). Per vehicle seen under ``uav/*`` (a selector lists them as they
   appear): altitude and roll with their references, U1 and U2..U4, the sliding
   variables ``s`` and ``xi`` of the four channels, the events (mode, arming,
   failsafe, stale state, the rest) as a timeline, link health of every vehicle
@@ -70,10 +70,13 @@ MAX_EVENTS = 2000
 """Events kept per vehicle."""
 RATE_SPAN_S = 2.0
 """Span of receive times over which rates are measured [s]."""
-MAX_DRAWN = 3000
-"""Points per line the page streams over its window at most (steps are thinned beyond)."""
+MAX_DRAWN = 1000
+"""Points per line the page draws over its window (steps are thinned to one per window / MAX_DRAWN
+seconds, plus the newest of each update)."""
 UPDATE_MS = 100
 """How often each page takes the new samples [ms]."""
+SLOW_MS = 1000
+"""How often each page refreshes its tables, events and download links [ms]."""
 LANES = ("mode", "arming", "failsafe", "stale_state", "other")
 """Timeline lanes; every event kind not named goes to ``other``."""
 
@@ -377,18 +380,23 @@ class DownloadHandler(web.RequestHandler):
     def initialize(self, store: LiveStore) -> None:
         self.store = store
 
-    def get(self, sysid: str, fmt: str) -> None:
+    async def get(self, sysid: str, fmt: str) -> None:
         window_s, until_s = _window_args(self)
         n = int(sysid)
         if n not in self.store.vehicles():
             raise web.HTTPError(404, reason=f"no samples from uav/{n}")
-        if fmt == "csv":
-            body, ctype = csv_bytes(self.store.window(n, window_s, until_s)), "text/csv"
-        else:
-            body, ctype = mcap_bytes(self.store.raw_window(n, window_s, until_s)), "application/octet-stream"
+        # Built on a worker thread: the loop keeps serving the pages (an MCAP of 120 s of four
+        # vehicles takes seconds to write).
+        body = await IOLoop.current().run_in_executor(None, self._build, n, fmt, window_s, until_s)
+        ctype = "text/csv" if fmt == "csv" else "application/octet-stream"
         self.set_header("Content-Type", ctype)
         self.set_header("Content-Disposition", f'attachment; filename="uav{n}-last{window_s:g}s.{fmt}"')
         self.finish(body)
+
+    def _build(self, n: int, fmt: str, window_s: float, until_s: float | None) -> bytes:
+        if fmt == "csv":
+            return csv_bytes(self.store.window(n, window_s, until_s))
+        return mcap_bytes(self.store.raw_window(n, window_s, until_s))
 
 
 # ---------------------------------------------------------------------------------
@@ -475,7 +483,7 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
     from bokeh.plotting import figure
 
     def build(doc: Document) -> None:
-        state: dict[str, Any] = {"sysid": None, "have": 0, "until_s": None}
+        state: dict[str, Any] = {"sysid": None, "have": 0, "until_s": None, "kept_t": -math.inf, "slow_at": 0.0}
         empty = {c: [] for c in STEP_COLUMNS}
         source = ColumnDataSource(dict(empty), name="steps")
         events = ColumnDataSource({"t_s": [], "lane": [], "kind": [], "detail": []}, name="events")
@@ -528,6 +536,8 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
 
         def reset_view() -> None:
             state["have"] = 0
+            state["kept_t"] = -math.inf
+            state["slow_at"] = 0.0
             source.data = dict(empty)
             events.data = {"t_s": [], "lane": [], "kind": [], "detail": []}
 
@@ -564,7 +574,11 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
             if state["sysid"] is None and seen:
                 vehicle.value = seen[0]  # on_vehicle runs and updates
                 return
-            health.text = _health_html(store.health())
+            now = time.monotonic()
+            slow = now >= state["slow_at"]  # the tables, events and links: once per SLOW_MS
+            if slow:
+                state["slow_at"] = now + SLOW_MS / 1e3
+                health.text = _health_html(store.health())
             sysid = state["sysid"]
             if sysid is None or pause.active:
                 return
@@ -575,16 +589,22 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
                 rows, total = store.rows_since(sysid, 0, w)
             state["have"] = total
             if rows:
-                n = len(source.data["t_s"]) + len(rows)
-                span = max(rows[-1][1] - (source.data["t_s"][0] if len(source.data["t_s"]) else rows[0][1]), 1e-3)
-                stride = max(1, math.ceil(n / MAX_DRAWN * min(1.0, w / span))) if n > MAX_DRAWN else 1
-                keep = rows[::stride] if stride > 1 else rows
-                if keep[-1] is not rows[-1]:
-                    keep.append(rows[-1])  # the newest point is always drawn
+                # At most MAX_DRAWN points per window: one per w / MAX_DRAWN seconds of plant time,
+                # and the newest of each update.
+                spacing = w / MAX_DRAWN
+                keep = []
+                for r in rows[:-1]:
+                    if r[1] >= state["kept_t"] + spacing:
+                        keep.append(r)
+                        state["kept_t"] = r[1]
+                keep.append(rows[-1])
+                state["kept_t"] = rows[-1][1]
                 cols = {c: [r[i] for r in keep] for i, c in enumerate(STEP_COLUMNS)}
-                rate = len(rows) / max(rows[-1][1] - rows[0][1], 1e-3) if len(rows) > 1 else 250.0
-                source.stream(cols, rollover=max(100, int(min(MAX_DRAWN * 1.2, w * rate / stride + 10))))
+                source.stream(cols, rollover=MAX_DRAWN + int(w * 1e3 / UPDATE_MS) + 10)
                 readout.text = _readout_html(rows[-1], sysid)
+            if not slow:
+                return
+            if rows or not links.text:
                 links.text = _links_html(sysid, w, None)
             evs = store.events(sysid)
             if len(evs) != len(events.data["t_s"]):
@@ -653,7 +673,7 @@ class WebFront:
             self.ws_port = fox_sockets[0].getsockname()[1]
             self._fox = HTTPServer(web.Application([(r"/.*", FoxgloveFront, {"upstream": self._upstream})]))
             self._fox.add_sockets(fox_sockets)
-            settings.resources.set_value("inline")  # BokehJS inside the page: nothing fetched from anywhere
+            settings.resources.set_value("server")  # BokehJS from this server's /static/: no CDN, no internet
             origins = [f"{self.host}:{self.web_port}"]
             if self.host in ("127.0.0.1", "localhost"):
                 origins += [f"127.0.0.1:{self.web_port}", f"localhost:{self.web_port}"]

@@ -20,7 +20,6 @@ from tests.sitl.webflight import start_vehicle
 __all__ = ["procs"]
 
 CHROMIUM = "/usr/bin/chromium"
-LATENCY_P95_MS = 200.0
 
 pytestmark = pytest.mark.sitl
 
@@ -55,13 +54,14 @@ JS_STATE = """() => {
 }"""
 
 
-def _wait(page, predicate, what: str, timeout_s: float = 30.0):
+def _wait(page, predicate, what: str, timeout_s: float = 30.0, errors: list[str] | None = None):
     deadline = time.monotonic() + timeout_s
     while True:
         st = page.evaluate(JS_STATE)
         if st is not None and predicate(st):
             return st
-        assert time.monotonic() < deadline, f"page: {what} not seen within {timeout_s:g} s; last state {st}"
+        assert time.monotonic() < deadline, (f"page: {what} not seen within {timeout_s:g} s; "
+                                                 f"errors in the page: {errors}; last state {st}")
         page.wait_for_timeout(100)
 
 
@@ -91,11 +91,14 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
     dash.wait_line(r"^PNG snapshots", 30)  # subscribed: the vehicles can connect
     url = f"http://127.0.0.1:{web_port}/"
     with ProcessGroup(tmp_path) as group, sync_playwright() as pw:
-        # The page first, waiting for data (it inlines BokehJS, 4 MB: slow to load on a loaded machine).
+        # The page first, waiting for data (BokehJS from the dashboard's own /static/ route).
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
         page = browser.new_page(viewport={"width": 1400, "height": 2000})
         requests: list[str] = []
         page.on("request", lambda r: requests.append(r.url))
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
         page.goto(url, timeout=120_000)
         page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=120_000)
         assert "waiting for telemetry" in page.evaluate(JS_STATE)["readout"]
@@ -132,16 +135,16 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
 
         # A second vehicle appears in the selector when it starts, and can be shown.
         start_vehicle(group, tmp_path / "uav2", 2, tcp(zport), duration_s=5.0)
-        _wait(page, lambda s: "2" in s["options"], "vehicle 2 in the selector", 60)
+        _wait(page, lambda s: "2" in s["options"], "vehicle 2 in the selector", 60, errors)
         _set(page, "vehicle", "value", "2")
         _wait(page, lambda s: s["vehicle"] == "2" and s["n"] > 20 and "uav/2" in s["readout"], "vehicle 2's steps")
 
-        # Receive -> drawn latency, in the browser's clock (the page's own rx stamps).
+        # Receive -> drawn latency, in the browser's clock (the page's own rx stamps): printed, not
+        # asserted; its requirement (p95 <= 200 ms) is checked by bench/dashboard_latency.py.
         lat = page.evaluate("() => (window.dash_drawn || []).map(d => d[3])")
         assert len(lat) > 20
         p95 = statistics.quantiles(lat, n=20)[-1]
         print(f"receive -> drawn: p50 {statistics.median(lat):.0f} ms, p95 {p95:.0f} ms over {len(lat)} frames")
-        assert p95 <= LATENCY_P95_MS
 
         shot = tmp_path / "dashboard.png"
         page.screenshot(path=str(shot), full_page=True)
