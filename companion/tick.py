@@ -163,14 +163,16 @@ class FlightComputer:
     ``hover_thrust_norm`` is the autopilot's hover thrust (MPC_THR_HOVER or
     MOT_THST_HOVER, 0..1); ``actuation`` the model of its path from a rate and
     thrust setpoint to torque: PX4's rate controller (``companion.actuation``)
-    or ArduCopter's attitude controller (``companion.actuation_ardupilot``);
+    or ArduCopter's attitude controller (``companion.actuation_ardupilot``), which also
+    chooses the default gains (``Mission.gains``: the attitude defaults differ per path);
     ``ident`` the mission's identification settings (None: no identification).
     """
 
     def __init__(self, mission: Mission, controller: str | None, hover_thrust_norm: float,
                  actuation: Actuation, counters: Counters,
                  ident: identification.IdentificationConfig | None = None) -> None:
-        self.gains = mission.gains(controller)
+        # The attitude defaults depend on the path from setpoint to torque (their lag differs).
+        self.gains = mission.gains(controller, "ardupilot" if isinstance(actuation, ArduPilotAttitudeModel) else "px4")
         self._base_model = mission.model
         self.actuation = actuation
         self.rate_max_rad_s = actuation.rate_max_rad_s
@@ -295,7 +297,9 @@ class FlightComputer:
     def step(self, tick: Tick, t_s: float, dt_s: float, period_s: float, landed: bool) -> StepResult:
         """One step at mission time ``t_s`` [s], ``dt_s`` [s] after the previous one (0 on
         the first); ``period_s`` is the nominal control period; ``landed`` freezes the
-        reconstructed rate-loop integrator as the autopilot freezes its own."""
+        reconstructed rate-loop integrator as the autopilot freezes its own, and the
+        controller's own state (integrals, sliding-surface memory): on the ground the
+        vehicle cannot answer its commands, so what they integrate is windup."""
         ref = self.reference(t_s)
         meas = tick.measurement
         h = dt_s if dt_s > 0.0 else period_s
@@ -326,7 +330,8 @@ class FlightComputer:
             self._follow(self.hover, tick, h, landed)
             self._identify(tick, t_s, dt_s, landed, None)
             return StepResult(self.hover, cmd, ref, "nonfinite_command", False)
-        self._state = new_state
+        if not landed:
+            self._state = new_state
         tilted = safety.tilt_rad(meas.roll_rad, meas.pitch_rad) > self.model.tilt_max_rad
         if tilted:
             self.counters.tilt_limited += 1
