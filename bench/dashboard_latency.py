@@ -104,7 +104,7 @@ def main() -> int:
             dash.kill()
             dash.wait()
             print("the dashboard did not stop within 30 s of SIGTERM: killed", file=sys.stderr)
-    lat = [now - sent[int(v) - 1][int(seq)] for v, seq, now, _ in drawn if int(seq) in sent[int(v) - 1]]
+    lat = [now - sent[int(v) - 1][int(seq)] for v, seq, now, _ in drawn if v and int(seq) in sent[int(v) - 1]]
     rx = [d[3] for d in drawn]
     if len(lat) < 20:
         print(f"only {len(lat)} frames drawn: no figure")
