@@ -208,9 +208,7 @@ class PlantProcess:
         # Lockstep, as a companion does it: each command goes out just before the answer to a tick,
         # so the plant handles it at that tick; every tick received is answered. The run is then the
         # same whatever the wall-clock timing (which datagram an ACK shares with which tick).
-        # The first setpoint alone: lockstep starts there, so no command is read before it.
         tick = api.next_tick()
-        api.setpoint(tick, thrust)
         sent_at = tick
         for cmd, params in ((mavlink.MAV_CMD_DO_SET_MODE, (1, 6, 0)), (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,))):
             p = list(params) + [0.0] * (7 - len(params))
