@@ -37,6 +37,7 @@ import math
 import os
 import struct
 from dataclasses import dataclass, fields
+from typing import TypeAlias
 
 os.environ["MAVLINK20"] = "1"
 
@@ -44,7 +45,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402  (MAVLINK20 m
 
 from mavwire.signing import IFLAG_SIGNED, SIGNATURE_LEN, Signer  # noqa: E402
 
-Message = mavlink.MAVLink_message
+Message: TypeAlias = mavlink.MAVLink_message
 log = logging.getLogger(__name__)
 
 FRAME_OVERHEAD = 12
@@ -216,7 +217,7 @@ def clamp_int_fields(msg: Message) -> None:
             setattr(msg, name, clamp_int(v, ftype))
 
 
-def _wire_types(cls: type) -> list[str]:
+def _wire_types(cls: type[Message]) -> list[str]:
     by_name = dict(zip(cls.fieldnames, cls.fieldtypes))
     return [by_name[n] for n in cls.ordered_fieldnames]
 
@@ -256,7 +257,7 @@ class Encoder:
         head[2] |= IFLAG_SIGNED
         return self._finish(bytes(head[:10]), bytes(head[10:]), msg.crc_extra)
 
-    def pack_scalars(self, cls: type, *values: float) -> bytes:
+    def pack_scalars(self, cls: type[Message], *values: float) -> bytes:
         """The frame ``cls(*values).pack()`` would give, for a message of scalar fields only.
 
         ``values`` in wire order (``cls.ordered_fieldnames``). The same bytes as

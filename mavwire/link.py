@@ -131,7 +131,11 @@ def parse_endpoint(text: str, udp_only: bool = False) -> Endpoint:
     return Endpoint(kind, text, host=host, port=port)
 
 
-def _readable(fileobj: object, timeout_s: float) -> bool:
+class _HasFileno(Protocol):
+    def fileno(self) -> int: ...
+
+
+def _readable(fileobj: _HasFileno, timeout_s: float) -> bool:
     ready, _, _ = select.select([fileobj], [], [], max(0.0, timeout_s))
     return bool(ready)
 
@@ -253,7 +257,7 @@ class UdpLink:
 
     def receive(self) -> list[bytes]:
         """Every datagram waiting on the socket, admitted as :meth:`recv` does (never blocks)."""
-        out = []
+        out: list[bytes] = []
         while True:
             try:
                 data, addr = self.sock.recvfrom(_MAX_DATAGRAM)
@@ -280,6 +284,7 @@ class UdpLink:
         key = f"{addr[0]}:{addr[1]}"
         n = self.foreign_senders.get(key, 0)
         if n == 0:
+            assert self._peer is not None  # only pinned links drop datagrams, and a pinned link has its peer
             log.warning("%s: datagram from %s dropped: the autopilot is at %s:%d", self.endpoint.text, key,
                         *self._peer[:2])
         if len(self.foreign_senders) < 64 or key in self.foreign_senders:
