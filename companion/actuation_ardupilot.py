@@ -365,7 +365,8 @@ def step(model: ArduPilotAttitudeModel, state: ArduPilotState, sent_rates_frd_ra
             shaped.append(w)
         w_tgt: Vec3 = (shaped[0], shaped[1], shaped[2])
     else:
-        q_tgt = quat_normalized(quat_mul(q_tgt, quat_from_rotvec(tuple(w * dt_s for w in sent_rates_frd_rad_s))))
+        wx, wy, wz = sent_rates_frd_rad_s
+        q_tgt = quat_normalized(quat_mul(q_tgt, quat_from_rotvec((wx * dt_s, wy * dt_s, wz * dt_s))))
         w_tgt = (0.0, 0.0, 0.0)
     e, q_err, q_tgt = _attitude_error(model, q_body, q_tgt)
     w_ang = _angle_rates(model, e, dt_s)

@@ -195,7 +195,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         for signum in (signal.SIGINT, signal.SIGTERM):
             name = signal.Signals(signum).name
-            previous[signum] = signal.signal(signum, lambda n, _f, name=name: stop.request(name, n))
+            # mypy cannot type a lambda with a default argument (python/mypy#15459)
+            previous[signum] = signal.signal(signum, lambda n, _f, name=name: stop.request(name, n))  # type: ignore[misc]
     sink: TelemetrySink = NullTelemetry()
     try:
         mission = load(args.mission)

@@ -379,6 +379,7 @@ class ControlLoop:
 
     def _step(self, ev: MissionStep, latency_us: float) -> None:
         self.latencies_us.append(latency_us)
+        assert ev.tick.measurement is not None  # the controller ran, so the tick had a measurement
         sample = step_sample(self._seq, ev.tick.time_boot_ms, ev.t_s, Phase.MISSION.value, ev.tick.measurement,
                              ev.result, TYPE_MASK_RATES_THRUST, ev.dt_s, latency_us)
         self._seq += 1

@@ -165,7 +165,7 @@ class Replaced(NamedTuple):
     time_boot_ms: int
     reason: str
     """``nonfinite_state`` or ``nonfinite_command``."""
-    count: int
+    count: int  # type: ignore[assignment]  # the field hides tuple.count, which nothing calls on an event
     """Ticks replaced for this reason so far (``Counters``)."""
 
 
@@ -375,7 +375,7 @@ class PhaseMachine:
             events.append(Armed(t_ms, self._liftoff_command().thrust_norm))
         if phase is Phase.LIFTOFF:
             if not self._lifted_off(tick, fresh):
-                abort = self._envelope(tick, fresh, events)
+                abort: CompanionError | None = self._envelope(tick, fresh, events)
                 if abort is None:
                     if fresh:
                         self._last_fresh_s = now_s

@@ -596,7 +596,7 @@ class Session:
         t = self.timeouts.heartbeat_wait_s
         log.info("waiting for an autopilot HEARTBEAT on %s", self.link.endpoint.text)
         if not self.wait_for(lambda: self.autopilot is not None, t):
-            if self.codec.signing:
+            if self.codec.verifier is not None:
                 raise HeartbeatTimeout(f"no signed autopilot HEARTBEAT on {self.link.endpoint.text} within {t:g} s "
                                        f"({self.unsigned_ignored} unsigned frame(s) ignored, "
                                        f"{self.codec.verifier.counts.refused} refused: does the autopilot sign "
@@ -793,7 +793,8 @@ class Session:
         for _ in range(t.param_attempts):
             for n in missing:
                 self._send_command(self.codec.param_request_read(*self.target, n))
-            self.wait_for(lambda want=missing: all(n in self.params for n in want), t.param_timeout_s)
+            # mypy cannot type a lambda with a default argument (python/mypy#15459)
+            self.wait_for(lambda want=missing: all(n in self.params for n in want), t.param_timeout_s)  # type: ignore[misc]
             missing = [n for n in missing if n not in self.params]
             if not missing:
                 break

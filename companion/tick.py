@@ -316,6 +316,7 @@ class FlightComputer:
         u = cmd.u
         u_frd = (u[0],) + torques_to_frd(u[1], u[2], u[3])
         act = self.actuation
+        new_act: ActuationState | ArduPilotState
         if isinstance(act, ArduPilotAttitudeModel):
             assert isinstance(self._act, ArduPilotState)
             sp, new_act = actuation_ardupilot.to_setpoint(u_frd, tick.rates_frd_rad_s, tick.euler_frd_rad,

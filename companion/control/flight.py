@@ -135,7 +135,7 @@ _ITSMC3_ATT_ARDUPILOT = itsmc3.Itsmc3Gains(c1=1.0, c2=1.0, alpha=0.7, k1=3.0, k2
 AUTOPILOTS = ("px4", "ardupilot")
 """The actuation paths gains are chosen for: ``px4`` (PX4's rate loop; also the ideal path)
 and ``ardupilot`` (ArduCopter's attitude-command path)."""
-DEFAULT_GAINS: dict[str, dict[str, object]] = {
+DEFAULT_GAINS: dict[str, dict[str, Any]] = {
     "itsmc3": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_ATT},
     "itsmc3-paper": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_ATT},
     "smc": {
@@ -157,7 +157,7 @@ DEFAULT_GAINS: dict[str, dict[str, object]] = {
         "yaw": pid.PidGains(kp_outer=4.0, kp=15.0, ki=10.0, kd=0.1, rate_max=2.0, i_max=5.0),
     },
 }
-AUTOPILOT_GAINS: dict[str, dict[str, dict[str, object]]] = {
+AUTOPILOT_GAINS: dict[str, dict[str, dict[str, Any]]] = {
     "px4": {},
     "ardupilot": {
         name: {"roll": _ITSMC3_ATT_ARDUPILOT, "pitch": _ITSMC3_ATT_ARDUPILOT, "yaw": _ITSMC3_ATT_ARDUPILOT}
@@ -280,4 +280,4 @@ def step(
         cmds.append(c)
         new.append(st)
     u = (cmds[0].u, cmds[1].u, cmds[2].u, cmds[3].u)
-    return FlightCommand(u=u, channels=tuple(cmds)), FlightState(channels=tuple(new), u_prev=u)
+    return FlightCommand(u=u, channels=(cmds[0], cmds[1], cmds[2], cmds[3])), FlightState(channels=tuple(new), u_prev=u)
