@@ -622,9 +622,9 @@ class Autopilot:
             self._pctl_live = False
         if self._ctl_live:
             ctl = self._ctl
-            i, p, sp, sn = kernel.CTL_INTEGRAL, kernel.CTL_RATE_PREV, kernel.CTL_SAT_POS, kernel.CTL_SAT_NEG
+            i, rp, sp, sn = kernel.CTL_INTEGRAL, kernel.CTL_RATE_PREV, kernel.CTL_SAT_POS, kernel.CTL_SAT_NEG
             self._rate_state = fc.RateState((float(ctl[i]), float(ctl[i + 1]), float(ctl[i + 2])),
-                                            (float(ctl[p]), float(ctl[p + 1]), float(ctl[p + 2])))
+                                            (float(ctl[rp]), float(ctl[rp + 1]), float(ctl[rp + 2])))
             self._yaw_torque_lp = float(ctl[kernel.CTL_YAW_LP])
             self._sat_pos = (bool(ctl[sp]), bool(ctl[sp + 1]), bool(ctl[sp + 2]))
             self._sat_neg = (bool(ctl[sn]), bool(ctl[sn + 1]), bool(ctl[sn + 2]))
@@ -745,7 +745,8 @@ class Autopilot:
             sp = self.sp
             thrust = sp.thrust
             if sp.use_rates:
-                rate_sp = tuple(rate[i] if math.isnan(sp.rates[i]) else sp.rates[i] for i in range(3))
+                rx, ry, rz = (rate[i] if math.isnan(sp.rates[i]) else sp.rates[i] for i in range(3))
+                rate_sp = (rx, ry, rz)
                 q_sp = q_ned
             else:
                 yaw_ff = 0.0 if math.isnan(sp.rates[2]) else sp.rates[2]  # body yaw rate as feed-forward
@@ -780,13 +781,16 @@ class Autopilot:
 
     def _rate_gains(self) -> fc.RateGains:
         p = self.params
-        axes = ("ROLLRATE", "PITCHRATE", "YAWRATE")
+
+        def per_axis(gain: str) -> tuple[float, float, float]:
+            return p[f"MC_ROLLRATE_{gain}"], p[f"MC_PITCHRATE_{gain}"], p[f"MC_YAWRATE_{gain}"]
+
         return fc.RateGains(
-            p=tuple(p[f"MC_{a}_P"] for a in axes),
-            i=tuple(p[f"MC_{a}_I"] for a in axes),
-            d=tuple(p[f"MC_{a}_D"] for a in axes),
-            ff=tuple(p[f"MC_{a}_FF"] for a in axes),
-            k=tuple(p[f"MC_{a}_K"] for a in axes),
+            p=per_axis("P"),
+            i=per_axis("I"),
+            d=per_axis("D"),
+            ff=per_axis("FF"),
+            k=per_axis("K"),
             int_lim=(p["MC_RR_INT_LIM"], p["MC_PR_INT_LIM"], p["MC_YR_INT_LIM"]),
         )
 

@@ -176,10 +176,11 @@ def axis_model_from_mapping(spec: Mapping[str, object], rng: np.random.Generator
     extra = set(fields) - required - optional
     if extra:
         raise DisturbanceError(f"{where}: unknown field(s) {', '.join(sorted(extra))} for {kind}")
+    values: dict[str, float] = {}
     for k, v in fields.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise DisturbanceError(f"{where}.{k} must be a finite number, got {v!r}")
-    values = {k: float(v) for k, v in fields.items()}
+        values[k] = float(v)
     if cls is Turbulence:
         return Turbulence(rng=rng, **values)
     return cls(**values)

@@ -300,7 +300,8 @@ class Estimator:
         m = self.model
         n = self._rng.standard_normal(11).tolist()  # Python floats: numpy scalars make every operation slow
         if h > 0.0:
-            for proc, ni in zip((*self._tilt, *self._tilt_wander, self._yaw), n[:5]):
+            procs: tuple[_Cascade | _GaussMarkov, ...] = (*self._tilt, *self._tilt_wander, self._yaw)
+            for proc, ni in zip(procs, n[:5]):
                 proc.step(h, ni)
         e_roll, e_pitch, e_yaw = self.attitude_error_rad()
         w = m.attitude_white_rad

@@ -312,10 +312,12 @@ class SensorFaults:
                 out = replace(self._last_good, t_ms=sample.t_ms)
                 frozen = True
             elif f.mode == "bias":
-                out = replace(out, position_m=tuple(p + b for p, b in zip(out.position_m, f.bias_m)))
+                (x, y, z), (bx, by, bz) = out.position_m, f.bias_m
+                out = replace(out, position_m=(x + bx, y + by, z + bz))
             elif f.mode == "noise":
                 n = rng.normal(0.0, f.sigma_m, 3) if f.sigma_m > 0.0 else (0.0, 0.0, 0.0)
-                out = replace(out, position_m=tuple(p + float(e) for p, e in zip(out.position_m, n)))
+                x, y, z = out.position_m
+                out = replace(out, position_m=(x + float(n[0]), y + float(n[1]), z + float(n[2])))
         if not frozen and not any(f.mode == "frozen" and f.active(t_s) for f in self.faults):
             self._last_good = sample
         return out

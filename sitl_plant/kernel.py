@@ -44,11 +44,14 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from mavwire.px4 import RATE_I_ATTENUATION_RAD_S
 
+njit: Callable[..., Any] | None
 try:  # numba is a dependency; the plain path stays the reference and the fallback.
     if os.environ.get("SITL_PLANT_PURE_PYTHON"):
         raise ImportError("disabled by SITL_PLANT_PURE_PYTHON")

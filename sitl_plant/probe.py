@@ -293,6 +293,7 @@ class Probe:
                 self._ap_origin = (float(msg.time_boot_ms), now)
             self.ap_ms = max(self.ap_ms, float(msg.time_boot_ms))
             if self.stream is not None and self.ap_ms >= self._stream_next_ms:
+                assert self.target is not None  # ``ours``: the message came from the target
                 mask, thrust, q = self.stream
                 self.api.send(mavlink.MAVLink_set_attitude_target_message(
                     int(self.ap_ms), self.target[0], self.target[1], mask, list(q), 0.0, 0.0, 0.0, thrust))
@@ -866,7 +867,9 @@ class Probe:
 def _pairing(msgs: Sequence[Any]) -> tuple[dict[str, Any], dict[str, int]]:
     """The companion's pairing rule at 250 Hz: an ATTITUDE pairs with the newest LOCAL_POSITION_NED
     no older than 1.5 periods (6 ms); histogram of the position's age and of ATTITUDE's stamp steps."""
-    newest_pos, paired, stale, ages, steps, last_att = None, 0, 0, Counter(), Counter(), None
+    newest_pos, paired, stale, last_att = None, 0, 0, None
+    ages: Counter[str] = Counter()
+    steps: Counter[str] = Counter()
     for m in msgs:
         t = m.get_type()
         if t == "LOCAL_POSITION_NED":

@@ -974,7 +974,7 @@ class Plant:
                     link.queue_frame(link.encoder.pack_scalars(mavlink.MAVLink_attitude_message, *attitude))
             self._newest_estimate()  # what a request between steps gets
         tick = tick_ms is not None
-        if tick and self.truth_sink is not None:
+        if tick_ms is not None and self.truth_sink is not None:
             # The truth at the instant of the state the tick carries (it may be the previous step's).
             self.truth_sink(self._truth_at.get(tick_ms) or self.truth())
         if tick and self._lockstep:
