@@ -245,16 +245,17 @@ class SeqTracker:
             return {"received": 0, "first_seq": None, "last_seq": None, "expected_last_seq": last,
                     "missing": missing, "missing_ranges": ranges, "late_start": last is not None,
                     "duplicates": self.duplicates}
-        last = max(self.last, expected_last if expected_last is not None else -1)  # type: ignore[type-var]
+        first, top = self._ranges[0][0], self._ranges[-1][1]
+        last = max(top, expected_last if expected_last is not None else -1)
         holes: list[list[int]] = []
         prev = -1
-        for a, b in self._ranges + ([[last + 1, last + 1]] if last > self.last else []):  # type: ignore[operator]
+        for a, b in self._ranges + ([[last + 1, last + 1]] if last > top else []):
             if a > prev + 1:
                 holes.append([prev + 1, a - 1])
             prev = b
         missing = sum(b - a + 1 for a, b in holes)
-        return {"received": self.count, "first_seq": self.first, "last_seq": self.last, "expected_last_seq": last,
-                "missing": missing, "missing_ranges": holes[:MAX_RANGES], "late_start": self.first > 0,
+        return {"received": self.count, "first_seq": first, "last_seq": top, "expected_last_seq": last,
+                "missing": missing, "missing_ranges": holes[:MAX_RANGES], "late_start": first > 0,
                 "duplicates": self.duplicates}
 
 

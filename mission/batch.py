@@ -41,7 +41,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -52,6 +53,10 @@ from mission.scenario import Scenario
 from mission.trace import METRIC_CHANNELS
 from sitl_plant import disturbance as dist
 
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+njit: Callable[..., Any] | None
 try:
     if os.environ.get("SITL_PLANT_PURE_PYTHON"):
         raise ImportError("disabled by SITL_PLANT_PURE_PYTHON")
@@ -681,11 +686,12 @@ if njit is not None:
 
 
 # ----------------------------------------------------------------------------- packing (Python)
-def _gain_row(g: object) -> list[float]:
+def _gain_row(g: DataclassInstance) -> list[float]:
     return [float(getattr(g, f.name)) for f in dataclasses.fields(g)]
 
 
-def _pack_references(scenario: Scenario) -> tuple[np.ndarray, ...]:
+def _pack_references(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                                   np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     refs = [scenario.references[c] for c in CHANNELS]
     n = max(1, max(len(r.segments) for r in refs))
     kind = np.zeros((4, n), dtype=np.int64)
@@ -721,6 +727,7 @@ def _pack_wind(scenario: Scenario, n_steps: int) -> tuple[np.ndarray, np.ndarray
             prm[ax, :2] = (model.sigma, model.tau_s)
             n_turb += 1
         else:
+            assert dataclasses.is_dataclass(model)  # the other kinds are dataclasses of numbers
             vals = [float(getattr(model, f.name)) for f in dataclasses.fields(model)]
             prm[ax, : len(vals)] = vals
     normals = np.random.default_rng(scenario.seed).standard_normal(n_turb * (n_steps + 1)) if n_turb else np.zeros(0)
@@ -784,6 +791,7 @@ def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str,
                float(base.timing.warmup_s), float(base.timing.total_s), *_pack_references(base), out)
     results = []
     for d in range(n):
-        results.append({ch: Metrics(*(None if math.isnan(v) else float(v) for v in out[d, c]))
+        # A non-finite metric is None, as in the JSON of the other paths, even where Metrics declares float.
+        results.append({ch: Metrics(*(None if math.isnan(v) else float(v) for v in out[d, c]))  # type: ignore[arg-type]
                         for c, ch in enumerate(METRIC_CHANNELS)})
     return results

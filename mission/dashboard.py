@@ -95,9 +95,9 @@ class History:
     def add(self, msgs: dict[str, dict[str, Any]]) -> None:
         a, r, u = msgs["altitude"], msgs["roll"], msgs["u"]
         t = a["t_mission_s"] if a["t_mission_s"] is not None else a["t_boot_ms"] / 1000.0
-        row = (t, a["z_m"], a["z_ref_m"], r["roll_rad"], r["roll_ref_rad"], u["u1_n"], u["u2_n_m"], u["u3_n_m"],
+        raw = (t, a["z_m"], a["z_ref_m"], r["roll_rad"], r["roll_ref_rad"], u["u1_n"], u["u2_n_m"], u["u3_n_m"],
                u["u4_n_m"])
-        row = tuple(float("nan") if v is None else float(v) for v in row)
+        row = tuple(float("nan") if v is None else float(v) for v in raw)
         with self._lock:
             if self._rows and t < self._rows[-1][0]:
                 self._rows.clear()  # mission time restarted: a new run
@@ -242,6 +242,7 @@ def run(options: ZenohOptions, host: str = "127.0.0.1", port: int = 8765, snapsh
             if not wanted.is_set():
                 return
             wanted.clear()
+            assert snapshot is not None  # only a snapshot path installs the handler that sets ``wanted``
             png = dash.snapshot(sysid)
             if png is None:
                 log.warning("snapshot requested, but no step samples from uav/%d yet", sysid)
@@ -289,6 +290,7 @@ def fetch_snapshot(options: ZenohOptions, sysid: int, out: Path, timeout_s: floa
                     out.write_bytes(reply.ok.payload.to_bytes())
                     print(f"wrote {out}", file=stdout, flush=True)
                     return 0
+                assert reply.err is not None  # a reply is either ok or an error
                 errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
             if errors:
                 break

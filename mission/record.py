@@ -94,7 +94,7 @@ class McapRecorder:
             self.end.note_step(seq)
         t_boot = obj.get("t_boot_ms")
         if topic == "plant/truth":
-            self.end.note_truth(t_boot)
+            self.end.note_truth(obj["t_boot_ms"])  # required by the truth schema
         publish = t_boot * 1_000_000 if t_boot is not None else log_time_ns
         with self._lock:
             self._writer.add_message(self._channel(key), log_time=log_time_ns, data=payload, publish_time=publish,

@@ -29,6 +29,7 @@ import json
 import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 from companion.control.flight import CONTROLLER_NAMES
 from mission.inprocess import RunResult as Run
@@ -66,7 +67,7 @@ def _metric_values(m: Metrics) -> dict[str, float | None]:
 def results_document(runs: Iterable[Run]) -> dict[str, list[dict[str, object]]]:
     """The results.json document, runs in a stable order."""
     order = {c: i for i, c in enumerate(CONTROLLER_NAMES)}
-    rows = []
+    rows: list[dict[str, Any]] = []
     for run in runs:
         for ch in METRIC_CHANNELS:
             truth = run.metrics_truth[ch] if run.metrics_truth is not None else None

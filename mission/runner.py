@@ -139,8 +139,8 @@ def run_all(jobs: Sequence[Job], out_dir: Path, workers: int, out: IO[str]) -> l
                     results.append(f.result())
                     progress.finished(j)
         if sitl:
-            with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-                futures: list[Future[RunResult]] = [pool.submit(sitl_job, j) for j in sitl]
+            with ThreadPoolExecutor(max_workers=max(1, workers)) as threads:
+                futures: list[Future[RunResult]] = [threads.submit(sitl_job, j) for j in sitl]
                 done, pending = wait(futures, return_when=FIRST_EXCEPTION)
                 failed = next((f for f in done if f.exception() is not None), None)
                 if failed is not None or stop.is_set():

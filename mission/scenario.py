@@ -157,10 +157,10 @@ def model_from_params(p: QuadParams, overrides: Mapping[str, object] | None = No
     return VehicleModel(**_model_values(p, overrides))
 
 
-def _model_values(p: QuadParams, overrides: Mapping[str, object] | None) -> dict[str, object]:
+def _model_values(p: QuadParams, overrides: Mapping[str, object] | None) -> dict[str, Any]:
     t_max = p.max_thrust_n
     w_hover = p.hover_omega_rad_s**2
-    values: dict[str, object] = dict(
+    values: dict[str, Any] = dict(  # VehicleModel checks every value
         mass_kg=p.mass_kg,
         ixx_kg_m2=p.ixx_kg_m2,
         iyy_kg_m2=p.iyy_kg_m2,

@@ -139,7 +139,8 @@ def _channel_metrics(path: Path, doc: dict[str, Any] | None, what: str) -> dict[
         m = (doc or {}).get(ch)
         if not isinstance(m, dict):
             raise SitlError(f"{path}: the analysis has no {what} metrics for channel {ch!r}")
-        out[ch] = Metrics(*(m.get(k) for k in METRIC_NAMES))
+        # A non-finite metric is null in the JSON, so None here even where Metrics declares float.
+        out[ch] = Metrics(*(m.get(k) for k in METRIC_NAMES))  # type: ignore[arg-type]
     return out
 
 
@@ -216,7 +217,7 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
         pub = ["--zenoh-connect", listen_a, "--zenoh-connect", listen_r]
     else:  # clients of the router, nothing else
         sub_a = sub_r = pub = ["--zenoh-connect", zenoh_router]
-    trace = ["--trace", str(run_dir / "trace.jsonl")] if companion_trace else []
+    trace_args = ["--trace", str(run_dir / "trace.jsonl")] if companion_trace else []
     plant = plant_command(scenario, api, profile, pub)
     budget_s = STARTUP_TIMEOUT_S + (scenario.timing.total_s + 30.0) / MIN_REALTIME_FACTOR
     py = sys.executable
@@ -236,7 +237,7 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
             group.start("companion", [py, "-m", "companion", "--connect", f"udpin:127.0.0.1:{api}",
                                       "--mission", str(mission_path), "--controller", controller, "-v",
                                       "--heartbeat-timeout", f"{STARTUP_TIMEOUT_S:g}",
-                                      *trace, *pub], expect_exit=True, stop_first=True,
+                                      *trace_args, *pub], expect_exit=True, stop_first=True,
                         stop_grace_s=COMPANION_STOP_GRACE_S)
             group.wait_for_log("companion", "waiting for an autopilot HEARTBEAT", STARTUP_TIMEOUT_S)
             group.start("plant", plant)

@@ -128,18 +128,19 @@ class ChannelStream:
             tail_max = _pymax(tail_max, abs(le))
         if tail_max is None:  # no sample in the last 20 %: the last one stands for it
             tail_sum, tail_w, tail_max = le * w, w, abs(le)
-        excursion = self._excursion
+        excursion, over = self._excursion, self._over
+        assert excursion is not None and over is not None  # both set by the first sample
         settling: float | None = None
         overshoot: float | None = None
-        if excursion >= self.min_excursion:  # type: ignore[operator]
-            band = self.settle_band * excursion  # type: ignore[operator]
+        if excursion >= self.min_excursion:
+            band = self.settle_band * excursion
             if abs(le) > band:
                 settling = None
             else:
                 outside = [o for o in self._outside if o[0] > band]
                 settling = outside[-1][1] - self._t0 if outside else 0.0
             if self._r_const:
-                overshoot = max(0.0, self._over) / excursion  # type: ignore[operator,arg-type]
+                overshoot = max(0.0, over) / excursion
         return metrics.Metrics(rms, tail_sum / tail_w, tail_max, energy, self._tv, settling, overshoot,
                                rotor_energy_j)
 

@@ -314,7 +314,7 @@ def draw_document(scenario: Scenario, params: Mapping[str, float], seed: int) ->
             axes = [parts[1]] if len(parts) == 3 else [a for a in wind if fld in _KIND_FIELDS.get(wind[a].get("kind"), ())]
             for axis in axes:
                 model = wind.get(axis)
-                if not isinstance(model, dict) or fld not in _KIND_FIELDS.get(model.get("kind"), ()):
+                if not isinstance(model, dict) or fld not in _KIND_FIELDS.get(model.get("kind", ""), ()):
                     raise SweepError(f"{scenario.source}: cannot vary {name}: the [wind] has no {axis} axis with "
                                      f"{fld}")
                 model[fld] = value

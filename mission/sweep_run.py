@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from mission.batch import fly_ideal_batch
 from mission.metrics import METRIC_NAMES
@@ -87,10 +87,18 @@ def sitl_task(doc: dict[str, Any], source: str, spec: SweepSpec, index: int, con
                                   "metrics_estimate": metrics_document(res.metrics_estimate)}})]
 
 
+class TextOut(Protocol):
+    """Where progress lines go: a text stream, or anything with its ``write`` and ``flush``."""
+
+    def write(self, s: str, /) -> int: ...
+
+    def flush(self) -> None: ...
+
+
 class Progress:
     """Draws done, rate and time left, at most once a second (and at the end)."""
 
-    def __init__(self, total: int, out: IO[str], label: str) -> None:
+    def __init__(self, total: int, out: TextOut, label: str) -> None:
         self.total = total
         self.out = out
         self.label = label
