@@ -93,6 +93,8 @@ def assert_setpoints_fresh(tap: LinkTap, max_age_s: float, since_s: float = 0.0,
     """At every tick the plant sent on the tapped link between ``since_s`` and ``until_s``
     [simulated s; None: the newest], the newest SET_ATTITUDE_TARGET that had reached it was
     stamped no more than ``max_age_s`` [s] before that tick. Returns the largest age seen [s]."""
+    if not max_age_s >= 0.0:
+        raise ValueError(f"max_age_s must be >= 0 s, got {max_age_s}")
     ticks, setpoints = tap.timeline()
     end = until_s * 1000.0 if until_s is not None else float("inf")
     worst, worst_at = 0.0, None
@@ -113,5 +115,6 @@ def assert_setpoints_fresh(tap: LinkTap, max_age_s: float, since_s: float = 0.0,
     if checked == 0:
         raise AssertionError(f"no tick on the tapped link between {since_s} s and {until_s} s")
     if worst > max_age_s:
+        assert worst_at is not None  # worst > max_age_s >= 0: a tick's age set both
         raise AssertionError(f"a setpoint {worst:.3f} s old at t={worst_at / 1e3:.3f} s (allowed {max_age_s} s)")
     return worst
