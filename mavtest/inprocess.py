@@ -69,6 +69,7 @@ class InProcessPlant:
                 ready = sel.select(0.05)
                 for key, _ in ready:
                     out, parser = key.data
+                    assert isinstance(key.fileobj, socket.socket)  # registered above
                     msgs = parser.parse_buffer(key.fileobj.recv(65536)) or []
                     out.extend(msgs)
                     newest = max((getattr(m, "time_boot_ms", -1) for m in msgs), default=-1)

@@ -17,7 +17,7 @@ import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from mavtest.link import MavClient, Tlog, mavlink
 from mavtest.tap import LinkTap
@@ -72,10 +72,15 @@ class PlantProcess:
         self.tlog = Tlog(tlog) if tlog is not None else None
         self.api = MavClient(tlog=self.tlog) if api_port is None else None
         self.gcs = MavClient(sysid=255, compid=190, tlog=self.tlog) if gcs and gcs_port is None else None
-        self.api_port = api_port if api_port is not None else self.api.port
+        if self.api is not None:
+            api_port = self.api.port
+        if self.gcs is not None:
+            gcs_port = self.gcs.port
+        assert api_port is not None  # given, or our client's
+        self.api_port = api_port
         cmd = [sys.executable, "-m", "sitl_plant", "--mavlink", f"udpout:127.0.0.1:{self.api_port}"]
-        if gcs or gcs_port is not None:
-            cmd += ["--mavlink", f"udpout:127.0.0.1:{gcs_port if gcs_port is not None else self.gcs.port}"]
+        if gcs_port is not None:
+            cmd += ["--mavlink", f"udpout:127.0.0.1:{gcs_port}"]
         for port in extra_ports:
             cmd += ["--mavlink", f"udpout:127.0.0.1:{port}"]
         self._log = tempfile.NamedTemporaryFile(mode="w+", prefix="sitl-plant-", suffix=".log")  # noqa: SIM115
@@ -91,7 +96,7 @@ class PlantProcess:
         self.mavlink_connection: Any = None
         """The plugin's pymavlink connection to this plant (the ``mavlink`` fixture), if any."""
         self._entered = False
-        self._children: list[tuple[subprocess.Popen, object]] = []
+        self._children: list[tuple[subprocess.Popen, IO[str]]] = []
 
     def __enter__(self) -> PlantProcess:
         """Wait for the plant's HEARTBEAT on every link of ours; the GCS client then announces itself
@@ -133,7 +138,7 @@ class PlantProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        return self.proc.returncode
+        return self.proc.wait()  # reaped: its exit status at once
 
     def __exit__(self, *exc: object) -> None:
         self.close()
@@ -169,6 +174,11 @@ class PlantProcess:
             self.tlog.close()
         self._log.close()
 
+    def _our_api(self) -> MavClient:
+        """The API client, for the methods that talk on the API link themselves."""
+        assert self.api is not None, "the API link goes to another program (api_port), not to a client of ours"
+        return self.api
+
     # --- commands ------------------------------------------------------------------------
     def set_param(self, name: str, value: float) -> float:
         """Set a plant parameter at run time over the API link (the GCS link without one); the value
@@ -193,12 +203,12 @@ class PlantProcess:
     def stream_attitude(self, hz: float = 250.0) -> None:
         """Ask for ATTITUDE and LOCAL_POSITION_NED at ``hz`` on the API link."""
         for mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
-            assert self.api.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz).result == 0
+            assert self._our_api().command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 1e6 / hz).result == 0
 
     def offboard_and_arm(self, thrust: float = 0.0) -> int:
         """Stream one setpoint, switch to OFFBOARD, arm; returns the time_boot_ms of the newest
         state seen when arming was acknowledged (in lockstep: the tick at which the plant armed)."""
-        api = self.api
+        api = self._our_api()
         api.wait("ATTITUDE")
         if not api.lockstep:
             api.setpoint(api.last_attitude_ms, thrust)
@@ -232,7 +242,7 @@ class PlantProcess:
     @property
     def time_s(self) -> float:
         """The plant's simulated time as the API link last saw it [s]."""
-        return max(self.api.sim_ms, 0) / 1000.0
+        return max(self._our_api().sim_ms, 0) / 1000.0
 
     def step(self, ticks: int = 1, thrust: float | None = None, rates=(0.0, 0.0, 0.0)) -> object:
         """Answer the next ``ticks`` ATTITUDE ticks (>= 1) with a setpoint of ``thrust`` (0..1; None:
@@ -240,7 +250,7 @@ class PlantProcess:
         lockstep, simulated time moves only as far as these answers let it."""
         if ticks < 1:
             raise ValueError(f"ticks must be >= 1, got {ticks}")
-        api = self.api
+        api = self._our_api()
         if thrust is None:
             if api.last_setpoint is None:
                 raise ValueError("step: no setpoint sent yet, give thrust")
@@ -266,7 +276,7 @@ class PlantProcess:
 
     def fly(self, seconds_sim: float, thrust: float, rates=(0.0, 0.0, 0.0)) -> object:
         """Answer every ATTITUDE with a setpoint for ``seconds_sim`` of simulated time; returns the last ATTITUDE."""
-        api = self.api
+        api = self._our_api()
         start = api.last_attitude_ms
         api.setpoint(start, thrust, rates)
         while True:

@@ -22,13 +22,15 @@ report gets a "mavtest" section naming those files and the end of each plant's l
 from __future__ import annotations
 
 import importlib.util
-from collections.abc import Iterator, Sequence
+from collections.abc import Generator, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pytest
 
 if TYPE_CHECKING:  # loaded by the fixtures, so that runs without them do not import pymavlink
+    from pluggy import Result
+
     from mavtest.plant import PlantProcess
     from mavtest.zygote import Zygote
 
@@ -145,6 +147,7 @@ def sitl_plant(request: pytest.FixtureRequest, sitl_plant_factory: PlantFactory)
     if tap is not None:
         tap.tlog = plant.tlog
     if conn is not None:
+        assert plant.tlog is not None  # the factory gives every plant a tlog
         conn.setup_logfile(str(plant.tlog.path.with_suffix(".mavlink.tlog")))
     yield plant
     if tap is not None:
@@ -195,7 +198,7 @@ def zenoh_telemetry() -> Iterator[Any]:
 
 
 @pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Iterator[None]:
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Generator[None, Result[pytest.TestReport], None]:
     outcome = yield
     report = outcome.get_result()
     plants = item.stash.get(_PLANTS, None)

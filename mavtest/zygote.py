@@ -45,6 +45,7 @@ class Zygote:
             if self._proc is None or self._proc.poll() is not None:
                 self._proc = subprocess.Popen([sys.executable, "-c", _SERVE], stdin=subprocess.PIPE,
                                               stdout=subprocess.PIPE, text=True, bufsize=1)
+            assert self._proc.stdin is not None and self._proc.stdout is not None  # opened as pipes
             self._proc.stdin.write(json.dumps(request) + "\n")
             self._proc.stdin.flush()
             line = self._proc.stdout.readline()
@@ -66,6 +67,7 @@ class Zygote:
     def close(self) -> None:
         with self._lock:
             if self._proc is not None:
+                assert self._proc.stdin is not None and self._proc.stdout is not None  # opened as pipes
                 self._proc.stdin.close()
                 try:
                     self._proc.wait(timeout=30)
@@ -98,9 +100,11 @@ class ForkedPlant:
 
     def wait(self, timeout: float | None = None) -> int:
         if self.returncode is None:
-            if not self._exited(1e9 if timeout is None else timeout):
-                raise subprocess.TimeoutExpired(self.args, timeout)
+            limit = 1e9 if timeout is None else timeout
+            if not self._exited(limit):
+                raise subprocess.TimeoutExpired(self.args, limit)
             self._reap()
+        assert self.returncode is not None  # reaped
         return self.returncode
 
     def _reap(self) -> None:
@@ -167,7 +171,7 @@ def serve() -> int:
                 if pid == 0:
                     _child(request["start"], request["stderr"])
                 children.add(pid)
-                answer = {"pid": pid}
+                answer: dict[str, object] = {"pid": pid}
             elif "reap" in request:
                 pid = int(request["reap"])
                 _, status = os.waitpid(pid, 0)

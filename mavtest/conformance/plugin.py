@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 import pytest
 
@@ -68,8 +68,9 @@ class Row:
     test: str
 
 
-def _is_conformance(item: pytest.Item) -> bool:
-    return item.get_closest_marker("conformance") is not None and item.module.__name__.startswith(PACKAGE + ".")
+def _is_conformance(item: pytest.Item) -> TypeGuard[pytest.Function]:
+    return (isinstance(item, pytest.Function) and item.get_closest_marker("conformance") is not None
+            and item.module.__name__.startswith(PACKAGE + "."))
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -87,6 +88,7 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) ->
     report = yield
     if _is_conformance(item):
         marker = item.get_closest_marker("conformance")
+        assert marker is not None  # _is_conformance found it
         report.user_properties.append(("conformance", (marker.args[0], marker.kwargs.get("path", ""),
                                                        (item.obj.__doc__ or item.name).strip().split("\n")[0])))
     return report
@@ -110,7 +112,7 @@ class Reporter:
 
     def pytest_runtest_logreport(self, report: pytest.TestReport) -> None:
         info = dict(report.user_properties).get("conformance")
-        if info is None or not (report.when == "call" or report.outcome != "passed"):
+        if not isinstance(info, tuple) or not (report.when == "call" or report.outcome != "passed"):
             return
         question, path, check = info
         if report.passed:
