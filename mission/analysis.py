@@ -378,11 +378,11 @@ class RunStream:
     def _window(self, row: StepRow, truth: TruthRow | None) -> None:
         assert self.est is not None and self.tru is not None
         energy = truth.rotor_energy_j if truth is not None else None
-        where = self.est.add(Sample(row.t_mission_s, row.x, row.r, row.u, energy, row.seq,  # type: ignore[arg-type]
-                                    row.t_boot_ms))
+        t = row.t_mission_s
+        assert t is not None  # a run's rows are mission rows (Analysis._to_run)
+        where = self.est.add(Sample(t, row.x, row.r, row.u, energy, row.seq, row.t_boot_ms))
         if truth is not None:
-            self.tru.add(Sample(row.t_mission_s, truth.x, row.r, row.u, energy, row.seq,  # type: ignore[arg-type]
-                                row.t_boot_ms))
+            self.tru.add(Sample(t, truth.x, row.r, row.u, energy, row.seq, row.t_boot_ms))
         if where == "in":
             if row.replaced is not None:
                 self.replaced_in_window = (self.replaced_in_window or 0) + row.replaced
@@ -615,8 +615,9 @@ class Analysis:
 
 
 def _origin_ms(row: StepRow) -> float:
-    """The plant time [ms] at which the run of ``row`` had mission time 0."""
-    return row.t_boot_ms - 1000.0 * row.t_mission_s  # type: ignore[operator]
+    """The plant time [ms] at which the run of ``row`` (a mission row) had mission time 0."""
+    assert row.t_mission_s is not None
+    return row.t_boot_ms - 1000.0 * row.t_mission_s
 
 
 def _end_of(events: Sequence[dict[str, Any]], start: dict[str, Any]) -> dict[str, Any] | None:

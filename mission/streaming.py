@@ -63,7 +63,8 @@ class ChannelStream:
             self._t_ss = t + (1.0 - self.ss_fraction) * (self.end_s - t)
             self._direction = 1.0 if r > x else -1.0
         else:
-            lt, le, lu = self._last  # type: ignore[misc]
+            assert self._last is not None  # set by the samples before
+            lt, le, lu = self._last
             gap = t - lt
             if not gap > 0.0:
                 self.error = "sample times must be strictly increasing"
@@ -83,11 +84,12 @@ class ChannelStream:
         """Account a sample whose weight (the gap to the next one) is now known."""
         self._sq += e * e * w
         self._span += w
-        lu = self._last[2]  # type: ignore[index]
+        assert self._last is not None and self._excursion is not None  # set by the sample settled here
+        lu = self._last[2]
         self._energy += lu * lu * w
         self._tail(t, e, w)
         a = abs(e)
-        if a > self.settle_band * self._excursion:  # type: ignore[operator]  # False for NaN
+        if a > self.settle_band * self._excursion:  # False for NaN
             while self._outside and self._outside[-1][0] <= a:
                 self._outside.pop()
             self._outside.append((a, t_next))
@@ -106,7 +108,8 @@ class ChannelStream:
             raise metrics.MetricsError(f"need at least 2 samples, got {self.n}")
         if self.error:
             raise metrics.MetricsError(self.error)
-        lt, le, lu = self._last  # type: ignore[misc]
+        assert self._last is not None  # n >= 2
+        lt, le, lu = self._last
         w = self.end_s - lt if self.end_s > lt else self._gap
         sq, span, energy = self._sq + le * le * w, self._span + w, self._energy + lu * lu * w
         rms = math.sqrt(sq / span)
@@ -192,10 +195,11 @@ class TraceWindow:
         if self.first is None:
             self.first = s
             self.lead = self.before is not None and s.t > self.start_s + _EPS_S
-            if self.lead:
-                self._feed(self.before, self.start_s)  # type: ignore[arg-type]
+            if self.before is not None and self.lead:
+                self._feed(self.before, self.start_s)
         else:
-            gap = s.t - self.last.t  # type: ignore[union-attr]
+            assert self.last is not None  # set with self.first
+            gap = s.t - self.last.t
             self.max_gap_s = _pymax(self.max_gap_s, gap)
         self._feed(s, s.t)
         self.last = s

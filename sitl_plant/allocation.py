@@ -78,7 +78,8 @@ def allocate(thrust: float, roll: float, pitch: float, yaw: float) -> Allocation
 def rotor_speed_commands(motors: tuple[float, float, float, float], p: QuadParams) -> tuple[float, float, float, float]:
     """Rotor speed commands [rad/s] of motor commands in [0, 1] (thrust linear in command)."""
     lo, hi = p.omega_min_rad_s, p.omega_max_rad_s
-    return tuple(max(lo, hi * math.sqrt(m)) for m in motors)  # type: ignore[return-value]
+    m1, m2, m3, m4 = (max(lo, hi * math.sqrt(m)) for m in motors)
+    return m1, m2, m3, m4
 
 
 def torque_scale_n_m(p: QuadParams) -> tuple[float, float, float]:

@@ -161,7 +161,8 @@ def parse_fault(spec: str) -> LinkFault | SensorFault | RotorFault:
         parts = kv["bias_m"].split(":")
         if len(parts) != 3:
             raise FaultError(f"fault {spec!r}: bias_m must be X:Y:Z (NED, m), got {kv['bias_m']!r}")
-        bias = tuple(_number(spec, "bias_m", p, -1e4, 1e4) for p in parts)  # type: ignore[assignment]
+        bx, by, bz = (_number(spec, "bias_m", p, -1e4, 1e4) for p in parts)
+        bias = (bx, by, bz)
     return SensorFault(
         mode=mode, start_s=_number(spec, "start_s", kv.get("start_s", "0")),
         duration_s=_number(spec, "duration_s", kv.get("duration_s", "inf")), bias_m=bias,
