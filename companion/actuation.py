@@ -54,6 +54,9 @@ class RateLoopModel:
                             math.radians(px4.RATE_MAX_DEG_S[2]))
     torque_scale_n_m: Vec3 = (1.152, 1.152, 0.120)
     """Physical torque [N m] of normalised torque 1 (full-range differential on a rotor pair)."""
+    yaw_torque_cutoff_hz: float = px4.DEFAULTS["MC_YAW_TQ_CUTOFF"]
+    """Cut-off [Hz] of the first-order low-pass on the rate loop's yaw torque output
+    (PX4's MC_YAW_TQ_CUTOFF, 2 Hz by default); 0: none."""
 
     def __post_init__(self) -> None:
         for name in ("p", "k", "rate_max_rad_s", "torque_scale_n_m"):
@@ -62,6 +65,9 @@ class RateLoopModel:
         for name in ("i", "d", "ff", "int_lim"):
             if any(not math.isfinite(v) or v < 0.0 for v in getattr(self, name)):
                 raise ActuationError(f"RateLoopModel.{name} must be three finite numbers >= 0, got {getattr(self, name)!r}")
+        if not math.isfinite(self.yaw_torque_cutoff_hz) or self.yaw_torque_cutoff_hz < 0.0:
+            raise ActuationError(f"RateLoopModel.yaw_torque_cutoff_hz must be a finite number >= 0, "
+                                 f"got {self.yaw_torque_cutoff_hz!r}")
 
 
 @dataclass(frozen=True)
@@ -95,6 +101,14 @@ class Setpoint(NamedTuple):
 class ActuationState(NamedTuple):
     integral: Vec3 = (0.0, 0.0, 0.0)
     """The autopilot's rate integrator as reconstructed here (normalised torque)."""
+    yaw_torque_lp: float = 0.0
+    """The output of the autopilot's yaw torque low-pass as reconstructed here (normalised torque)."""
+
+
+YAW_TORQUE_TAU_S = 0.02
+"""Time constant [s] the filtered yaw torque follows the asked one with: the compensation of the
+yaw torque low-pass replaces its lag (80 ms at 2 Hz) by a rotor-like one, without the gain of a
+dead-beat inverse (about 40 on a 4 ms period) on the estimate's noise."""
 
 
 def to_setpoint(
@@ -116,8 +130,15 @@ def to_setpoint(
     t = min(thrust.thrust_max_norm, max(thrust.thrust_min_norm, t))
     sp = []
     integ = []
+    lp = state.yaw_torque_lp
+    decay = math.exp(-2.0 * math.pi * loop.yaw_torque_cutoff_hz * dt_s) if loop.yaw_torque_cutoff_hz > 0.0 else 0.0
     for i in range(3):
         tau_n = u[i + 1] / loop.torque_scale_n_m[i]
+        if i == 2 and decay > 0.0:
+            # The filter's output should reach, by the end of the period, where a YAW_TORQUE_TAU_S
+            # lag towards the asked torque would be: ask its input for what gets it there.
+            target = lp + (1.0 - math.exp(-dt_s / YAW_TORQUE_TAU_S)) * (tau_n - lp)
+            tau_n = lp + (target - lp) / (1.0 - decay)
         accel = u[i + 1] / inertia_kg_m2[i]
         w_pred = rates_frd_rad_s[i] + 0.5 * dt_s * accel
         kp = loop.k[i] * (loop.p[i] + loop.ff[i])
@@ -126,6 +147,10 @@ def to_setpoint(
         lim = loop.rate_max_rad_s[i]
         w_sp = max(-lim, min(lim, w_sp))
         sp.append(w_sp)
+        if i == 2 and decay > 0.0:
+            delivered = loop.k[i] * (loop.p[i] * (w_sp - w_pred) + state.integral[i] - loop.d[i] * accel
+                                     + loop.ff[i] * w_sp)
+            lp = 0.0 if landed else delivered + (lp - delivered) * decay
         if landed:
             integ.append(0.0)
         else:
@@ -133,7 +158,7 @@ def to_setpoint(
             factor = max(0.0, 1.0 - (e / px4.RATE_I_ATTENUATION_RAD_S) ** 2)
             acc = state.integral[i] + factor * loop.i[i] * e * dt_s
             integ.append(max(-loop.int_lim[i], min(loop.int_lim[i], acc)))
-    return Setpoint(t, (sp[0], sp[1], sp[2])), ActuationState((integ[0], integ[1], integ[2]))
+    return Setpoint(t, (sp[0], sp[1], sp[2])), ActuationState((integ[0], integ[1], integ[2]), lp)
 
 
 def rate_loop_torque(loop: RateLoopModel, setpoint_rates_frd_rad_s: Vec3, rates_frd_rad_s: Vec3,

@@ -140,12 +140,13 @@ class Autopilot:
                 int_lim=v("MC_RR_INT_LIM", "MC_PR_INT_LIM", "MC_YR_INT_LIM"),
                 rate_max_rad_s=tuple(math.radians(x) for x in v(*(a + "MAX" for a in axes))),  # type: ignore[arg-type]
                 torque_scale_n_m=torque_scale_n_m,
+                yaw_torque_cutoff_hz=params["MC_YAW_TQ_CUTOFF"],
             )
         axes = ("ATC_RAT_RLL_", "ATC_RAT_PIT_", "ATC_RAT_YAW_")
         return RateLoopModel(
             p=v(*(a + "P" for a in axes)), i=v(*(a + "I" for a in axes)), d=v(*(a + "D" for a in axes)),
             ff=v(*(a + "FF" for a in axes)), int_lim=v(*(a + "IMAX" for a in axes)),
-            torque_scale_n_m=torque_scale_n_m,
+            torque_scale_n_m=torque_scale_n_m, yaw_torque_cutoff_hz=0.0,
         )
 
     def actuation(self, params: Mapping[str, float],
@@ -185,7 +186,7 @@ class Autopilot:
 def _px4_rate_defaults() -> dict[str, float]:
     """PX4's defaults of the rate loop and the offboard loss timeout, by parameter name."""
     names = [f"MC_{axis}_{suffix}" for axis in px4.RATE_AXES for suffix in ("P", "I", "D", "FF", "K", "MAX")]
-    return {name: px4.DEFAULTS[name] for name in (*names, *px4.RATE_INT_LIM_PARAMS, "COM_OF_LOSS_T")}
+    return {name: px4.DEFAULTS[name] for name in (*names, *px4.RATE_INT_LIM_PARAMS, "MC_YAW_TQ_CUTOFF", "COM_OF_LOSS_T")}
 
 
 _ACCEL_MAX_DEFAULT_DEG_S2 = {"R": 1100.0, "P": 1100.0, "Y": 270.0}

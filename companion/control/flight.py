@@ -128,6 +128,11 @@ CONTROLLER_NAMES = tuple(ALGORITHMS)
 # 1 Hz, through PX4's rate loop (and on the ideal path, which applies the torque directly).
 _ITSMC3_Z = itsmc3.Itsmc3Gains(c1=1.0, c2=1.4, alpha=0.7, k1=4.5, k2=10.0, k3=0.86, eps=1e-3, xi_layer=0.03)
 _ITSMC3_ATT = itsmc3.Itsmc3Gains(c1=1.0, c2=2.3, alpha=0.7, k1=6.7, k2=10.0, k3=1.7, eps=1e-3, xi_layer=0.02)
+# Yaw: the attitude set time-scaled by kappa = 0.3 (c2 kappa, k1 kappa^1.5, k2 kappa^3, k3 kappa)
+# with a wider layer. Its torque authority is a twelfth of roll's per unit inertia and PX4
+# low-passes the yaw torque (MC_YAW_TQ_CUTOFF, 2 Hz): through them the attitude set runs
+# into a saturated limit cycle (docs/controller-derivation.md, "The yaw channel").
+_ITSMC3_YAW = itsmc3.Itsmc3Gains(c1=1.0, c2=0.69, alpha=0.7, k1=1.1, k2=0.27, k3=0.51, eps=1e-3, xi_layer=0.05)
 # Through ArduCopter's attitude-command path (input shaping, angle P, rate limits: a far
 # longer lag than PX4's rate loop) the attitude set above does not settle; there the
 # attitude channels fly the gains tuned for the paper's wind.
@@ -136,8 +141,8 @@ AUTOPILOTS = ("px4", "ardupilot")
 """The actuation paths gains are chosen for: ``px4`` (PX4's rate loop; also the ideal path)
 and ``ardupilot`` (ArduCopter's attitude-command path)."""
 DEFAULT_GAINS: dict[str, dict[str, object]] = {
-    "itsmc3": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_ATT},
-    "itsmc3-paper": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_ATT},
+    "itsmc3": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_YAW},
+    "itsmc3-paper": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_YAW},
     "smc": {
         "z": smc.SmcGains(lam=2.0, k=2.0),
         "roll": smc.SmcGains(lam=8.0, k=2.0),

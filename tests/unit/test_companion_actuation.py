@@ -43,7 +43,8 @@ def smooth_commands(n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def test_px4_inverse_then_forward_gives_the_torque_asked_for():
-    loop = PX4.rate_loop(dict(PX4.optional_params), SCALE)
+    # The PID alone: the yaw torque low-pass after it is tests/unit/test_yaw_torque_filter.py's.
+    loop = PX4.rate_loop(dict(PX4.optional_params, MC_YAW_TQ_CUTOFF=0.0), SCALE)
     rng = np.random.default_rng(1)
     state = ActuationState()
     for u in smooth_commands(500, rng):

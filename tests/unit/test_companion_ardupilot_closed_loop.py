@@ -20,12 +20,14 @@ TICK = 0.004
 ROLL_STEP = -0.3
 
 
-def fly(mapping: str, seconds: float = 4.0) -> np.ndarray:
+def fly(mapping: str, seconds: float = 4.0, gains: dict | None = None) -> np.ndarray:
     """(t, roll, roll reference, z) per tick; ``mapping`` 'ardupilot' (the companion's model of
-    ArduCopter) or 'px4' (PX4's rate-PID inverse with ArduPilot's gains, as before)."""
+    ArduCopter) or 'px4' (PX4's rate-PID inverse with ArduPilot's gains, as before); ``gains``:
+    the mission file's ``[controller.gains.itsmc3]`` overrides."""
     mission = from_mapping({"name": "t", "reference": {"z": [{"kind": "step", "value": 1.0}],
                                                        "roll": [{"kind": "step", "at_s": 0.5, "value": ROLL_STEP}]},
-                            "identification": {"enabled": False}})
+                            "identification": {"enabled": False},
+                            **({"controller": {"gains": {"itsmc3": gains}}} if gains else {})})
     m = mission.model
     inertia = np.array([m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2])
     scale = np.array(mission.torque_scale_n_m)
@@ -66,7 +68,20 @@ def test_through_arducopters_path_the_companions_model_settles_the_roll_step_and
     assert np.max(np.abs(log[:, 3] - 1.0)) < 0.01, "the bank does not change the altitude (no double boost)"
 
 
-def test_cause_4_in_closed_loop_the_px4_mapping_does_not_fly_arducopter():
-    log = fly("px4")
+ATTITUDE_SET_ON_YAW = {"yaw": {"c2": 2.3, "k1": 6.7, "k2": 10.0, "k3": 1.7, "xi_layer": 0.02}}
+"""The PX4 path's yaw gains before yaw had its own (docs/controller-derivation.md, "The yaw channel")."""
+
+
+def test_cause_4_in_closed_loop_the_px4_mapping_with_the_attitude_set_on_yaw_does_not_fly_arducopter():
+    # What flew ArduCopter before: PX4's mapping and the attitude set on every axis. Through
+    # ArduCopter's shaped yaw path that set cycles, and the cycle takes the roll step with it.
+    log = fly("px4", gains=ATTITUDE_SET_ON_YAW)
     late = log[:, 0] > 3.0
     assert np.max(np.abs(log[late, 1] - ROLL_STEP)) > 0.1
+
+
+def test_with_yaw_gains_of_its_own_the_px4_mapping_flies_this_roll_step_through_arducopter_too():
+    # The roll step alone does not tell the two mappings apart once yaw holds still.
+    log = fly("px4")
+    late = log[:, 0] > 3.0
+    assert np.max(np.abs(log[late, 1] - ROLL_STEP)) < 0.005

@@ -23,11 +23,14 @@ def test_px4_and_ardupilot_fly_different_attitude_defaults_and_the_same_altitude
     assert px4 == FlightGains.default("itsmc3") == mission.gains()
     assert ardupilot == FlightGains.default("itsmc3", autopilot="ardupilot")
     assert px4.z == ardupilot.z
-    for ch in ("roll", "pitch", "yaw"):
+    for ch in ("roll", "pitch"):
         # PX4's rate loop takes the faster set that holds the declared uncertainty (k2 = 10);
         # ArduCopter's longer attitude path the slower paper-wind set.
         assert getattr(px4, ch).k2 > getattr(ardupilot, ch).k2
         assert getattr(px4, ch).c2 > getattr(ardupilot, ch).c2
+    # Yaw through PX4 (a twelfth of roll's authority, its torque low-passed at 2 Hz): the
+    # attitude set slowed down (docs/controller-derivation.md, "The yaw channel").
+    assert px4.yaw.k2 < px4.roll.k2 and px4.yaw.c2 < px4.roll.c2
 
 
 def test_a_files_overrides_apply_on_top_of_either_autopilots_defaults():

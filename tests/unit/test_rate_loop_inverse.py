@@ -48,13 +48,16 @@ axis3 = st.tuples
 
 
 def gains_in_px4_ranges() -> st.SearchStrategy[dict[str, float]]:
-    """PX4 rate-loop parameters drawn within the plant's accepted ranges (P, K > 0)."""
+    """PX4 rate-loop parameters drawn within the plant's accepted ranges (P, K > 0), the yaw
+    torque low-pass off: these tests are of the PID (tests/unit/test_yaw_torque_filter.py has
+    the low-pass)."""
     per_axis = {
         "P": st.floats(0.05, 0.5), "I": st.floats(0.0, 0.5), "D": st.floats(0.0, 0.01),
         "FF": st.floats(0.0, 0.3), "K": st.floats(0.5, 2.0), "MAX": st.floats(100.0, 1000.0),
     }
     names = {f"MC_{axis}_{suffix}": strat for axis in px4.RATE_AXES for suffix, strat in per_axis.items()}
     names.update({name: st.floats(0.05, 0.5) for name in px4.RATE_INT_LIM_PARAMS})
+    names["MC_YAW_TQ_CUTOFF"] = st.just(0.0)
     return st.fixed_dictionaries(names)
 
 
@@ -175,8 +178,10 @@ def test_the_companions_forward_model_is_the_plants_rate_pid(params, rate_sp, ra
 @given(torques, rates_rad_s, shares, periods_s)
 def test_through_the_plants_allocation_and_rotors_the_vehicle_feels_the_torque_asked_for(
         tau_n, rates, integral_share, dt_s):
-    """Default parameters, hover-range thrust, rotors at their commanded speeds (after their lag)."""
-    companion, u, sp, out = inverse_case(dict(PX4.optional_params), tau_n, rates, integral_share, dt_s)
+    """Default parameters (the yaw low-pass off), hover-range thrust, rotors at their commanded
+    speeds (after their lag)."""
+    params = dict(PX4.optional_params, MC_YAW_TQ_CUTOFF=0.0)
+    companion, u, sp, out = inverse_case(params, tau_n, rates, integral_share, dt_s)
     assume(all(abs(w) < lim for w, lim in zip(sp.rates_frd_rad_s, companion.rate_max_rad_s)))
     alloc = allocation.allocate(0.5, out[0], out[1], out[2])
     assert not any(alloc.saturation_positive + alloc.saturation_negative)
