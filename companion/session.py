@@ -433,6 +433,12 @@ class Session:
             elif boot_ms > msg.time_boot_ms:
                 continue  # answers a later state than the report's
             elif msg.time_boot_ms - boot_ms > window_ms:
+                # The newest setpoint from before the window may still be the one in force: when
+                # this companion fell behind (a wall-clock stall, a simulator run faster than real
+                # time), the later ones left after the autopilot made this report.
+                if recent and all(abs(a - b) <= SETPOINT_TOLERANCE for a, b in zip(got, sp)):
+                    self._mismatches = 0
+                    return
                 break
             recent = True
             if all(abs(a - b) <= SETPOINT_TOLERANCE for a, b in zip(got, sp)):
