@@ -143,14 +143,17 @@ and ``ardupilot`` (ArduCopter's attitude-command path)."""
 DEFAULT_GAINS: dict[str, dict[str, Any]] = {
     "itsmc3": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_YAW},
     "itsmc3-paper": {"z": _ITSMC3_Z, "roll": _ITSMC3_ATT, "pitch": _ITSMC3_ATT, "yaw": _ITSMC3_YAW},
+    # SMC's altitude gain meets its bound on the declared set, k > (g + |d|) / beta_min - g
+    # = 3.6 m/s^2 (docs/controller-derivation.md); with k = 2 it stayed on the ground above
+    # +15 % mass, and every comparison over the set was against a baseline that never flew.
     "smc": {
-        "z": smc.SmcGains(lam=2.0, k=2.0),
+        "z": smc.SmcGains(lam=2.0, k=4.0),
         "roll": smc.SmcGains(lam=8.0, k=2.0),
         "pitch": smc.SmcGains(lam=8.0, k=2.0),
         "yaw": smc.SmcGains(lam=8.0, k=2.0),
     },
     "smc-bl": {
-        "z": smc.SmcGains(lam=2.0, k=2.0, boundary=0.2),
+        "z": smc.SmcGains(lam=2.0, k=4.0, boundary=0.2),
         "roll": smc.SmcGains(lam=8.0, k=2.0, boundary=0.2),
         "pitch": smc.SmcGains(lam=8.0, k=2.0, boundary=0.2),
         "yaw": smc.SmcGains(lam=8.0, k=2.0, boundary=0.2),
