@@ -392,9 +392,9 @@ class ControlLoop:
         if isinstance(ev, Saturated):
             self._event("saturation", ev.time_boot_ms, ev.channel)
         elif isinstance(ev, Replaced):
-            if ev.count == 1 or ev.count % 250 == 0:  # the first, then one a second at 250 Hz
-                log.warning("%s (%d so far): hover command sent instead", ev.reason.replace("_", " "), ev.count)
-                self._event("safety", ev.time_boot_ms, f"{ev.reason}: hover command sent", count=ev.count)
+            if ev.so_far == 1 or ev.so_far % 250 == 0:  # the first, then one a second at 250 Hz
+                log.warning("%s (%d so far): hover command sent instead", ev.reason.replace("_", " "), ev.so_far)
+                self._event("safety", ev.time_boot_ms, f"{ev.reason}: hover command sent", count=ev.so_far)
         elif isinstance(ev, TiltLimited):
             log.warning("tilt beyond %.2f rad: levelling", ev.tilt_max_rad)
             self._event("saturation", ev.time_boot_ms, "tilt_limit")

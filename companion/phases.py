@@ -165,7 +165,7 @@ class Replaced(NamedTuple):
     time_boot_ms: int
     reason: str
     """``nonfinite_state`` or ``nonfinite_command``."""
-    count: int  # type: ignore[assignment]  # the field hides tuple.count, which nothing calls on an event
+    so_far: int
     """Ticks replaced for this reason so far (``Counters``)."""
 
 

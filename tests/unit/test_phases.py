@@ -339,7 +339,7 @@ def test_no_fresh_state_for_the_stale_timeout_aborts_every_phase_but_landing(pha
 def test_the_replaced_event_carries_the_count_so_far():
     m = machine()
     t = to_mission(m)
-    counts = [e.count for k in range(1, 4) for e in m.tick(tick(t + 4 * k, meas=state(z=math.inf)), 0.0).events]
+    counts = [e.so_far for k in range(1, 4) for e in m.tick(tick(t + 4 * k, meas=state(z=math.inf)), 0.0).events]
     assert counts == [1, 2, 3] and m.counters.nonfinite_state == 3
 
 
