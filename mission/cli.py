@@ -10,7 +10,7 @@
     mission tune FILE [--controller NAME] [--draws N] [--quantile Q] [--tv-budget R] [--out DIR]
     mission analyze [--sysid N] [--out FILE.json] [--until-mission-end] [--timeout S] [ZENOH]
     mission record --out FILE.mcap [--until-mission-end] [--timeout S] [ZENOH]
-    mission dashboard [--host 127.0.0.1] [--port 8765] [--snapshot FILE.png] [--sysid N] [ZENOH]
+    mission dashboard [--host 127.0.0.1] [--port 8765] [--web-port 8766] [--snapshot FILE.png] [--sysid N] [ZENOH]
     mission snapshot --out FILE.png [--sysid N] [--timeout S] [ZENOH]
 
 ZENOH: --zenoh-connect ENDPOINT, --zenoh-listen ENDPOINT (repeatable), --zenoh-config FILE.json5
@@ -64,6 +64,17 @@ def _split(text: str | None, allowed: Sequence[str], what: str) -> list[str]:
 def _profile(args: argparse.Namespace, scenario: Scenario, path: str) -> str | None:
     """The plant profile a job flies: ``--profile``, else the scenario's; None on the ideal path."""
     return (args.profile or scenario.plant_profile) if path == "sitl" else None
+
+
+def _port(text: str) -> int:
+    """A TCP port 1..65535."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a port must be an integer 1..65535, got {text!r}") from None
+    if not 1 <= n <= 65535:
+        raise argparse.ArgumentTypeError(f"a port must be 1..65535, got {n}")
+    return n
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -135,9 +146,10 @@ def _parser() -> argparse.ArgumentParser:
     recp.add_argument("--out", type=Path, required=True, help="MCAP file to write")
     ending(recp)
     zenoh(recp)
-    dp = sub.add_parser("dashboard", help="relay telemetry to Foxglove; PNG snapshots on demand")
-    dp.add_argument("--host", default="127.0.0.1", help="WebSocket server address (default 127.0.0.1)")
-    dp.add_argument("--port", type=int, default=8765, help="WebSocket server port (default 8765)")
+    dp = sub.add_parser("dashboard", help="live telemetry: a web page, a Foxglove WebSocket, PNG snapshots")
+    dp.add_argument("--host", default="127.0.0.1", help="address of the page and the WebSocket (default 127.0.0.1)")
+    dp.add_argument("--port", type=_port, default=8765, help="Foxglove WebSocket port (default 8765)")
+    dp.add_argument("--web-port", type=_port, default=8766, help="web page port (default 8766)")
     dp.add_argument("--snapshot", type=Path, help="PNG file written on SIGUSR1")
     dp.add_argument("--sysid", type=int, default=1, help="vehicle of the SIGUSR1 snapshot (default 1)")
     dp.add_argument("--timeout", type=float, metavar="S", help="stop after S seconds")
@@ -326,7 +338,8 @@ def _telemetry_command(args: argparse.Namespace) -> int:
             return record.run(args.out, opts, args.until_mission_end, args.timeout)
         from mission import dashboard
         if args.command == "dashboard":
-            return dashboard.run(opts, args.host, args.port, args.snapshot, args.sysid, args.timeout)
+            return dashboard.run(opts, args.host, args.port, args.snapshot, args.sysid, args.timeout,
+                                 web_port=args.web_port)
         return dashboard.fetch_snapshot(opts, args.sysid, args.out, args.timeout)
     except (TelemetryError, OSError) as exc:
         print(f"mission: {exc}", file=sys.stderr)

@@ -38,6 +38,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TextIO
+from urllib.parse import quote
 
 import foxglove
 import zenoh
@@ -47,6 +48,7 @@ from matplotlib.figure import Figure
 from mavwire import schema
 from mavwire import zenoh_session as zs
 from mavwire.errors import TelemetryError
+from mission import webdash
 from mission.analyze import Lifetime, TelemetryStream, ZenohOptions, open_waiting
 from mission.intake import Intake
 from mission.record import schema_for
@@ -139,17 +141,34 @@ def render_png(cols: dict[str, list[float]], title: str) -> bytes:
 
 
 class Dashboard:
-    """Relays samples to Foxglove channels and keeps the history the snapshots show."""
+    """Relays samples to Foxglove channels, feeds the web page and keeps the history the snapshots show.
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765, window_s: float = WINDOW_S) -> None:
+    The foxglove-sdk server listens on an ephemeral loopback port behind the Foxglove front
+    on ``host:port`` (both subprotocols, :mod:`mission.webdash`); the page is on
+    ``host:web_port``. Both are up when the constructor returns. Raises RuntimeError if a
+    server cannot start.
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, window_s: float = WINDOW_S,
+                 web_port: int = 8766) -> None:
         self._ctx = foxglove.Context()
-        self.server = foxglove.start_server(name="itsmc-sitl", host=host, port=port, context=self._ctx)
+        self.server = foxglove.start_server(name="itsmc-sitl", host="127.0.0.1", port=0, context=self._ctx)
+        self.store = webdash.LiveStore()
+        try:
+            self.web = webdash.WebFront(self.store, host, web_port, port, self.server.port)
+        except RuntimeError:
+            self.server.stop()
+            raise
         self.window_s = window_s
         self._channels: dict[str, foxglove.Channel] = {}
         self.history: dict[int, History] = {}
         self.relayed = 0
         self.intake = Intake("dashboard")
         """What was refused (not relayed, not plotted), by reason."""
+
+    def app_url(self) -> str:
+        """The Foxglove app's address that opens this dashboard's WebSocket."""
+        return "https://app.foxglove.dev?ds=foxglove-websocket&ds.url=" + quote(self.web.foxglove_url, safe="")
 
     def _channel(self, topic: str, schema: dict[str, Any]) -> foxglove.Channel:
         ch = self._channels.get(topic)
@@ -166,6 +185,7 @@ class Dashboard:
         name, schema = schema_for(key)
         self._channel("/" + key, {**schema, "title": name}).log(payload, log_time=t_rx_ns)
         self.relayed += 1
+        self.store.add(got, payload, t_rx_ns)
         if got.topic != "companion/step":
             return
         msgs = plot_messages(got.value)
@@ -211,23 +231,36 @@ class Dashboard:
                 log.exception("snapshot query not answered")
 
     def stop(self) -> None:
+        self.web.stop()
         self.server.stop()
 
 
 def run(options: ZenohOptions, host: str = "127.0.0.1", port: int = 8765, snapshot: Path | None = None,
-        sysid: int = 1, timeout_s: float | None = None, stdout: TextIO = sys.stdout) -> int:
-    """``mission dashboard``: serve until a signal (or the timeout); SIGUSR1 writes ``snapshot``."""
+        sysid: int = 1, timeout_s: float | None = None, stdout: TextIO = sys.stdout, web_port: int = 8766) -> int:
+    """``mission dashboard``: serve until a signal (or the timeout); SIGUSR1 writes ``snapshot``.
+
+    The page (``host:web_port``) and the Foxglove WebSocket (``host:port``) are up before the
+    Zenoh session: a viewer opened first waits for data.
+    """
     with Lifetime(timeout_s) as lifetime:
-        session = open_waiting(options.config(default_listen=(schema.DASHBOARD_ENDPOINT,)), lifetime)
+        try:
+            dash = Dashboard(host, port, web_port=web_port)
+        except (RuntimeError, OSError) as exc:
+            raise TelemetryError(f"cannot start the dashboard's servers on {host} (WebSocket {port}, "
+                                 f"page {web_port}): {exc}") from exc
+        print(f"Foxglove WebSocket server on {dash.web.foxglove_url}\n"
+              f"open in the Foxglove app: {dash.app_url()}\n"
+              f"web page on {dash.web.url}", file=stdout, flush=True)
+        try:
+            session = open_waiting(options.config(default_listen=(schema.DASHBOARD_ENDPOINT,)), lifetime)
+        except BaseException:
+            dash.stop()
+            raise
         if session is None:
+            dash.stop()
             print(f"dashboard stopped ({lifetime.ended()}) before Zenoh connected", file=stdout, flush=True)
             return 0
-        try:
-            dash = Dashboard(host, port)
-        except RuntimeError as exc:
-            session.close()
-            raise TelemetryError(f"cannot start the Foxglove server on {host}:{port}: {exc}") from exc
-        stream = TelemetryStream("dashboard", session, dash.on_sample)
+        stream = TelemetryStream("dashboard", session, dash.on_sample, history="uav/*/companion/event")
         # Queries through a channel served by a thread of ours (a Zenoh callback thread would
         # run matplotlib outside our control and keep the interpreter alive at exit).
         queryable = session.declare_queryable("uav/*/dashboard/snapshot", zenoh.handlers.FifoChannel(8))
@@ -249,9 +282,7 @@ def run(options: ZenohOptions, host: str = "127.0.0.1", port: int = 8765, snapsh
             snapshot.write_bytes(png)
             print(f"wrote {snapshot}", file=stdout, flush=True)
 
-        print(f"Foxglove WebSocket server on ws://{host}:{dash.server.port}\n"
-              f"open in the Foxglove app: {dash.server.app_url()}\n"
-              f"PNG snapshots: mission snapshot --sysid N --out FILE.png"
+        print("PNG snapshots: mission snapshot --sysid N --out FILE.png"
               + (f", or kill -USR1 {os.getpid()} for {snapshot}" if snapshot is not None else ""), file=stdout,
               flush=True)
         try:

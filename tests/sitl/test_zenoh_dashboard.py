@@ -23,16 +23,17 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 class WsClient:
     """Just enough of a WebSocket client (RFC 6455) for the Foxglove protocol."""
 
-    def __init__(self, port: int, timeout_s: float = 10.0) -> None:
+    def __init__(self, port: int, timeout_s: float = 10.0, subprotocol: str = "foxglove.sdk.v1") -> None:
         self.sock = socket.create_connection(("127.0.0.1", port), timeout=timeout_s)
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
                            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-                           "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n").encode())
+                           f"Sec-WebSocket-Protocol: {subprotocol}\r\n\r\n").encode())
         head = b""
         while b"\r\n\r\n" not in head:
             head += self.sock.recv(1)
         assert head.startswith(b"HTTP/1.1 101"), head
+        assert f"sec-websocket-protocol: {subprotocol}\r\n".encode() in head.lower(), head
 
     def _exact(self, n: int) -> bytes:
         buf = b""
