@@ -182,6 +182,10 @@ class ZenohTelemetry:
                     query.reply(key, payload, encoding=JSON_ENCODING, attachment=self._zid)
             except zenoh.ZError as exc:
                 log.warning("event history query not answered: %s", zenoh_error_text(exc))
+            finally:
+                # The final reply goes out when the query is dropped; held by the loop variable
+                # until the next query came, it left every get waiting for its whole timeout.
+                query.drop()
 
     # -- inspection and shutdown -------------------------------------------------------
     def stats(self) -> PublisherStats:

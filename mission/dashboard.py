@@ -229,6 +229,8 @@ class Dashboard:
                 log.warning("snapshot query not answered: %s", zs.zenoh_error_text(exc))
             except Exception:  # this thread must outlive any one query
                 log.exception("snapshot query not answered")
+            finally:
+                query.drop()  # sends the final reply now, not when the next query comes
 
     def stop(self) -> None:
         self.web.stop()
@@ -242,6 +244,7 @@ def run(options: ZenohOptions, host: str = "127.0.0.1", port: int = 8765, snapsh
     The page (``host:web_port``) and the Foxglove WebSocket (``host:port``) are up before the
     Zenoh session: a viewer opened first waits for data.
     """
+    config = options.config(default_listen=(schema.DASHBOARD_ENDPOINT,))  # bad options: no server started
     with Lifetime(timeout_s) as lifetime:
         try:
             dash = Dashboard(host, port, web_port=web_port)
@@ -252,7 +255,7 @@ def run(options: ZenohOptions, host: str = "127.0.0.1", port: int = 8765, snapsh
               f"open in the Foxglove app: {dash.app_url()}\n"
               f"web page on {dash.web.url}", file=stdout, flush=True)
         try:
-            session = open_waiting(options.config(default_listen=(schema.DASHBOARD_ENDPOINT,)), lifetime)
+            session = open_waiting(config, lifetime)
         except BaseException:
             dash.stop()
             raise

@@ -69,10 +69,10 @@ def test_dashboard_serves_typed_plot_channels_and_png_snapshots(procs, tmp_path)
     from companion.control.common import Reference
     from companion.telemetry import ZenohTelemetry
 
-    tel_port, dash_zenoh, ws_port = free_port(), free_port(), free_port()
+    tel_port, dash_zenoh, ws_port, web_port = free_port(), free_port(), free_port(), free_port()
     tel = ZenohTelemetry(1, listen=[tcp(tel_port)])
     shot = tmp_path / "usr1.png"
-    dash = procs(MISSION + ["dashboard", "--port", str(ws_port), "--snapshot", str(shot)]
+    dash = procs(MISSION + ["dashboard", "--port", str(ws_port), "--web-port", str(web_port), "--snapshot", str(shot)]
                  + zenoh_args([tcp(tel_port)], [tcp(dash_zenoh)]), "dashboard")
     dash.wait_line(r"^Foxglove WebSocket server on ws://127\.0\.0\.1:\d+$", 20)
     gains = flight.FlightGains.default("itsmc3")

@@ -72,10 +72,10 @@ def test_a_forged_run_and_a_forged_mission_end_neither_stop_nor_enter_analysis_a
 
 
 def test_huge_values_leave_the_dashboards_snapshots_working(procs, tmp_path):
-    tel_port, dash_zenoh, ws_port = free_port(), free_port(), free_port()
+    tel_port, dash_zenoh, ws_port, web_port = free_port(), free_port(), free_port(), free_port()
     tel = tm.ZenohTelemetry(1, listen=[tcp(tel_port)])
-    dash = procs(MISSION + ["dashboard", "--port", str(ws_port)] + zenoh_args([tcp(tel_port)], [tcp(dash_zenoh)]),
-                 "dashboard")
+    dash = procs(MISSION + ["dashboard", "--port", str(ws_port), "--web-port", str(web_port)]
+                 + zenoh_args([tcp(tel_port)], [tcp(dash_zenoh)]), "dashboard")
     dash.wait_line(r"^Foxglove WebSocket server on ws://127\.0\.0\.1:\d+$", 20)
     deadline = time.monotonic() + 30
     while not any("/dashboard/" in k for k in tel.monitors(0.5)):

@@ -40,8 +40,10 @@ def test_the_companion_does_not_fly_without_telemetry_when_its_default_port_is_t
 def test_subscribers_and_the_plant_name_the_taken_port(taken_port, capsys):
     from mission import cli as mission_cli
     from sitl_plant.telemetry import PlantTelemetry
+    from tests.sitl.test_zenoh_flight import free_port
 
-    rc = mission_cli.main(["dashboard", "--zenoh-listen", f"tcp/127.0.0.1:{taken_port}", "--timeout", "5"])
+    rc = mission_cli.main(["dashboard", "--port", str(free_port()), "--web-port", str(free_port()),
+                           "--zenoh-listen", f"tcp/127.0.0.1:{taken_port}", "--timeout", "5"])
     err = capsys.readouterr().err
     assert rc == 2 and f"tcp/127.0.0.1:{taken_port}" in err and "in use" in err
     with pytest.raises(RuntimeError, match=rf"tcp/127\.0\.0\.1:{taken_port}.*in use"):

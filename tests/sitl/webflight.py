@@ -35,7 +35,7 @@ def start_vehicle(group: ProcessGroup, run_dir: Path, sysid: int, zenoh_connect:
     # The plant first (on a loaded machine it may take longer to start than the companion waits for
     # a HEARTBEAT); in lockstep its clock waits for the companion's answers.
     group.start(f"plant{sysid}", plant_command(s, api, "ideal", z) + ["--sysid", str(sysid)])
-    group.wait_for_log(f"plant{sysid}", "truth telemetry on", 60.0)
+    group.wait_for_log(f"plant{sysid}", "plant up:", 120.0)
     group.start(f"companion{sysid}", [sys.executable, "-m", "companion", "--connect", f"udpin:127.0.0.1:{api}",
                                       "--mission", str(mission_path), "--sysid", str(sysid), "--trace", str(trace), "-v",
                                       *z], expect_exit=True, stop_first=True, stop_grace_s=10.0)
