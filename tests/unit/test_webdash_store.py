@@ -8,7 +8,7 @@ import json
 import pytest
 from mcap.reader import make_reader
 
-from companion.telemetry import CHANNEL_FIELDS, STATE_FIELDS
+from mavwire.schema import CHANNEL_FIELDS, STATE_FIELDS
 from mission.intake import Admitted
 from mission.webdash import STEP_COLUMNS, LiveStore, csv_bytes, mcap_bytes
 
