@@ -10,7 +10,9 @@ notes, per drawn frame, the newest seq drawn and the wall time of that frame
 machine). The page shows one vehicle at a time, the selected one (every vehicle is received,
 kept and counted in its link health table); ``--cycle`` switches through them.
 
-Requirement: p95 <= 200 ms.
+Requirement: p95 <= 200 ms. Also printed: the machine's load average, and the CPU time the
+browser and the dashboard took while the vehicles published (per drawn frame for the browser), so
+that a figure measured on a loaded machine can be told from one the page itself causes.
 
     python bench/dashboard_latency.py [--seconds 20] [--vehicles 4] [--rate 250]
 """
@@ -18,6 +20,7 @@ Requirement: p95 <= 200 ms.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import socket
 import statistics
@@ -26,6 +29,8 @@ import sys
 import threading
 import time
 from pathlib import Path
+
+import psutil  # noqa: E402  (dask's dependency, installed with the test extra)
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -58,6 +63,18 @@ def publish(tel: ZenohTelemetry, rate_hz: float, seconds: float, sent: dict[int,
             time.sleep(delay)
 
 
+def cpu_s(procs: list[psutil.Process]) -> float:
+    """User + system CPU time of ``procs`` so far [s] (a process gone counts 0)."""
+    total = 0.0
+    for p in procs:
+        try:
+            t = p.cpu_times()
+            total += t.user + t.system
+        except psutil.NoSuchProcess:
+            pass
+    return total
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=20.0, help="publishing time [s] (default 20)")
@@ -84,10 +101,16 @@ def main() -> int:
             page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=120_000)
             threads = [threading.Thread(target=publish, args=(t, args.rate, args.seconds, s, stop), daemon=True)
                        for t, s in zip(tels, sent)]
+            browser_procs = [p for p in psutil.Process().children(recursive=True) if "chrom" in p.name()]
+            dash_proc = [psutil.Process(dash.pid)]
+            load0, cpu0, dcpu0, t0 = os.getloadavg(), cpu_s(browser_procs), cpu_s(dash_proc), time.monotonic()
             for t in threads:
                 t.start()
             for t in threads:
                 t.join()
+            wall = time.monotonic() - t0
+            cpu_browser, cpu_dash = cpu_s(browser_procs) - cpu0, cpu_s(dash_proc) - dcpu0
+            load1 = os.getloadavg()
             page.wait_for_timeout(1000)
             drawn = page.evaluate("() => window.dash_drawn || []")
             health = page.evaluate("() => Bokeh.documents[0].get_model_by_name('health').text")
@@ -106,7 +129,10 @@ def main() -> int:
             print("the dashboard did not stop within 30 s of SIGTERM: killed", file=sys.stderr)
     lat = [now - sent[int(v) - 1][int(seq)] for v, seq, now, _ in drawn if v and int(seq) in sent[int(v) - 1]]
     rx = [d[3] for d in drawn]
-    if len(lat) < 20:
+    print(f"load average (1 min) {load0[0]:.1f} before, {load1[0]:.1f} after, on {os.cpu_count()} CPUs; "
+          f"over {wall:.1f} s: browser CPU {cpu_browser:.1f} s ({1e3 * cpu_browser / max(1, len(lat)):.0f} ms "
+          f"per frame drawn), dashboard CPU {cpu_dash:.1f} s")
+    if len(lat) < 5:
         print(f"only {len(lat)} frames drawn: no figure")
         return 1
     q = statistics.quantiles(lat, n=100)

@@ -39,6 +39,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from bokeh.core.properties import Float
+from bokeh.model import DataModel
 from tornado import web, websocket
 from tornado.ioloop import IOLoop
 
@@ -75,6 +77,11 @@ MAX_DRAWN = 1000
 seconds, plus the newest of each update)."""
 UPDATE_MS = 100
 """How often each page takes the new samples [ms]."""
+ACK_TIMEOUT_MS = 5000
+"""How long a page's update waits for the browser to draw the previous one [ms]: a page streams
+its next rows only once its browser has drawn the last ones, so a slow browser gets fewer, larger
+updates of the newest state instead of a queue; after this long it streams anyway (a page whose
+acknowledgement was lost must not stop)."""
 SLOW_MS = 1000
 """How often each page refreshes its tables, events and download links [ms]."""
 LANES = ("mode", "arming", "failsafe", "stale_state", "other")
@@ -413,12 +420,21 @@ function frame() {
         drawn.push([vehicle.value, last, now, now - source.data.rx_ms[n - 1]]);
         if (drawn.length > 20000) drawn.splice(0, 10000);
     }
+    const rx = source.data.rx_ms;
+    if (rx.length && rx[rx.length - 1] !== ack.drawn_rx_ms) ack.drawn_rx_ms = rx[rx.length - 1];
     requestAnimationFrame(frame);
 }
 requestAnimationFrame(frame);
 """
 """Notes in ``window.dash_drawn``, for tests and the bench, [vehicle, newest seq, wall ms, ms since the
-dashboard received that sample] for every animation frame whose plots hold a new newest point."""
+dashboard received that sample] for every animation frame whose plots hold a new newest point, and
+tells the server (:class:`PageAck`) the receive time of the newest row drawn."""
+
+
+class PageAck(DataModel):
+    """What a page's browser has drawn, set by the page (:data:`_DRAWN_JS`) and read by the server."""
+
+    drawn_rx_ms = Float(default=-1.0, help="receive time of the newest row drawn (ms since the Unix epoch; -1: none)")
 
 
 def _fmt(v: Any, digits: int = 4) -> str:
@@ -483,7 +499,9 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
     from bokeh.plotting import figure
 
     def build(doc: Document) -> None:
-        state: dict[str, Any] = {"sysid": None, "have": 0, "until_s": None, "kept_t": -math.inf, "slow_at": 0.0}
+        state: dict[str, Any] = {"sysid": None, "have": 0, "until_s": None, "kept_t": -math.inf, "slow_at": 0.0,
+                                 "sent_rx": None, "sent_at": 0.0}
+        ack = PageAck(name="ack")
         empty = {c: [] for c in STEP_COLUMNS}
         source = ColumnDataSource(dict(empty), name="steps")
         events = ColumnDataSource({"t_s": [], "lane": [], "kind": [], "detail": []}, name="events")
@@ -529,7 +547,8 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
             f.legend.location = "top_left"
             f.legend.click_policy = "hide"
             f.legend.background_fill_alpha = 0.5
-        doc.js_on_event("document_ready", CustomJS(args={"source": source, "vehicle": vehicle}, code=_DRAWN_JS))
+        doc.js_on_event("document_ready", CustomJS(args={"source": source, "vehicle": vehicle, "ack": ack},
+                                                          code=_DRAWN_JS))
 
         def window_s() -> float:
             return float(window.value)
@@ -538,6 +557,7 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
             state["have"] = 0
             state["kept_t"] = -math.inf
             state["slow_at"] = 0.0
+            state["sent_rx"] = None
             source.data = dict(empty)
             events.data = {"t_s": [], "lane": [], "kind": [], "detail": []}
 
@@ -582,6 +602,9 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
             sysid = state["sysid"]
             if sysid is None or pause.active:
                 return
+            if (state["sent_rx"] is not None and ack.drawn_rx_ms != state["sent_rx"]
+                    and now < state["sent_at"] + ACK_TIMEOUT_MS / 1e3):
+                return  # the browser has not drawn the last update yet: the rows wait for the next
             w = window_s()
             rows, total = store.rows_since(sysid, state["have"], w)
             if total < state["have"]:  # a new run cleared the vehicle's history
@@ -601,6 +624,7 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
                 state["kept_t"] = rows[-1][1]
                 cols = {c: [r[i] for r in keep] for i, c in enumerate(STEP_COLUMNS)}
                 source.stream(cols, rollover=MAX_DRAWN + int(w * 1e3 / UPDATE_MS) + 10)
+                state["sent_rx"], state["sent_at"] = rows[-1][-1], now
                 readout.text = _readout_html(rows[-1], sysid)
             if not slow:
                 return
@@ -615,8 +639,12 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
 
         head = Div(text=f"{_STYLE}<b>itsmc-sitl live telemetry</b> · plant time [s] on x · "
                         f"Foxglove WebSocket: <code>{foxglove_url}</code>", sizing_mode="stretch_width")
-        doc.add_root(column(head, row(vehicle, window, pause, links), readout, alt, rol, u1, u24, s_fig, xi_fig,
-                            timeline, health, metrics, sizing_mode="stretch_width"))
+        # Roots of their own for what changes as text: a Div's new text lays out its root again, and
+        # one root for all would lay out and redraw every plot on every readout.
+        for root in (column(head, row(vehicle, window, pause, links), sizing_mode="stretch_width"), readout,
+                     column(alt, rol, u1, u24, s_fig, xi_fig, timeline, sizing_mode="stretch_width"), health, metrics,
+                     ack):
+            doc.add_root(root)
         doc.title = "itsmc-sitl dashboard"
         doc.add_periodic_callback(update, UPDATE_MS)
 

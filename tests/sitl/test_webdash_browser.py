@@ -142,7 +142,7 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
         # Receive -> drawn latency, in the browser's clock (the page's own rx stamps): printed, not
         # asserted; its requirement (p95 <= 200 ms) is checked by bench/dashboard_latency.py.
         lat = page.evaluate("() => (window.dash_drawn || []).map(d => d[3])")
-        assert len(lat) > 20
+        assert len(lat) >= 10  # a slow browser draws fewer, larger updates (each the newest rows)
         p95 = statistics.quantiles(lat, n=20)[-1]
         print(f"receive -> drawn: p50 {statistics.median(lat):.0f} ms, p95 {p95:.0f} ms over {len(lat)} frames")
 
