@@ -133,3 +133,21 @@ def companion() -> Iterator[Callable[..., CompanionThread]]:
             t.stop.request("test end")
             t.stop.request("test end")
             t._thread.join(5.0)
+
+
+@pytest.fixture
+def closing() -> Iterator[Callable[[Any], Any]]:
+    """``closing(x)`` returns ``x`` and closes it when the test ends, passed or failed, last first.
+
+    For Zenoh publishers and sessions: one left open when the interpreter exits keeps a thread
+    inside Zenoh, and the process aborts at exit (``FATAL: exception not rethrown``).
+    """
+    opened: list[Any] = []
+
+    def register(thing: Any) -> Any:
+        opened.append(thing)
+        return thing
+
+    yield register
+    for thing in reversed(opened):
+        thing.close()

@@ -47,7 +47,7 @@ def _collect(ws: WsClient, publish, wanted: set[str], timeout_s: float = 30.0) -
     return got
 
 
-def test_the_front_is_up_before_zenoh_and_speaks_both_subprotocols(procs):
+def test_the_front_is_up_before_zenoh_and_speaks_both_subprotocols(procs, closing):
     from companion.control import flight
     from companion.control.common import Reference
     from companion.telemetry import ZenohTelemetry
@@ -72,9 +72,9 @@ def test_the_front_is_up_before_zenoh_and_speaks_both_subprotocols(procs):
     refused.close()
     assert answer.startswith(b"HTTP/1.1 400") and b"foxglove.websocket.v1" in answer
 
-    tel = ZenohTelemetry(1, listen=[tcp(tel_port)])
-    plant = PlantTelemetry(1, listen=[tcp(plant_port)])
-    metrics = zenoh.open(_client(dash_port))  # as mission analyze publishes its live metrics
+    tel = closing(ZenohTelemetry(1, listen=[tcp(tel_port)]))
+    plant = closing(PlantTelemetry(1, listen=[tcp(plant_port)]))
+    metrics = closing(zenoh.open(_client(dash_port)))  # as mission analyze publishes its live metrics
     _wait_monitors([tel, plant], ["dashboard"], 60.0)  # the dashboard's links to the publishers, retried, are up
     gains = flight.FlightGains.default("itsmc3")
     ref = flight.FlightReference(Reference(2.0), Reference(0.1))
@@ -95,20 +95,15 @@ def test_the_front_is_up_before_zenoh_and_speaks_both_subprotocols(procs):
 
     wanted = {"/uav/1/altitude", "/uav/1/roll", "/uav/1/u", "/uav/1/companion/step", "/uav/1/companion/event",
               "/uav/1/plant/truth", "/uav/1/analysis/metrics"}
-    try:
-        for sub in ("foxglove.sdk.v1", "foxglove.websocket.v1"):
-            ws = WsClient(ws_port, subprotocol=sub)
-            try:
-                got = _collect(ws, publish, wanted)
-            finally:
-                ws.close()
-            assert got["/uav/1/altitude"]["z_ref_m"] == 2.0
-            assert got["/uav/1/plant/truth"]["mode"] == "OFFBOARD"
-            assert got["/uav/1/companion/event"]["kind"] == "mode"
-    finally:
-        metrics.close()
-        plant.close()
-        tel.close()
+    for sub in ("foxglove.sdk.v1", "foxglove.websocket.v1"):
+        ws = WsClient(ws_port, subprotocol=sub)
+        try:
+            got = _collect(ws, publish, wanted)
+        finally:
+            ws.close()
+        assert got["/uav/1/altitude"]["z_ref_m"] == 2.0
+        assert got["/uav/1/plant/truth"]["mode"] == "OFFBOARD"
+        assert got["/uav/1/companion/event"]["kind"] == "mode"
 
 
 def _client(port: int) -> zenoh.Config:

@@ -64,13 +64,13 @@ class WsClient:
 
 
 @pytest.mark.sitl
-def test_dashboard_serves_typed_plot_channels_and_png_snapshots(procs, tmp_path):
+def test_dashboard_serves_typed_plot_channels_and_png_snapshots(procs, closing, tmp_path):
     from companion.control import flight
     from companion.control.common import Reference
     from companion.telemetry import ZenohTelemetry
 
     tel_port, dash_zenoh, ws_port, web_port = free_port(), free_port(), free_port(), free_port()
-    tel = ZenohTelemetry(1, listen=[tcp(tel_port)])
+    tel = closing(ZenohTelemetry(1, listen=[tcp(tel_port)]))
     shot = tmp_path / "usr1.png"
     dash = procs(MISSION + ["dashboard", "--port", str(ws_port), "--web-port", str(web_port), "--snapshot", str(shot)]
                  + zenoh_args([tcp(tel_port)], [tcp(dash_zenoh)]), "dashboard")
@@ -130,7 +130,6 @@ def test_dashboard_serves_typed_plot_channels_and_png_snapshots(procs, tmp_path)
     assert shot.read_bytes().startswith(PNG_MAGIC)
     dash.p.send_signal(signal.SIGTERM)
     dash.finish(20)
-    tel.close()
     assert any("dashboard stopped (signal)" in line for line in dash.lines)
 
 

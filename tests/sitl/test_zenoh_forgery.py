@@ -22,9 +22,9 @@ __all__ = ["procs"]
 pytestmark = pytest.mark.sitl
 
 
-def test_a_forged_run_and_a_forged_mission_end_neither_stop_nor_enter_analysis_and_recording(procs, tmp_path):
+def test_a_forged_run_and_a_forged_mission_end_neither_stop_nor_enter_analysis_and_recording(procs, closing, tmp_path):
     tel_port, ana_port, rec_port = free_port(), free_port(), free_port()
-    tel = tm.ZenohTelemetry(1, listen=[tcp(tel_port)])
+    tel = closing(tm.ZenohTelemetry(1, listen=[tcp(tel_port)]))
     out, mcap = tmp_path / "analysis.json", tmp_path / "flight.mcap"
     ana = procs(MISSION + ["analyze", "--until-mission-end", "--out", str(out), "--timeout", "90"]
                 + zenoh_args([tcp(tel_port)], [tcp(ana_port)]), "analyze")
@@ -36,7 +36,7 @@ def test_a_forged_run_and_a_forged_mission_end_neither_stop_nor_enter_analysis_a
     while not all(any(f"/{r}/" in k for k in tel.monitors(0.5)) for r in ("analyze", "record")):
         assert time.monotonic() < deadline, "subscribers did not appear"
     # The forger reaches both subscribers directly, as any local process can.
-    forger = zs.open_session(zs.session_config([tcp(ana_port), tcp(rec_port)]))
+    forger = closing(zs.open_session(zs.session_config([tcp(ana_port), tcp(rec_port)])))
     n, forged_n = 400, 0
     tel.event("mission_start", 1000, scenario="real", controller="itsmc3", warmup_s=0.4, duration_s=0.8,
               control_rate_hz=250.0)
@@ -67,13 +67,11 @@ def test_a_forged_run_and_a_forged_mission_end_neither_stop_nor_enter_analysis_a
     seqs, counts, _ = read_mcap_steps(mcap)
     assert seqs == list(range(n)) and counts["/uav/1/companion/event"] == 2
     assert any(f"{forged_n + 2} foreign_publisher" in line for line in rec.lines)
-    forger.close()
-    tel.close()
 
 
-def test_huge_values_leave_the_dashboards_snapshots_working(procs, tmp_path):
+def test_huge_values_leave_the_dashboards_snapshots_working(procs, closing, tmp_path):
     tel_port, dash_zenoh, ws_port, web_port = free_port(), free_port(), free_port(), free_port()
-    tel = tm.ZenohTelemetry(1, listen=[tcp(tel_port)])
+    tel = closing(tm.ZenohTelemetry(1, listen=[tcp(tel_port)]))
     dash = procs(MISSION + ["dashboard", "--port", str(ws_port), "--web-port", str(web_port)]
                  + zenoh_args([tcp(tel_port)], [tcp(dash_zenoh)]), "dashboard")
     dash.wait_line(r"^Foxglove WebSocket server on ws://127\.0\.0\.1:\d+$", 20)
@@ -93,5 +91,4 @@ def test_huge_values_leave_the_dashboards_snapshots_working(procs, tmp_path):
         assert out.read_bytes().startswith(b"\x89PNG")
     dash.p.send_signal(signal.SIGTERM)
     dash.finish(20)
-    tel.close()
     assert any("refused 2 out_of_range" in line for line in dash.lines)

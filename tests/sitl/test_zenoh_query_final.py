@@ -24,27 +24,23 @@ pytestmark = pytest.mark.sitl
 GET_TIMEOUT_S = 30.0
 
 
-def test_the_event_history_get_ends_when_answered():
+def test_the_event_history_get_ends_when_answered(closing):
     port = free_port()
-    tel = tm.ZenohTelemetry(1, listen=[tcp(port)])
-    session = zs.open_session(zs.session_config([tcp(port)], []))
-    try:
-        tel.event("mission_start", 1000, scenario="s", controller="c", warmup_s=0.0, duration_s=1.0)
-        deadline = time.monotonic() + 20
-        got: list[bytes] = []
-        while not got:  # until the link is up and the event is in the history
-            assert time.monotonic() < deadline, "no reply from the event history"
-            for i in range(2):  # the second get too: the first query is not what ends it
-                t0 = time.monotonic()
-                replies = list(session.get(schema.event_key(1), timeout=GET_TIMEOUT_S))
-                took = time.monotonic() - t0
-                assert took < GET_TIMEOUT_S / 3, f"get {i} took {took:.1f} s of its {GET_TIMEOUT_S:g} s timeout"
-                got = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
-            time.sleep(0.1)
-        assert b'"mission_start"' in got[0]
-    finally:
-        session.close()
-        tel.close()
+    tel = closing(tm.ZenohTelemetry(1, listen=[tcp(port)]))
+    session = closing(zs.open_session(zs.session_config([tcp(port)], [])))
+    tel.event("mission_start", 1000, scenario="s", controller="c", warmup_s=0.0, duration_s=1.0)
+    deadline = time.monotonic() + 20
+    got: list[bytes] = []
+    while not got:  # until the link is up and the event is in the history
+        assert time.monotonic() < deadline, "no reply from the event history"
+        for i in range(2):  # the second get too: the first query is not what ends it
+            t0 = time.monotonic()
+            replies = list(session.get(schema.event_key(1), timeout=GET_TIMEOUT_S))
+            took = time.monotonic() - t0
+            assert took < GET_TIMEOUT_S / 3, f"get {i} took {took:.1f} s of its {GET_TIMEOUT_S:g} s timeout"
+            got = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+        time.sleep(0.1)
+    assert b'"mission_start"' in got[0]
 
 
 def test_a_snapshot_refused_by_the_dashboard_comes_back_at_once(procs, tmp_path):
