@@ -30,6 +30,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import csv
+import html
 import io
 import logging
 import math
@@ -438,11 +439,12 @@ class PageAck(DataModel):
 
 
 def _fmt(v: Any, digits: int = 4) -> str:
+    """``v`` as HTML text: floats to ``digits`` significant digits, None and non-finite as "-"."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
     if isinstance(v, float):
         return f"{v:.{digits}g}"
-    return str(v)
+    return html.escape(str(v)[:80])
 
 
 def _health_html(rows: list[dict[str, Any]]) -> str:
@@ -457,14 +459,17 @@ def _health_html(rows: list[dict[str, Any]]) -> str:
 
 
 def _metrics_html(doc: dict[str, Any] | None) -> str:
+    """The metrics table of a live metrics document (admitted, so only ``sysid`` and ``final`` are
+    checked: anything else of another shape shows as "-", and every name and value is escaped)."""
     if doc is None:
         return "<b>Metrics</b>: no <code>mission analyze</code> running for this vehicle"
-    est = doc.get("metrics_estimate") or {}
+    est = doc.get("metrics_estimate")
+    est = {ch: m for ch, m in est.items() if isinstance(m, dict)} if isinstance(est, dict) else {}
     if not est:
         return f"<b>Metrics</b>: none yet ({_fmt(doc.get('reason'))})"
-    names = sorted({k for m in est.values() if isinstance(m, dict) for k in m})
-    head = "<tr><th>channel</th>" + "".join(f"<th>{n}</th>" for n in names) + "</tr>"
-    body = "".join(f"<tr><td>{ch}</td>" + "".join(f"<td>{_fmt((m or {}).get(n))}</td>" for n in names) + "</tr>"
+    names = sorted({k for m in est.values() for k in m})[:20]
+    head = "<tr><th>channel</th>" + "".join(f"<th>{_fmt(n)}</th>" for n in names) + "</tr>"
+    body = "".join(f"<tr><td>{_fmt(ch)}</td>" + "".join(f"<td>{_fmt(m.get(n))}</td>" for n in names) + "</tr>"
                    for ch, m in est.items())
     return (f"<b>Metrics</b> (estimate, {'final' if doc.get('final') else 'live'})"
             f"<table class='dash'>{head}{body}</table>")
