@@ -23,16 +23,17 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 class WsClient:
     """Just enough of a WebSocket client (RFC 6455) for the Foxglove protocol."""
 
-    def __init__(self, port: int, timeout_s: float = 10.0) -> None:
+    def __init__(self, port: int, timeout_s: float = 10.0, subprotocol: str = "foxglove.sdk.v1") -> None:
         self.sock = socket.create_connection(("127.0.0.1", port), timeout=timeout_s)
         key = base64.b64encode(os.urandom(16)).decode()
         self.sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\n"
                            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n"
-                           "Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n").encode())
+                           f"Sec-WebSocket-Protocol: {subprotocol}\r\n\r\n").encode())
         head = b""
         while b"\r\n\r\n" not in head:
             head += self.sock.recv(1)
         assert head.startswith(b"HTTP/1.1 101"), head
+        assert f"sec-websocket-protocol: {subprotocol}\r\n".encode() in head.lower(), head
 
     def _exact(self, n: int) -> bytes:
         buf = b""
@@ -63,15 +64,15 @@ class WsClient:
 
 
 @pytest.mark.sitl
-def test_dashboard_serves_typed_plot_channels_and_png_snapshots(procs, tmp_path):
+def test_dashboard_serves_typed_plot_channels_and_png_snapshots(procs, closing, tmp_path):
     from companion.control import flight
     from companion.control.common import Reference
     from companion.telemetry import ZenohTelemetry
 
-    tel_port, dash_zenoh, ws_port = free_port(), free_port(), free_port()
-    tel = ZenohTelemetry(1, listen=[tcp(tel_port)])
+    tel_port, dash_zenoh, ws_port, web_port = free_port(), free_port(), free_port(), free_port()
+    tel = closing(ZenohTelemetry(1, listen=[tcp(tel_port)]))
     shot = tmp_path / "usr1.png"
-    dash = procs(MISSION + ["dashboard", "--port", str(ws_port), "--snapshot", str(shot)]
+    dash = procs(MISSION + ["dashboard", "--port", str(ws_port), "--web-port", str(web_port), "--snapshot", str(shot)]
                  + zenoh_args([tcp(tel_port)], [tcp(dash_zenoh)]), "dashboard")
     dash.wait_line(r"^Foxglove WebSocket server on ws://127\.0\.0\.1:\d+$", 20)
     gains = flight.FlightGains.default("itsmc3")
@@ -129,7 +130,6 @@ def test_dashboard_serves_typed_plot_channels_and_png_snapshots(procs, tmp_path)
     assert shot.read_bytes().startswith(PNG_MAGIC)
     dash.p.send_signal(signal.SIGTERM)
     dash.finish(20)
-    tel.close()
     assert any("dashboard stopped (signal)" in line for line in dash.lines)
 
 
