@@ -1,7 +1,7 @@
 """Zenoh telemetry end to end: a synthetic lockstep flight and subscriber processes.
 
 Run as a script (``python -m tests.sitl.test_zenoh_flight publish ...``) this module is
-the publishing side: it flies a 60 s scenario in process (the real controller on the
+the publishing side: it flies a scenario in process (``--seconds``, the real controller on the
 rigid body, as the ideal path does), publishes every control step through
 ``ZenohTelemetry`` and the plant's truth through ``PlantTelemetry``, and paces each
 step with a UDP round trip to a stand-in for the plant, as a lockstep run waits for
@@ -33,6 +33,11 @@ from tests.sitl.zenoh_router import ROUTER
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = [sys.executable, "-c", "from mission.cli import entry; entry()"]
 WARMUP_S = 8.0
+"""Of the synthetic flight, the climb before the measured window [s] (paper-roll-step's roll step is at 8 s)."""
+FLIGHT_S = 12.0
+"""The synthetic flights' length [s of simulated time]: the climb and 4 s of the roll step's response,
+so every metric of the window is compared. Delivery over a whole 60 s lockstep flight at 250 Hz and
+1 kHz, through the real plant and companion, is tests/sitl/test_mission_e2e.py's."""
 PREFLIGHT_STEPS = 10
 ECHO = """
 import socket, sys
@@ -147,7 +152,7 @@ def publish_main(argv):
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--rate", type=float, required=True)
-    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--seconds", type=float, default=FLIGHT_S)
     ap.add_argument("--tel-listen", action="append", default=[])
     ap.add_argument("--tel-connect", action="append", default=[])
     ap.add_argument("--plant-listen", action="append", default=[])
@@ -274,7 +279,7 @@ def procs(tmp_path):
 
 
 def publisher_args(rate, out, *, tel_listen=(), tel_connect=(), plant_listen=(), plant_connect=(), wait="",
-                   seconds=60.0, progress=0):
+                   seconds=FLIGHT_S, progress=0):
     args = [sys.executable, "-m", "tests.sitl.test_zenoh_flight", "publish", "--rate", str(rate),
             "--seconds", str(seconds), "--out", str(out), "--wait", wait, "--progress", str(progress)]
     for flag, eps in (("--tel-listen", tel_listen), ("--tel-connect", tel_connect),
@@ -386,7 +391,7 @@ def test_every_sample_reaches_analysis_and_recorder_and_metrics_match(procs, tmp
     doc, pub, mcap_path = fly_with_subscribers(
         procs, tmp_path, rate, [tcp(tel), tcp(plant)],
         {"tel_listen": [tcp(tel)], "plant_listen": [tcp(plant)], "plant_connect": [tcp(tel)]})
-    assert pub["steps"] == PREFLIGHT_STEPS + round(60.0 * rate)
+    assert pub["steps"] == PREFLIGHT_STEPS + round(FLIGHT_S * rate)
     check_complete(doc, pub, mcap_path)
 
 

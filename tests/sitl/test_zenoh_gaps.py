@@ -16,8 +16,9 @@ def test_killed_and_late_subscribers_leave_the_publisher_alone_and_report_the_ga
     tel, plant = free_port(), free_port()
     sub_eps = [tcp(tel), tcp(plant)]
     pub_out, late_out = tmp_path / "pub.json", tmp_path / "late.json"
+    # 30 s: the first subscriber is killed at 12 s; the late one has 18 s of flight to start up in.
     pub = procs(publisher_args(250.0, pub_out, tel_listen=[tcp(tel)], plant_listen=[tcp(plant)],
-                               plant_connect=[tcp(tel)], wait="analyze", progress=500), "publisher")
+                               plant_connect=[tcp(tel)], wait="analyze", progress=500, seconds=30.0), "publisher")
     first = procs(MISSION + ["analyze", "--timeout", "80"] + zenoh_args(sub_eps), "first analyze")
     pub.wait_line(r"^seq 3009$", 60)
     first.p.kill()  # SIGKILL: no goodbye on the link
