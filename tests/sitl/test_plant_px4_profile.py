@@ -3,6 +3,7 @@ the recordings of real PX4 (reference-autopilots/px4-sih); the plant runs in pro
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from pathlib import Path
@@ -36,14 +37,22 @@ SIH_REALTIME_FACTOR = 0.987
 """The recorded SIH's simulated seconds per wall second (29.856 s of time_boot_ms in 30.259 s)."""
 
 
+@functools.cache
+def streaming_at_250_hz(seed: int) -> InProcessPlant:
+    """30 s of a plant asked for ATTITUDE and LOCAL_POSITION_NED at 250 Hz, run once per seed and
+    shared by the tests that compare it with each recording (which only read it)."""
+    p = InProcessPlant(seed=seed)
+    p.request(ATTITUDE, 250.0)
+    p.request(POSITION, 250.0)
+    p.run(30.0)
+    return p
+
+
 @needs_recordings
 @pytest.mark.parametrize("name", ["paper-z-step", "paper-roll-step"])
 def test_asked_for_250_hz_the_plant_delivers_like_the_recorded_px4(name):
     ref = recorded_timing(name, "requested")
-    p = InProcessPlant(seed=5)
-    p.request(ATTITUDE, 250.0)
-    p.request(POSITION, 250.0)
-    p.run(30.0)
+    p = streaming_at_250_hz(seed=5)
     got = stream_timing(p.stamps("ATTITUDE", after_ms=100), p.stamps("LOCAL_POSITION_NED", after_ms=100))
     assert got.attitude_hz == pytest.approx(ref.attitude_hz, rel=0.05), (got, ref)
     assert got.position_hz == pytest.approx(ref.position_hz, rel=0.05), (got, ref)

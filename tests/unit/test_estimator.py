@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -32,6 +33,16 @@ def fly(seed: int, seconds: float, landed: bool = False) -> tuple[np.ndarray, np
     return alt, vel, roll
 
 
+@functools.cache
+def long_hover(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`fly` for 900 s, computed once per seed: the tests that take its statistics share it
+    (its arrays are read-only)."""
+    out = fly(seed, 900.0)
+    for x in out:
+        x.flags.writeable = False
+    return out
+
+
 def within(value: float, reference: float, factor: float = 1.5) -> bool:
     return reference / factor <= value <= reference * factor
 
@@ -39,7 +50,7 @@ def within(value: float, reference: float, factor: float = 1.5) -> bool:
 @needs_recordings
 def test_altitude_error_has_the_recorded_mean_spread_and_correlation_time():
     ref = recorded_altitude_error()
-    alt, _, _ = fly(seed=1, seconds=900.0)
+    alt, _, _ = long_hover(seed=1)
     got = error_stats(alt[int(20_000 / EKF_DT_MS):], EKF_DT_MS / 1000)  # after the bias settled
     assert within(got.mean, ref.mean), (got, ref)
     assert within(got.std, ref.std), (got, ref)
@@ -49,7 +60,7 @@ def test_altitude_error_has_the_recorded_mean_spread_and_correlation_time():
 @needs_recordings
 def test_roll_error_has_the_recorded_spread_and_correlation_time():
     ref = recorded_roll_error()
-    _, _, roll = fly(seed=2, seconds=900.0)
+    _, _, roll = long_hover(seed=2)
     got = error_stats(roll, EKF_DT_MS / 1000)
     assert abs(got.mean) < 0.01
     assert within(got.std, ref.std), (got, ref)
@@ -115,7 +126,7 @@ def test_error_is_no_rougher_and_no_smoother_than_the_recording():
     of the recordings' (a long flight: over 60 s the 1 s altitude lag varies by +-28 %
     from seed to seed, over 300 s or more by +-5 %)."""
     ref = recorded_roughness()
-    alt, vel, roll = fly(seed=1, seconds=900.0)
+    alt, vel, roll = long_hover(seed=1)
     settled = int(20_000 / EKF_DT_MS)
     got = roughness(alt[settled:], vel[settled:], roll[settled:], EKF_DT_MS / 1000)
     for lag, value in ref.alt_sf_m.items():
