@@ -17,12 +17,12 @@ pytestmark = pytest.mark.sitl
 ROOT = Path(__file__).resolve().parents[2]
 REFERENCE = ROOT / "mavtest" / "conformance" / "px4-sih-probe.json"
 """The recorded PX4's probe, less its logs (see mavtest/conformance/__init__.py)."""
-SPEEDUP = 2.0
+SPEEDUP = 4.0
 
 
 @pytest.fixture(scope="module", params=["px4", "ideal"])
 def plant_probe(request):
-    """The probe of a plant (each realism profile) running twice as fast as real time; the probe
+    """The probe of a plant (each realism profile) running four times as fast as real time; the probe
     times everything, ACK latencies too, on the plant's clock, so the machine's load does not enter."""
     api, gcs = free_udp_port(), free_udp_port()
     with PlantProcess("--clock", f"speedup:{SPEEDUP:g}", "--profile", request.param, api_port=api, gcs_port=gcs):
