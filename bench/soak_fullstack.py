@@ -4,7 +4,9 @@ Writes a scenario that holds 5 m and tracks slow altitude and roll sines under t
 paper's wind for ``--sim-minutes`` of simulated flight, with faults injected by the
 plant (loss and duplication on the API link, a noisy and, once, a frozen position
 estimate, a rotor at 90 % efficiency), and flies it through ``mission run --path
-sitl`` (lockstep: as fast as the processes go). Every second of wall time it samples
+sitl`` (lockstep: as fast as the processes go). The freeze lasts 0.8 s, which the
+companion holds at hover and flies on from; one beyond its 1 s stale timeout lands
+the vehicle, a true end of the flight. Every second of wall time it samples
 the RSS of each of the run's processes. At the end it reports:
 
 - the run's exit status, simulated time and real-time factor;
@@ -39,7 +41,7 @@ from soak import rss_kb
 FAULTS = (
     "link=api,loss=0.05,dup=0.02,seed=11",
     "sensor=position,mode=noise,sigma_m=0.05,seed=13",
-    "sensor=position,mode=frozen,start_s=600,duration_s=2",
+    "sensor=position,mode=frozen,start_s=600,duration_s=0.8",
     "rotor=2,efficiency=0.9,start_s=120",
 )
 ROLES = {"sitl_plant": "plant", "companion": "companion", "analyze": "analyze", "record": "record"}

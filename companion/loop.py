@@ -16,7 +16,10 @@ received -> SET_ATTITUDE_TARGET sent, ``timing.latency_us`` in the sample).
 
 Safety: stale ticks (the newest position more than ``stale_s``, default 0.1 s of
 stamp time, from the ATTITUDE) and non-finite states or commands get the safe
-command (hover in the mission, idle otherwise) instead of the controller's; the
+command (hover in the mission, idle otherwise) instead of the controller's; a
+frozen state in the air (position or attitude values unchanged for longer than
+``stale_s`` while their stamps advance) gets hover thrust, levelled, and lands the
+vehicle after ``stale_timeout_s`` of stamp time (``companion.phases``); the
 tilt limit levels the vehicle (``companion.safety``). No fresh state for the
 watchdog time (the larger of 3 control periods and ``stale_s``) of wall-clock
 time (simulated time may stop): the safe command is sent every period; after
@@ -175,7 +178,8 @@ class CompanionConfig:
     trace_path: str | Path | None = None
     """Write every step sample as one JSON line here."""
     stale_timeout_s: float = 1.0
-    """Abort (and land) after this long [s, wall] without a fresh state in flight."""
+    """Abort (and land) after this long [s, wall] without a fresh state in flight, or
+    after this long [s of time_boot_ms] of a frozen state (companion.phases)."""
     stale_s: float | None = None
     """A tick whose newest LOCAL_POSITION_NED is more than this far [s of time_boot_ms]
     from its ATTITUDE is stale (replaced by the safe command); None: the mission file's
@@ -215,7 +219,7 @@ class FlightReport:
     """Mission ticks: controller steps plus the ticks replaced or missing."""
     replaced: dict[str, int] = field(default_factory=dict)
     """Replaced mission ticks by reason (``stale``, ``nonfinite_state``, ``nonfinite_command``,
-    ``gap``: control periods missing from a gap in the ATTITUDE stamps longer than the stale time)."""
+    ``frozen``, ``gap``: control periods missing from a gap in the ATTITUDE stamps longer than the stale time)."""
     max_replaced_share: float = DEFAULT_MAX_REPLACED_SHARE
     liftoff_s: float = math.nan
     """From the arm ACK to lift-off [s of time_boot_ms]."""
@@ -393,8 +397,9 @@ class ControlLoop:
             self._event("saturation", ev.time_boot_ms, ev.channel)
         elif isinstance(ev, Replaced):
             if ev.so_far == 1 or ev.so_far % 250 == 0:  # the first, then one a second at 250 Hz
-                log.warning("%s (%d so far): hover command sent instead", ev.reason.replace("_", " "), ev.so_far)
-                self._event("safety", ev.time_boot_ms, f"{ev.reason}: hover command sent", count=ev.so_far)
+                what = "levelled hover" if ev.reason == "frozen" else "hover"
+                log.warning("%s (%d so far): %s command sent instead", ev.reason.replace("_", " "), ev.so_far, what)
+                self._event("safety", ev.time_boot_ms, f"{ev.reason}: {what} command sent", count=ev.so_far)
         elif isinstance(ev, TiltLimited):
             log.warning("tilt beyond %.2f rad: levelling", ev.tilt_max_rad)
             self._event("saturation", ev.time_boot_ms, "tilt_limit")

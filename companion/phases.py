@@ -50,12 +50,19 @@ state for :attr:`PhaseMachine.watchdog_s` of wall time (the larger of
 :data:`STALE_PERIODS` control periods and ``stale_s``) makes the watchdog send
 the safe command (hover in the mission, the lift-off thrust in lift-off, idle
 otherwise) once every period; after ``stale_timeout_s`` in preflight, lift-off
-or the mission, :class:`StateLost`. A finite state outside the mission's
-envelope in lift-off or the mission: :class:`EnvelopeExceeded`.
+or the mission, :class:`StateLost`. A frozen state in the mission (in the air,
+the position's or the attitude's values unchanged for longer than ``stale_s`` of
+stamp time while the stamps advance: ``companion.tick.Tick.unchanged_ms``) is
+held, as PX4 holds when its estimate goes invalid: hover thrust, levelled by the
+attitude (``FlightComputer.hold``; the controller does not run, so it integrates
+no frozen error, and its first step after the hold has dt 0, so it integrates nothing
+across it), counted as replaced (``frozen``); frozen for longer than
+``stale_timeout_s`` of stamp time, :class:`StateLost`. A finite state outside the
+mission's envelope in lift-off or the mission: :class:`EnvelopeExceeded`.
 
 Mission ticks are counted (:attr:`PhaseMachine.mission_ticks`), and those on
 which the safe command replaced the controller's (``stale``,
-``nonfinite_state``, ``nonfinite_command``) and those missing from a gap in the
+``nonfinite_state``, ``nonfinite_command``, ``frozen``) and those missing from a gap in the
 ATTITUDE stamps longer than ``stale_s`` (``gap``) by reason
 (:attr:`PhaseMachine.replaced`); :attr:`PhaseMachine.replaced_share` is what a
 flight's clean verdict is judged on.
@@ -164,7 +171,7 @@ class Replaced(NamedTuple):
 
     time_boot_ms: int
     reason: str
-    """``nonfinite_state`` or ``nonfinite_command``."""
+    """``nonfinite_state``, ``nonfinite_command`` or ``frozen``."""
     so_far: int
     """Ticks replaced for this reason so far (``Counters``)."""
 
@@ -245,8 +252,10 @@ class PhaseMachine:
 
     ``rate_hz`` is the control rate [Hz]; ``total_s`` the mission's warm-up plus measured
     window [s of mission time]; ``stale_s`` [s of time_boot_ms] the longest gap in the
-    ATTITUDE stamps that is not counted as missing ticks; ``stale_timeout_s`` [s of wall
-    time] the longest time without a fresh state before the flight is aborted;
+    ATTITUDE stamps that is not counted as missing ticks, and the longest a state may stay
+    unchanged in the air before it counts as frozen; ``stale_timeout_s`` [s of wall
+    time] the longest time without a fresh state before the flight is aborted (and [s of
+    time_boot_ms] the longest a frozen state is held);
     ``liftoff_timeout_s`` [s of time_boot_ms] the longest wait for lift-off after the arm
     ACK; ``limits`` the mission's envelope. Every time must be finite and > 0
     (ValueError naming it otherwise). :attr:`computer` must be set before the first
@@ -411,7 +420,14 @@ class PhaseMachine:
         t_ms = tick.time_boot_ms
         prev = self._prev_step_ms
         dt_s = (t_ms - prev) * 1e-3 if prev is not None else 0.0
-        res = computer.step(tick, t_s, dt_s, self.period_s, self._landed())
+        landed = self._landed()
+        frozen = fresh and not landed and tick.unchanged_ms > self.stale_s * 1000.0
+        if frozen:
+            res = computer.hold(tick, t_s, dt_s, self.period_s, landed)
+            # The controller resumes as at its start (dt 0): it integrates nothing across the hold.
+            self._prev_step_ms = None
+        else:
+            res = computer.step(tick, t_s, dt_s, self.period_s, landed)
         self.mission_ticks += 1
         prev_tick = self._prev_tick_ms
         self._prev_tick_ms = t_ms
@@ -428,8 +444,9 @@ class PhaseMachine:
             self.replaced[res.replaced] = self.replaced.get(res.replaced, 0) + 1
             if res.replaced != "stale":
                 c = self.counters
-                events.append(Replaced(t_ms, res.replaced,
-                                       c.nonfinite_state if res.replaced == "nonfinite_state" else c.nonfinite_command))
+                count = {"nonfinite_state": c.nonfinite_state, "frozen": c.frozen}.get(res.replaced,
+                                                                                      c.nonfinite_command)
+                events.append(Replaced(t_ms, res.replaced, count))
         else:
             self._prev_step_ms = t_ms
             self.steps += 1
@@ -446,6 +463,9 @@ class PhaseMachine:
                     if sat:
                         events.append(Saturated(t_ms, CHANNEL_NAMES[i]))
         abort = self._envelope(tick, fresh, events)
+        if frozen and abort is None and tick.unchanged_ms > self.stale_timeout_s * 1000.0:
+            abort = StateLost(f"{tick.unchanged} estimate frozen for {tick.unchanged_ms * 1e-3:.1f} s (the same values "
+                              f"while time_boot_ms advanced)")
         return Output(res.setpoint, t_ms, tuple(events), abort)
 
     def _envelope(self, tick: Tick, fresh: bool, events: list[Event]) -> EnvelopeExceeded | None:

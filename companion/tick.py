@@ -15,6 +15,15 @@ they are the same estimator samples at the same stamps, sent less often, so they
 are not read. Messages whose time_boot_ms does not increase are dropped.
 Everything dropped or replaced is counted in :class:`Counters`.
 
+A frozen estimate (an estimator stuck on its last sample, or a bridge repeating it)
+keeps its stamps advancing, so it is never stale by age: the aligner also measures, per
+tick, how long the values of the newest LOCAL_POSITION_NED (x, y, z, vx, vy, vz) and
+of the ATTITUDE (angles and rates) have stayed bit for bit the same while their stamps
+advanced (:attr:`Tick.unchanged_ms`). No estimator of a vehicle in the air repeats a
+sample exactly (noise, wind, the vehicle's own motion); one on the ground may (an ideal
+estimate of a vehicle at rest), so whether a tick is frozen is decided by the flight's
+phase (``companion.phases``: in the air in the mission, longer than the stale time).
+
 :class:`FlightComputer` runs the controller (``companion.control.flight.step``)
 on the paired state in the paper's frame, maps U1..U4 to a body-rate and thrust
 setpoint through the inverse of the autopilot's own path (PX4's rate PID,
@@ -69,6 +78,8 @@ class Counters:
     nonfinite_state: int = 0
     nonfinite_command: int = 0
     tilt_limited: int = 0
+    frozen: int = 0
+    """Mission ticks held (hover thrust, levelled) because the state stopped changing."""
 
 
 class Tick(NamedTuple):
@@ -81,6 +92,12 @@ class Tick(NamedTuple):
     position_age_ms: int | None = None
     """time_boot_ms of the ATTITUDE minus that of the position used (the prediction
     horizon; negative when the position is newer); None without a position."""
+    unchanged_ms: int = 0
+    """How long [ms of time_boot_ms] the values of the position used, or of the ATTITUDE
+    (the longer of the two), have stayed exactly the same while their stamps advanced
+    (0: the newest sample differs from the one before)."""
+    unchanged: str = ""
+    """Which one ``unchanged_ms`` is of: ``position`` or ``attitude`` ('' when 0)."""
 
 
 class StateAligner:
@@ -97,7 +114,11 @@ class StateAligner:
         self.counters = counters
         self._stale_ms = stale_s * 1000.0
         self._position: Any = None
+        self._position_since_ms = 0
+        """Stamp of the first position sample with the newest one's values."""
         self._last_attitude_ms: int | None = None
+        self._attitude_values: tuple[float, ...] | None = None
+        self._attitude_since_ms = 0
 
     def position(self, msg: Any) -> bool:
         """Store a LOCAL_POSITION_NED; False (and counted) if its time_boot_ms does not increase."""
@@ -105,6 +126,8 @@ class StateAligner:
         if last is not None and msg.time_boot_ms <= last.time_boot_ms:
             self.counters.out_of_order_position += 1
             return False
+        if last is None or _position_values(msg) != _position_values(last):
+            self._position_since_ms = msg.time_boot_ms
         self._position = msg
         return True
 
@@ -117,17 +140,30 @@ class StateAligner:
         self._last_attitude_ms = t
         euler = (msg.roll, msg.pitch, msg.yaw)
         rates = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        values = euler + rates
+        if values != self._attitude_values:
+            self._attitude_values = values
+            self._attitude_since_ms = t
         pos = self._position
         if pos is None or abs(t - pos.time_boot_ms) > self._stale_ms:
             self.counters.stale += 1
             return Tick(t, None, euler, rates, None if pos is None else t - pos.time_boot_ms)
         age_ms = t - pos.time_boot_ms
+        still_att = t - self._attitude_since_ms
+        still_pos = pos.time_boot_ms - self._position_since_ms
+        unchanged = max(still_att, still_pos)
+        which = "" if unchanged == 0 else ("attitude" if still_att >= still_pos else "position")
         h = age_ms * 1e-3
         if age_ms:
             self.counters.predicted += 1
         vel = (pos.vx, pos.vy, pos.vz)
         ned = (pos.x + pos.vx * h, pos.y + pos.vy * h, pos.z + pos.vz * h)
-        return Tick(t, to_paper_frame(ned, vel, euler, rates), euler, rates, age_ms)
+        return Tick(t, to_paper_frame(ned, vel, euler, rates), euler, rates, age_ms, unchanged, which)
+
+
+def _position_values(msg: Any) -> tuple[float, ...]:
+    """The values of a LOCAL_POSITION_NED (its stamp aside)."""
+    return (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
 
 
 class StepResult(NamedTuple):
@@ -137,7 +173,7 @@ class StepResult(NamedTuple):
     reference: flight.FlightReference
     replaced: str
     """'' when the controller's setpoint was sent, else why the safe command replaced it
-    (``stale``, ``nonfinite_state``, ``nonfinite_command``)."""
+    (``stale``, ``nonfinite_state``, ``nonfinite_command``, ``frozen``)."""
     tilt_limited: bool
 
 
@@ -342,6 +378,19 @@ class FlightComputer:
             self._act = new_act
             self._identify(tick, t_s, dt_s, landed, u_frd)
         return StepResult(sp, cmd, ref, "", tilted)
+
+    def hold(self, tick: Tick, t_s: float, dt_s: float, period_s: float, landed: bool) -> StepResult:
+        """The command for a frozen state (the tick's values stopped changing while its stamps
+        advanced): hover thrust, roll and pitch levelled by the ATTITUDE unless the attitude
+        is what froze (then zero rates), yaw rate 0. The controller does not run, so nothing
+        integrates the frozen error; the tick is counted (``Counters.frozen``)."""
+        self.counters.frozen += 1
+        sp = self.hover
+        if tick.unchanged != "attitude":
+            sp = safety.level(sp, tick.euler_frd_rad[0], tick.euler_frd_rad[1], self.rate_max_rad_s)
+        self._follow(sp, tick, dt_s if dt_s > 0.0 else period_s, landed)
+        self._identify(tick, t_s, dt_s, landed, None)
+        return StepResult(sp, None, self.reference(t_s), "frozen", False)
 
     def _follow(self, sent: Setpoint, tick: Tick, dt_s: float, landed: bool) -> None:
         """Advance the reconstructed ArduPilot state by a setpoint sent instead of the controller's

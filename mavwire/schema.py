@@ -63,7 +63,7 @@ metrics from telemetry alone, and ``liftoff_s`` (arm ACK to lift-off, s of
 time_boot_ms) and ``liftoff_by`` (``landed_state`` or ``climb``); ``mission_end``
 events carry ``steps`` (controller steps), ``ticks`` (mission ticks), ``replaced``
 (replaced ticks by reason: ``stale``, ``nonfinite_state``, ``nonfinite_command``,
-``gap``: ticks missing from a gap in the ATTITUDE stamps longer than the stale
+``frozen``, ``gap``: ticks missing from a gap in the ATTITUDE stamps longer than the stale
 time) and ``replaced_share`` (replaced / ticks); the measured window is mission time
 [warmup_s, warmup_s + duration_s), and the event's ``t_boot_ms`` is the plant time
 at which mission time is 0. A Zenoh ``get`` on the event key returns the
