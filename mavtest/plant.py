@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from mavtest.link import MavClient, Tlog, mavlink
+from sitl_plant.parameters import BY_NAME
 from mavtest.tap import LinkTap
 from mavtest.zygote import ForkedPlant, Zygote
 
@@ -189,15 +190,25 @@ class PlantProcess:
 
     def set_fault(self, loss: float | None = None, delay_ms: float | None = None,
                   rotor: int | None = None, efficiency: float | None = None,
-                  position_bias_m: float | None = None) -> None:
+                  position_bias_m: float | None = None, jitter_ms: float | None = None,
+                  reorder: float | None = None, dup: float | None = None) -> None:
         """Change the run-time faults now (the plant's SIM_FLT_* parameters, docs/protocol.md, Faults):
-        ``loss`` of outgoing datagrams on every link 0..1, their ``delay_ms`` [simulated ms],
-        ``rotor`` 1..4 (0: none) at ``efficiency`` 0..1, ``position_bias_m`` north bias of the
-        reported position estimate [m]. Arguments left None stay as they are."""
-        for name, value in (("SIM_FLT_LOSS", loss), ("SIM_FLT_DELAY", delay_ms), ("SIM_FLT_ROTOR", rotor),
-                            ("SIM_FLT_ROT_EFF", efficiency), ("SIM_FLT_POS_B", position_bias_m)):
-            if value is not None:
-                self.set_param(name, value)
+        on every link's outgoing datagrams ``loss`` 0..1, ``dup`` (duplication) 0..1, ``reorder``
+        0..1 (held until the next one has gone), ``delay_ms`` plus a uniform 0..``jitter_ms``
+        [simulated ms] (in lockstep not on the API link); ``rotor`` 1..4 (0: none) at
+        ``efficiency`` 0..1; ``position_bias_m`` north bias of the reported position estimate [m].
+        Arguments left None stay as they are; a value outside the parameter's range raises
+        ValueError naming it before anything is sent."""
+        sets = [(name, value) for name, value in (
+            ("SIM_FLT_LOSS", loss), ("SIM_FLT_DUP", dup), ("SIM_FLT_REORDER", reorder), ("SIM_FLT_DELAY", delay_ms),
+            ("SIM_FLT_JITTER", jitter_ms), ("SIM_FLT_ROTOR", rotor), ("SIM_FLT_ROT_EFF", efficiency),
+            ("SIM_FLT_POS_B", position_bias_m)) if value is not None]
+        for name, value in sets:
+            spec = BY_NAME[name]
+            if not (isinstance(value, (int, float)) and spec.lo <= value <= spec.hi):
+                raise ValueError(f"{name}: {value!r} is outside [{spec.lo:g}, {spec.hi:g}] ({spec.doc})")
+        for name, value in sets:
+            self.set_param(name, value)
 
     # --- common sequences -----------------------------------------------------------------
     def stream_attitude(self, hz: float = 250.0) -> None:

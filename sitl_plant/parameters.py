@@ -152,12 +152,19 @@ SPECS: tuple[ParamSpec, ...] = (
     # Faults at run time (sitl_plant.faults; on top of --fault; seeded by --seed).
     _f("SIM_FLT_LOSS", 0.0, 0.0, 1.0, "Loss of outgoing datagrams on every link [0..1]"),
     _f("SIM_FLT_DELAY", 0.0, 0.0, 10000.0, "Delay of outgoing datagrams on every link [ms of simulated time]"),
+    _f("SIM_FLT_JITTER", 0.0, 0.0, 10000.0, "Extra delay of outgoing datagrams, uniform in 0..this "
+       "[ms of simulated time]"),
+    _f("SIM_FLT_REORDER", 0.0, 0.0, 1.0, "Share of outgoing datagrams held until the next one has gone "
+       "(the two swap) [0..1]"),
+    _f("SIM_FLT_DUP", 0.0, 0.0, 1.0, "Share of outgoing datagrams sent twice [0..1]"),
     _i("SIM_FLT_ROTOR", 0, 0, 4, "Rotor losing efficiency, 1..4 (0: none)"),
     _f("SIM_FLT_ROT_EFF", 1.0, 0.0, 1.0, "Thrust and torque efficiency of SIM_FLT_ROTOR [0..1]"),
     _f("SIM_FLT_POS_B", 0.0, -1000.0, 1000.0, "North bias added to the reported position estimate [m] "
        "(px4 profile)"),
 )
-FAULT_PARAMS = frozenset({"SIM_FLT_LOSS", "SIM_FLT_DELAY", "SIM_FLT_ROTOR", "SIM_FLT_ROT_EFF", "SIM_FLT_POS_B"})
+LINK_FAULT_PARAMS = ("SIM_FLT_LOSS", "SIM_FLT_DUP", "SIM_FLT_REORDER", "SIM_FLT_DELAY", "SIM_FLT_JITTER")
+"""The run-time link faults (outgoing, every link), in the order of LinkFault's fields."""
+FAULT_PARAMS = frozenset({*LINK_FAULT_PARAMS, "SIM_FLT_ROTOR", "SIM_FLT_ROT_EFF", "SIM_FLT_POS_B"})
 BY_NAME: dict[str, ParamSpec] = {s.name: s for s in SPECS}
 WIND_PARAMS = {"SIM_WIND_AMP", "SIM_WIND_FREQ", "SIM_WIND_AXES", "SIM_TURB_SIG", "SIM_TURB_TAU", "SIM_TURB_AXES"}
 

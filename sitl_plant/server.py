@@ -26,7 +26,7 @@ import struct
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -43,7 +43,7 @@ from sitl_plant.estimator import AttitudeEstimate, Estimator, PositionEstimate
 from sitl_plant.faults import LinkFault, LinkFaults, RotorFault, SensorFault, SensorFaults, faults_of_link
 from sitl_plant.mavlink_io import DatagramDecoder, MAVLinkMessage
 from sitl_plant.messages import DEFAULT_RATES_HZ, IDEAL_RATES_HZ, REQUEST_ONLY, STREAMS, MessageFactory
-from sitl_plant.parameters import BY_NAME, FAULT_PARAMS, INT32, SIM_FIELDS, WIND_PARAMS, ParamTable
+from sitl_plant.parameters import BY_NAME, FAULT_PARAMS, INT32, LINK_FAULT_PARAMS, SIM_FIELDS, WIND_PARAMS, ParamTable
 from sitl_plant.protocol import Deferred, MissionManager, PeerState
 from sitl_plant.telemetry import truth_from_vehicle
 from sitl_plant.vehicle import Vehicle
@@ -733,15 +733,25 @@ class Plant:
     def _runtime_faults(self, name: str) -> None:
         """Apply the SIM_FLT_* parameters (docs/protocol.md, Faults)."""
         p = self.params
-        if name in ("SIM_FLT_LOSS", "SIM_FLT_DELAY"):
-            loss, delay = p["SIM_FLT_LOSS"], p["SIM_FLT_DELAY"]
-            fault = LinkFault("all", "out", loss=loss, delay_ms=delay) if loss > 0.0 or delay > 0.0 else None
+        if name in LINK_FAULT_PARAMS:
+            loss, dup, reorder, delay, jitter = (p[n] for n in LINK_FAULT_PARAMS)
+            fault = LinkFault("all", "out", loss=loss, dup=dup, reorder=reorder, delay_ms=delay, jitter_ms=jitter)
+            # In lockstep the API link takes loss and duplication only, as with --fault: simulated
+            # time waits for its ticks and their answers, so a held datagram would stall it.
+            api_fault = replace(fault, reorder=0.0, delay_ms=0.0, jitter_ms=0.0) \
+                if self.config.clock == "lockstep" else fault
+            if api_fault != fault and name in ("SIM_FLT_REORDER", "SIM_FLT_DELAY", "SIM_FLT_JITTER") and p[name]:
+                log.warning("%s applies to the GCS links only: the API link cannot be delayed, jittered or "
+                            "reordered in lockstep", name)
             for i, link in enumerate(self.links):
+                mine = api_fault if i == 0 else fault
+                active = mine.loss > 0.0 or mine.dup > 0.0 or mine.reorder > 0.0 or mine.delay_ms > 0.0 \
+                    or mine.jitter_ms > 0.0
                 if link.faults is None:
-                    if fault is None:
+                    if not active:
                         continue
                     link.faults = LinkFaults([], self.config.seed, i)
-                link.faults.set_runtime(fault)
+                link.faults.set_runtime(mine if active else None)
         elif name in ("SIM_FLT_ROTOR", "SIM_FLT_ROT_EFF"):
             rotor = int(p["SIM_FLT_ROTOR"])
             eff = [1.0, 1.0, 1.0, 1.0]
