@@ -28,10 +28,13 @@ newest accepted timestamp, and grows by at least one per frame sent.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import hashlib
+import os
 import re
 import struct
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,6 +104,43 @@ def load_key(path: str | Path) -> bytes:
     except OSError as exc:
         raise WireInputError(f"{path}: cannot read the signing key: {exc.strerror or exc}") from None
     return parse_key(data, str(path))
+
+
+def store_key(path: str | Path, key: bytes) -> None:
+    """Write ``key`` (32 bytes) to key file ``path`` atomically: into a new file of mode 0600 in
+    the same directory, flushed to disk, then renamed over ``path``, so the file always holds
+    either the old key or the new one, whole, readable by its owner only. Kept in the file's
+    present form (64 hexadecimal characters and a newline if it holds them, else 32 raw
+    bytes). WireInputError naming ``path`` when it cannot be written (the old file stays)."""
+    if len(key) != KEY_LEN:
+        raise WireInputError(f"a signing key has {KEY_LEN} bytes, got {len(key)}")
+    path = Path(path)
+    try:
+        old = path.read_bytes()
+    except OSError:
+        old = b""
+    data = (key.hex() + "\n").encode("ascii") if len(old) != KEY_LEN and old.strip() else bytes(key)
+    tmp = None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), 0o600)
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        tmp = None
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except OSError as exc:
+        raise WireInputError(f"{path}: cannot store the signing key: {exc.strerror or exc}") from None
+    finally:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
 
 
 def unix_to_signing_time(unix_s: float) -> int:

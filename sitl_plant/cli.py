@@ -75,7 +75,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key", metavar="FILE",
                    help="sign every frame with the MAVLink 2 key in FILE (32 raw bytes or 64 hex digits) and refuse "
                         "unsigned frames other than HEARTBEAT and RADIO_STATUS, forged and replayed ones "
-                        "(docs/protocol.md, Signing). Off by default: then anyone who can reach a link may command")
+                        "(docs/protocol.md, Signing); a key set by SETUP_SIGNING is stored back in FILE. Off by default: "
+                        "then anyone who can reach a link may command")
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     return p
 
@@ -128,6 +129,7 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
         profile=args.profile,
         faults=[parse_fault(f) for f in args.fault],
         signing_key=load_key(args.signing_key) if args.signing_key else None,
+        signing_key_file=args.signing_key,
     )
 
 

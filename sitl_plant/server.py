@@ -33,7 +33,8 @@ import numpy as np
 
 from mavwire.codec import Encoder, InputStats, mavlink
 from mavwire.link import Endpoint, UdpLink
-from mavwire.signing import KEY_LEN, Signer
+from mavwire.errors import WireInputError
+from mavwire.signing import KEY_LEN, Signer, store_key
 from sitl_plant import autopilot as apm
 from sitl_plant import frames, kernel, protocol, px4timing
 from sitl_plant.airframe import ParameterError
@@ -109,6 +110,9 @@ class PlantConfig:
     """Injected faults (:mod:`sitl_plant.faults`); none by default."""
     signing_key: bytes | None = None
     """MAVLink 2 signing key (32 bytes); None: signing off (anyone may command, as PX4 without a key)."""
+    signing_key_file: str | Path | None = None
+    """The key file ``signing_key`` came from: a key set by SETUP_SIGNING is stored there
+    (atomically, mode 0600), as PX4 keeps its key; None: the new key is held in memory only."""
 
 
 class _Link:
@@ -709,6 +713,14 @@ class Plant:
         signer.timestamp = max(signer.timestamp, msg.initial_timestamp)
         self._set_signer(signer)
         log.info("signing key set by SETUP_SIGNING from %d/%d", msg.get_srcSystem(), msg.get_srcComponent())
+        path = self.config.signing_key_file
+        if path is not None:
+            try:
+                store_key(path, key)
+            except WireInputError as exc:
+                log.error("%s; the new key is in force until the plant stops", exc)
+            else:
+                log.info("signing key stored in %s", path)
 
     def _set_signer(self, signer: Signer | None) -> None:
         self.signer = signer
