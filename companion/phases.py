@@ -52,9 +52,9 @@ the safe command (hover in the mission, the lift-off thrust in lift-off, idle
 otherwise) once every period; after ``stale_timeout_s`` in preflight, lift-off
 or the mission, :class:`StateLost`. A frozen state in the mission (in the air,
 the position's or the attitude's values unchanged for longer than ``stale_s`` of
-stamp time while the stamps advance: ``companion.tick.Tick.unchanged_ms``) is
-held, as PX4 holds when its estimate goes invalid: hover thrust, levelled by the
-attitude (``FlightComputer.hold``; the controller does not run, so it integrates
+stamp time while the stamps advance: ``companion.tick.Tick.position_unchanged_ms``
+and ``attitude_unchanged_ms``) is held, as PX4 holds when its estimate goes invalid:
+hover thrust, levelled by the attitude while that is live (``FlightComputer.hold``; the controller does not run, so it integrates
 no frozen error, and its first step after the hold has dt 0, so it integrates nothing
 across it), counted as replaced (``frozen``); frozen for longer than
 ``stale_timeout_s`` of stamp time, :class:`StateLost`. A finite state outside the
@@ -421,9 +421,11 @@ class PhaseMachine:
         prev = self._prev_step_ms
         dt_s = (t_ms - prev) * 1e-3 if prev is not None else 0.0
         landed = self._landed()
-        frozen = fresh and not landed and tick.unchanged_ms > self.stale_s * 1000.0
+        still_ms = self.stale_s * 1000.0
+        frozen_att = fresh and not landed and tick.attitude_unchanged_ms > still_ms
+        frozen = frozen_att or (fresh and not landed and tick.position_unchanged_ms > still_ms)
         if frozen:
-            res = computer.hold(tick, t_s, dt_s, self.period_s, landed)
+            res = computer.hold(tick, t_s, dt_s, self.period_s, landed, attitude_live=not frozen_att)
             # The controller resumes as at its start (dt 0): it integrates nothing across the hold.
             self._prev_step_ms = None
         else:
@@ -463,9 +465,12 @@ class PhaseMachine:
                     if sat:
                         events.append(Saturated(t_ms, CHANNEL_NAMES[i]))
         abort = self._envelope(tick, fresh, events)
-        if frozen and abort is None and tick.unchanged_ms > self.stale_timeout_s * 1000.0:
-            abort = StateLost(f"{tick.unchanged} estimate frozen for {tick.unchanged_ms * 1e-3:.1f} s (the same values "
-                              f"while time_boot_ms advanced)")
+        if frozen and abort is None:
+            for what, ms in (("attitude", tick.attitude_unchanged_ms), ("position", tick.position_unchanged_ms)):
+                if ms > self.stale_timeout_s * 1000.0:
+                    abort = StateLost(f"{what} estimate frozen for {ms * 1e-3:.1f} s (the same values while "
+                                      f"time_boot_ms advanced)")
+                    break
         return Output(res.setpoint, t_ms, tuple(events), abort)
 
     def _envelope(self, tick: Tick, fresh: bool, events: list[Event]) -> EnvelopeExceeded | None:

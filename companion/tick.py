@@ -19,7 +19,7 @@ A frozen estimate (an estimator stuck on its last sample, or a bridge repeating 
 keeps its stamps advancing, so it is never stale by age: the aligner also measures, per
 tick, how long the values of the newest LOCAL_POSITION_NED (x, y, z, vx, vy, vz) and
 of the ATTITUDE (angles and rates) have stayed bit for bit the same while their stamps
-advanced (:attr:`Tick.unchanged_ms`). No estimator of a vehicle in the air repeats a
+advanced (:attr:`Tick.position_unchanged_ms`, :attr:`Tick.attitude_unchanged_ms`). No estimator of a vehicle in the air repeats a
 sample exactly (noise, wind, the vehicle's own motion); one on the ground may (an ideal
 estimate of a vehicle at rest), so whether a tick is frozen is decided by the flight's
 phase (``companion.phases``: in the air in the mission, longer than the stale time).
@@ -92,12 +92,11 @@ class Tick(NamedTuple):
     position_age_ms: int | None = None
     """time_boot_ms of the ATTITUDE minus that of the position used (the prediction
     horizon; negative when the position is newer); None without a position."""
-    unchanged_ms: int = 0
-    """How long [ms of time_boot_ms] the values of the position used, or of the ATTITUDE
-    (the longer of the two), have stayed exactly the same while their stamps advanced
-    (0: the newest sample differs from the one before)."""
-    unchanged: str = ""
-    """Which one ``unchanged_ms`` is of: ``position`` or ``attitude`` ('' when 0)."""
+    position_unchanged_ms: int = 0
+    """How long [ms of time_boot_ms] the values of the position used have stayed exactly the
+    same while its stamps advanced (0: the newest sample differs from the one before)."""
+    attitude_unchanged_ms: int = 0
+    """The same for the ATTITUDE's values (angles and rates)."""
 
 
 class StateAligner:
@@ -149,16 +148,14 @@ class StateAligner:
             self.counters.stale += 1
             return Tick(t, None, euler, rates, None if pos is None else t - pos.time_boot_ms)
         age_ms = t - pos.time_boot_ms
-        still_att = t - self._attitude_since_ms
         still_pos = pos.time_boot_ms - self._position_since_ms
-        unchanged = max(still_att, still_pos)
-        which = "" if unchanged == 0 else ("attitude" if still_att >= still_pos else "position")
+        still_att = t - self._attitude_since_ms
         h = age_ms * 1e-3
         if age_ms:
             self.counters.predicted += 1
         vel = (pos.vx, pos.vy, pos.vz)
         ned = (pos.x + pos.vx * h, pos.y + pos.vy * h, pos.z + pos.vz * h)
-        return Tick(t, to_paper_frame(ned, vel, euler, rates), euler, rates, age_ms, unchanged, which)
+        return Tick(t, to_paper_frame(ned, vel, euler, rates), euler, rates, age_ms, still_pos, still_att)
 
 
 def _position_values(msg: Any) -> tuple[float, ...]:
@@ -379,14 +376,15 @@ class FlightComputer:
             self._identify(tick, t_s, dt_s, landed, u_frd)
         return StepResult(sp, cmd, ref, "", tilted)
 
-    def hold(self, tick: Tick, t_s: float, dt_s: float, period_s: float, landed: bool) -> StepResult:
+    def hold(self, tick: Tick, t_s: float, dt_s: float, period_s: float, landed: bool,
+             attitude_live: bool) -> StepResult:
         """The command for a frozen state (the tick's values stopped changing while its stamps
-        advanced): hover thrust, roll and pitch levelled by the ATTITUDE unless the attitude
-        is what froze (then zero rates), yaw rate 0. The controller does not run, so nothing
-        integrates the frozen error; the tick is counted (``Counters.frozen``)."""
+        advanced): hover thrust, roll and pitch levelled by the ATTITUDE if ``attitude_live``
+        (else zero rates: a frozen attitude cannot level), yaw rate 0. The controller does not
+        run, so nothing integrates the frozen error; the tick is counted (``Counters.frozen``)."""
         self.counters.frozen += 1
         sp = self.hover
-        if tick.unchanged != "attitude":
+        if attitude_live:
             sp = safety.level(sp, tick.euler_frd_rad[0], tick.euler_frd_rad[1], self.rate_max_rad_s)
         self._follow(sp, tick, dt_s if dt_s > 0.0 else period_s, landed)
         self._identify(tick, t_s, dt_s, landed, None)

@@ -9,8 +9,11 @@ settles, LAND), and can be told to misbehave: refuse or never acknowledge a
 command, ignore mode requests, stop its HEARTBEAT or its state streams, change
 mode by itself, send NaN or stale or out-of-order state.
 
-The vehicle does not move: its state is whatever the test sets (NED/FRD). A
-second UDP port (``gcs_port``) accepts commands from another MAVLink client.
+The vehicle does not move: its state is whatever the test sets (NED/FRD), sent with
+an estimator's hum (:data:`HUM`, alternating sample to sample on the down velocity
+and the yaw rate), as no real estimate repeats a sample exactly; the companion holds
+a state that does (frozen). ``bad.frozen`` sends it without the hum. A second UDP
+port (``gcs_port``) accepts commands from another MAVLink client.
 
 ArduPilot's start-up and take-off, scaled down: ``ekf_position_ms`` is when its
 "EKF" has a position (LOCAL_POSITION_NED is streamed only from then on, and
@@ -80,6 +83,8 @@ ARDUPILOT_ATTITUDE_PARAMS = {
 ARDUPILOT_PARAMS.update(ARDUPILOT_ATTITUDE_PARAMS)
 _INT_PARAMS = {"GUID_OPTIONS", "DISARM_DELAY"}
 MSG_EKF_STATUS_REPORT = 193
+HUM = 1e-6
+"""Down velocity [m/s] and yaw rate [rad/s] added to every other sample: the estimator's hum."""
 _STREAMABLE = {mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_SYS_STATUS,
                mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET}
@@ -153,6 +158,8 @@ class Misbehaviour:
     no_landed_state: bool = False
     """Never send EXTENDED_SYS_STATE (SET_MESSAGE_INTERVAL for it: FAILED), as an
     autopilot without a land detector."""
+    frozen: bool = False
+    """Send the state exactly as set, sample after sample (a frozen estimate): no hum."""
 
 
 class FakeAutopilot:
@@ -499,7 +506,7 @@ class FakeAutopilot:
         if lpn and t % lpn == 0 and t >= self.ekf_position_ms:
             p, v = self.position_ned, self.velocity_ned
             stamp = max(0, t - self.bad.position_lag_ms)
-            self._send(self._mav.local_position_ned_encode(stamp, *p, *v))
+            self._send(self._mav.local_position_ned_encode(stamp, *p, v[0], v[1], v[2] + self._hum(t // lpn)))
             self.positions_sent.append(stamp)
         ats = iv.get(mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET)
         if ats and t % ats == 0 and self.setpoints:
@@ -518,7 +525,13 @@ class FakeAutopilot:
 
     def _attitude(self, t_ms: int):
         roll = math.nan if self.bad.nan_roll else self.euler[0]
-        return self._mav.attitude_encode(t_ms, roll, self.euler[1], self.euler[2], *self.rates)
+        period = self.intervals.get(mavlink.MAVLINK_MSG_ID_ATTITUDE) or 1
+        return self._mav.attitude_encode(t_ms, roll, self.euler[1], self.euler[2], self.rates[0], self.rates[1],
+                                         self.rates[2] + self._hum(t_ms // period))
+
+    def _hum(self, k: int) -> float:
+        """The estimator's hum of the ``k``-th sample of a stream (0 with ``bad.frozen``)."""
+        return 0.0 if self.bad.frozen else HUM * (k % 2)
 
     def _heartbeat(self) -> None:
         if self.flavour == "px4":

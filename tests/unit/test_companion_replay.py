@@ -260,8 +260,10 @@ def test_a_gap_in_the_stamps_longer_than_the_stale_time_counts_its_missing_ticks
     loop.computer = FlightComputer(mission, None, 0.5, PX4.rate_loop(params, mission.torque_scale_n_m), loop.counters)
 
     def tick(t: int) -> None:
-        loop.on_position(SimpleNamespace(time_boot_ms=t, x=0.0, y=0.0, z=-1.0, vx=0.0, vy=0.0, vz=0.0))
-        loop.on_attitude(SimpleNamespace(time_boot_ms=t, roll=0.0, pitch=0.0, yaw=0.0, rollspeed=0.0,
+        # A live state (it changes a little every sample): one that stays the same in the air is frozen.
+        wobble = 1e-4 * (t % 8)
+        loop.on_position(SimpleNamespace(time_boot_ms=t, x=0.0, y=0.0, z=-1.0 - wobble, vx=0.0, vy=0.0, vz=0.0))
+        loop.on_attitude(SimpleNamespace(time_boot_ms=t, roll=wobble, pitch=0.0, yaw=0.0, rollspeed=0.0,
                                          pitchspeed=0.0, yawspeed=0.0), 0)
 
     for t in range(1000, 1100, 4):

@@ -114,13 +114,15 @@ def test_a_state_frozen_for_longer_than_the_stale_timeout_of_stamp_time_lands():
     assert out.setpoint.thrust_norm == p.computer.hover.thrust_norm  # the held command still goes out first
 
 
-def test_a_frozen_attitude_is_held_at_hover_with_zero_rates():
+@pytest.mark.parametrize("position_live", [True, False])
+def test_a_frozen_attitude_is_held_at_hover_with_zero_rates(position_live):
+    """A frozen attitude cannot level the vehicle: zero rates, whether the position lives or not."""
     p = Pipeline()
     p.to_mission()
     p.fly_live(50)
     outs = []
-    for k in range(60):  # the position lives, the ATTITUDE repeats itself with fresh stamps
-        outs.append(p.feed(1.2 + 0.01 * math.sin(0.3 * k), 0.01, 0.03))
+    for k in range(60):  # the ATTITUDE repeats itself with fresh stamps (a roll of 0.03 rad)
+        outs.append(p.feed(1.2 + (0.01 * math.sin(0.3 * k) if position_live else 0.0), 0.01, 0.03))
     held = outs[26:]
     assert held and all(out.setpoint == p.computer.hover for out in held)
     assert p.machine.replaced == {"frozen": len(held)}
@@ -146,13 +148,14 @@ def test_the_aligner_measures_how_long_the_values_have_not_changed():
     def att(t: int, roll: float):  # noqa: ANN202
         return a.attitude(mavlink.MAVLink_attitude_message(t, roll, 0.0, 0.0, 0.0, 0.0, 0.0))
 
+    # (position_unchanged_ms, attitude_unchanged_ms) of each tick.
     pos(100, -1.0)
-    assert att(100, 0.1)[5:] == (0, "")
+    assert att(100, 0.1)[5:] == (0, 0)
     pos(104, -1.0)
-    assert att(104, 0.2)[5:] == (4, "position")
+    assert att(104, 0.2)[5:] == (4, 0)
     pos(108, -1.0)
-    assert att(108, 0.2)[5:] == (8, "position")
-    assert att(112, 0.2)[5:] == (8, "attitude")  # no new position: the attitude has been still since 104
+    assert att(108, 0.2)[5:] == (8, 4)
+    assert att(112, 0.2)[5:] == (8, 8)  # no new position: its newest one has been still since 100
     pos(116, -1.001)
-    assert att(116, 0.3)[5:] == (0, "")
+    assert att(116, 0.3)[5:] == (0, 0)
     assert not pos(116, -1.002) and counters.out_of_order_position == 1  # stamps that stop: dropped as before
