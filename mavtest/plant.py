@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import IO, Any
 
 from mavtest.link import MavClient, Tlog, mavlink
-from sitl_plant.parameters import BY_NAME
 from mavtest.tap import LinkTap
 from mavtest.zygote import ForkedPlant, Zygote
+from sitl_plant.parameters import BY_NAME
 
 
 def plant_args(profile: str | None = None, clock: str | None = None, seed: int | None = None,

@@ -27,13 +27,14 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from mavwire.codec import Encoder, InputStats, mavlink
-from mavwire.link import Endpoint, UdpLink
 from mavwire.errors import WireInputError
+from mavwire.link import Endpoint, UdpLink
 from mavwire.signing import KEY_LEN, Signer, store_key
 from sitl_plant import autopilot as apm
 from sitl_plant import frames, kernel, protocol, px4timing
