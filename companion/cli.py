@@ -21,7 +21,7 @@ Exit status:
       of its ticks were replaced by the safe command and at most that share levelled
       by the tilt limit (one summary line on stdout, "completed");
   1   the mission failed or was aborted (autopilot not ready in time, a command
-      refused, no lift-off, state lost, the flight envelope left, another controller
+      refused, no lift-off, state lost or frozen, the flight envelope left, another controller
       on the vehicle, the autopilot restarted, ...);
   2   bad arguments, mission file (also a mission outside its [envelope]), key file
       or endpoint (also a host that does not resolve);
@@ -104,7 +104,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--compid", type=_mav_id, default=191, help="own MAVLink component id (default %(default)s)")
     p.add_argument("--stale-s", type=_seconds, metavar="S",
                    help="a tick whose newest LOCAL_POSITION_NED is further than this from its ATTITUDE's "
-                        "time_boot_ms is replaced by hover (default: the mission file's timing.stale_s, 0.1)")
+                        "time_boot_ms is replaced by hover, and a state exactly unchanged this long in the air "
+                        "(frozen) is held at levelled hover, landing after 1 s (default: the mission file's "
+                        "timing.stale_s, 0.1)")
     p.add_argument("--max-replaced", type=_share, default=DEFAULT_MAX_REPLACED_SHARE, metavar="SHARE",
                    help="largest share of replaced mission ticks for exit status 0 (default %(default)s)")
     p.add_argument("--heartbeat-timeout", type=_seconds, default=SessionTimeouts.heartbeat_wait_s, metavar="S",
