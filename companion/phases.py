@@ -53,17 +53,19 @@ otherwise) once every period; after ``stale_timeout_s`` in preflight, lift-off
 or the mission, :class:`StateLost`. A frozen state in the mission (in the air,
 the position's or the attitude's values unchanged for longer than ``stale_s`` of
 stamp time while the stamps advance: ``companion.tick.Tick.position_unchanged_ms``
-and ``attitude_unchanged_ms``) is held, as PX4 holds when its estimate goes invalid:
-hover thrust, levelled by the attitude while that is live (``FlightComputer.hold``; the controller does not run, so it integrates
-no frozen error, and its first step after the hold has dt 0, so it integrates nothing
-across it), counted as replaced (``frozen``); frozen for longer than
-``stale_timeout_s`` of stamp time, :class:`StateLost`. A finite state outside the
-mission's envelope in lift-off or the mission: :class:`EnvelopeExceeded`.
+and ``attitude_unchanged_ms``) is held, as PX4 holds when its estimate goes
+invalid: hover thrust, levelled by the attitude while that is live
+(``FlightComputer.hold``). The controller does not run, so it integrates no
+frozen error, and its first step after the hold has dt 0, so it integrates
+nothing across it. Held ticks count as replaced (``frozen``); frozen for longer
+than ``stale_timeout_s`` of stamp time, :class:`StateLost`. A finite state
+outside the mission's envelope in lift-off or the mission:
+:class:`EnvelopeExceeded`.
 
 Mission ticks are counted (:attr:`PhaseMachine.mission_ticks`), and those on
 which the safe command replaced the controller's (``stale``,
-``nonfinite_state``, ``nonfinite_command``, ``frozen``) and those missing from a gap in the
-ATTITUDE stamps longer than ``stale_s`` (``gap``) by reason
+``nonfinite_state``, ``nonfinite_command``, ``frozen``) and those missing from a
+gap in the ATTITUDE stamps longer than ``stale_s`` (``gap``) by reason
 (:attr:`PhaseMachine.replaced`); :attr:`PhaseMachine.replaced_share` is what a
 flight's clean verdict is judged on.
 """

@@ -19,10 +19,11 @@ A frozen estimate (an estimator stuck on its last sample, or a bridge repeating 
 keeps its stamps advancing, so it is never stale by age: the aligner also measures, per
 tick, how long the values of the newest LOCAL_POSITION_NED (x, y, z, vx, vy, vz) and
 of the ATTITUDE (angles and rates) have stayed bit for bit the same while their stamps
-advanced (:attr:`Tick.position_unchanged_ms`, :attr:`Tick.attitude_unchanged_ms`). No estimator of a vehicle in the air repeats a
-sample exactly (noise, wind, the vehicle's own motion); one on the ground may (an ideal
-estimate of a vehicle at rest), so whether a tick is frozen is decided by the flight's
-phase (``companion.phases``: in the air in the mission, longer than the stale time).
+advanced (:attr:`Tick.position_unchanged_ms`, :attr:`Tick.attitude_unchanged_ms`). No
+estimator of a vehicle in the air repeats a sample exactly (noise, wind, the vehicle's
+own motion); one on the ground may (an ideal estimate of a vehicle at rest), so whether
+a tick is frozen is decided by the flight's phase (``companion.phases``: in the air in
+the mission, longer than the stale time).
 
 :class:`FlightComputer` runs the controller (``companion.control.flight.step``)
 on the paired state in the paper's frame, maps U1..U4 to a body-rate and thrust
