@@ -88,6 +88,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from ddsketch import DDSketch
+
 from companion import envelope, vehicle_check
 from companion.actuation import ActuationError
 from companion.autopilots import ARDUPILOT, GUID_OPTIONS_THRUST_AS_THRUST
@@ -202,6 +204,34 @@ class CompanionConfig:
     timeouts: SessionTimeouts = SessionTimeouts()
 
 
+LATENCY_RELATIVE_ACCURACY = 0.005
+"""Relative accuracy of the reported latency percentiles (the maximum is exact)."""
+
+
+class LatencyStats:
+    """Reaction latencies [us] in memory that does not grow with the flight: a quantile sketch
+    (DDSketch, percentiles within :data:`LATENCY_RELATIVE_ACCURACY` of the true ones) and the
+    exact count and maximum. An hour at 250 Hz is 900,000 steps."""
+
+    def __init__(self) -> None:
+        self._sketch = DDSketch(relative_accuracy=LATENCY_RELATIVE_ACCURACY)
+        self.count = 0
+        self.max_us = -math.inf
+
+    def add(self, latency_us: float) -> None:
+        """One step's latency [us, >= 0]."""
+        self._sketch.add(latency_us)
+        self.count += 1
+        self.max_us = max(self.max_us, latency_us)
+
+    def percentiles(self) -> dict[str, float]:
+        """p50, p90, p99 and max [us] (NaN without steps)."""
+        if not self.count:
+            return {"p50": math.nan, "p90": math.nan, "p99": math.nan, "max": math.nan}
+        q = self._sketch.get_quantile_value
+        return {"p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "max": self.max_us}
+
+
 @dataclass
 class FlightReport:
     """What a completed flight reports."""
@@ -213,8 +243,8 @@ class FlightReport:
     """Controller steps flown."""
     counters: Counters
     bad_frames: int
-    latencies_us: list[float] = field(repr=False)
-    """Reaction latency of every controller step [us]."""
+    latencies_us: LatencyStats = field(repr=False)
+    """Reaction latency of the controller steps [us]."""
     ticks: int = 0
     """Mission ticks: controller steps plus the ticks replaced or missing."""
     replaced: dict[str, int] = field(default_factory=dict)
@@ -258,14 +288,7 @@ class FlightReport:
 
     def latency_percentiles_us(self) -> dict[str, float]:
         """p50, p90, p99 and max of the reaction latency [us] (NaN without steps)."""
-        xs = sorted(self.latencies_us)
-        if not xs:
-            return {"p50": math.nan, "p90": math.nan, "p99": math.nan, "max": math.nan}
-
-        def q(p: float) -> float:
-            return xs[min(len(xs) - 1, int(p * len(xs)))]
-
-        return {"p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "max": xs[-1]}
+        return self.latencies_us.percentiles()
 
 
 class ControlLoop:
@@ -292,8 +315,8 @@ class ControlLoop:
         self.aligner = StateAligner(self.counters, stale_s)
         self.machine = PhaseMachine(rate_hz, mission.timing.total_s, stale_s, stale_timeout_s, liftoff_timeout_s,
                                     mission.envelope, self.counters)
-        self.latencies_us: list[float] = []
-        """Reaction latency of every controller step [us]."""
+        self.latencies_us = LatencyStats()
+        """Reaction latency of the controller steps [us]."""
         self._seq = 0
         self._stops_seen = 0
 
@@ -382,7 +405,7 @@ class ControlLoop:
             raise out.abort
 
     def _step(self, ev: MissionStep, latency_us: float) -> None:
-        self.latencies_us.append(latency_us)
+        self.latencies_us.add(latency_us)
         assert ev.tick.measurement is not None  # the controller ran, so the tick had a measurement
         sample = step_sample(self._seq, ev.tick.time_boot_ms, ev.t_s, Phase.MISSION.value, ev.tick.measurement,
                              ev.result, TYPE_MASK_RATES_THRUST, ev.dt_s, latency_us)

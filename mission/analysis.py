@@ -129,8 +129,11 @@ MAX_WAITING = 1 << 14
 MAX_UNPAIRED = 1 << 16
 """Samples a run holds while its mission_start has not come (4.4 min at 250 Hz); older ones are dropped
 and the window is then incomplete."""
+RUN_EVENT_KINDS = frozenset({"mission_start", "mission_end"})
+"""The events kept (the runs' edges and reports); the others are only counted, so memory stays
+flat however many a flight has (3-ITSMC's saturation events: about 9,400 an hour)."""
 MAX_EVENTS = 10_000
-"""Events kept (a flight has tens); beyond, they are refused as too_large."""
+"""Events of :data:`RUN_EVENT_KINDS` kept (a flight has two); beyond, they are refused as too_large."""
 
 
 class MissionEndWatch:
@@ -524,6 +527,8 @@ class Analysis:
     def _add_event(self, obj: dict[str, Any]) -> None:
         if not self.event_seqs.add(obj["seq"]):
             return
+        if obj["kind"] not in RUN_EVENT_KINDS:
+            return
         if len(self._events) >= MAX_EVENTS:
             self.intake.refuse("too_large", f"more than {MAX_EVENTS} events", schema.event_key(self.sysid))
             return
@@ -603,7 +608,7 @@ class Analysis:
             chosen = entries if final else entries[-1:]
             results = [self.run_result(r, events, s) for _, r, s in chosen]
             last = self.end.last_step_seq
-            counts = {"step": self.step_seqs.count, "event": len(self._events), "truth": self.truth_seqs.count}
+            counts = {"step": self.step_seqs.count, "event": self.event_seqs.count, "truth": self.truth_seqs.count}
             gaps = {"step": self.step_seqs.report(last), "event": self.event_seqs.report(),
                     "truth": self.truth_seqs.report()}
             gaps["event"]["duplicates"] += self.intake.duplicates["companion/event"]

@@ -15,7 +15,7 @@ from companion import safety  # noqa: E402
 from companion.autopilots import PX4  # noqa: E402
 from companion.envelope import Envelope  # noqa: E402
 from companion.frames import PaperMeasurement  # noqa: E402
-from companion.loop import DEFAULT_MAX_REPLACED_SHARE, FlightReport  # noqa: E402
+from companion.loop import DEFAULT_MAX_REPLACED_SHARE, FlightReport, LatencyStats  # noqa: E402
 from companion.mission_file import from_mapping  # noqa: E402
 from companion.phases import (  # noqa: E402
     LANDED_ON_GROUND,
@@ -293,7 +293,7 @@ def test_replaced_ticks_beyond_the_allowed_share_make_the_flight_not_clean(repla
         m.tick(tick(t + 4 * k, z=None if k <= replaced else 0.0), 0.0)
     assert m.mission_ticks == 250 and m.replaced == {"stale": replaced}
     assert (m.replaced_share <= DEFAULT_MAX_REPLACED_SHARE) is clean
-    report = FlightReport("t", "itsmc3", "px4", m.steps, m.counters, 0, [], ticks=m.mission_ticks,
+    report = FlightReport("t", "itsmc3", "px4", m.steps, m.counters, 0, LatencyStats(), ticks=m.mission_ticks,
                           replaced=dict(m.replaced))
     assert report.clean is clean and report.replaced_share == pytest.approx(replaced / 250)
 
