@@ -62,7 +62,8 @@ waits for the plant's truth sample with its ``t_boot_ms`` (or a later one: while
 truth samples come, however late, so that which truth a step is paired with does not
 depend on which publisher lags; with none ever received, up to
 :data:`TRUTH_WAIT_MS` of plant time), so the live document lags that much; seq gaps
-are kept as ranges.
+are kept as ranges; of the events only ``mission_start`` and ``mission_end`` are
+kept, the others are counted.
 
 The analysis document (``--out``, and the live one ``mission analyze`` publishes on
 ``uav/<sysid>/analysis/metrics``), a JSON object::
