@@ -228,8 +228,11 @@ class LatencyStats:
         """p50, p90, p99 and max [us] (NaN without steps)."""
         if not self.count:
             return {"p50": math.nan, "p90": math.nan, "p99": math.nan, "max": math.nan}
-        q = self._sketch.get_quantile_value
-        return {"p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "max": self.max_us}
+        out = {"max": self.max_us}
+        for name, q in (("p50", 0.5), ("p90", 0.9), ("p99", 0.99)):
+            v = self._sketch.get_quantile_value(q)  # None only for an empty sketch
+            out[name] = math.nan if v is None else v
+        return {k: out[k] for k in ("p50", "p90", "p99", "max")}
 
 
 @dataclass

@@ -466,7 +466,7 @@ class PhaseMachine:
                     self._saturated[i] = sat
                     if sat:
                         events.append(Saturated(t_ms, CHANNEL_NAMES[i]))
-        abort = self._envelope(tick, fresh, events)
+        abort: CompanionError | None = self._envelope(tick, fresh, events)
         if frozen and abort is None:
             for what, ms in (("attitude", tick.attitude_unchanged_ms), ("position", tick.position_unchanged_ms)):
                 if ms > self.stale_timeout_s * 1000.0:
