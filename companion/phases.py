@@ -52,8 +52,9 @@ the safe command (hover in the mission, the lift-off thrust in lift-off, idle
 otherwise) once every period; after ``stale_timeout_s`` in preflight, lift-off
 or the mission, :class:`StateLost`. A frozen state in the mission (in the air,
 the position's or the attitude's values unchanged for longer than ``stale_s`` of
-stamp time while the stamps advance: ``companion.tick.Tick.position_unchanged_ms``
-and ``attitude_unchanged_ms``) is held, as PX4 holds when its estimate goes
+stamp time while the stamps advance, ``companion.tick.Tick.position_unchanged_ms``
+and ``attitude_unchanged_ms``, and the thrust or the body rates sent meanwhile
+moved by more than :data:`FROZEN_EVIDENCE`) is held, as PX4 holds when its estimate goes
 invalid: hover thrust, levelled by the attitude while that is live
 (``FlightComputer.hold``). The controller does not run, so it integrates no
 frozen error, and its first step after the hold has dt 0, so it integrates
@@ -93,6 +94,10 @@ LIFTOFF_CLIMB_M = 0.3
 sign without EXTENDED_SYS_STATE)."""
 LANDED_UNDEFINED, LANDED_ON_GROUND = 0, 1
 """MAV_LANDED_STATE values: the autopilot does not know, or the vehicle is on the ground."""
+FROZEN_EVIDENCE = 1e-3
+"""A thrust (0..1) or body-rate [rad/s] command that moved more than this while the position
+or the attitude kept exactly the same values is what shows the state frozen: a vehicle
+answers such a command within the stale time, however ideal its simulation."""
 CHANNEL_NAMES = ("z", "roll", "pitch", "yaw")
 """The controller's channels, in the order of ``FlightCommand.channels``."""
 
@@ -312,6 +317,16 @@ class PhaseMachine:
         self._announce_start = False
         self._tilt_active = False
         self._saturated = [False, False, False, False]
+        self._thrust_span: tuple[float, float] | None = None
+        """(min, max) thrust sent since the position last changed."""
+        self._rate_span: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+        """(min, max) body rates sent since the attitude last changed."""
+        self._frozen_position = False
+        self._frozen_attitude = False
+        self._position_moved = False
+        """Whether the position's values changed in the mission (a vehicle still sitting on the
+        ground, which an ideal simulation reports exactly constant, has not)."""
+        self._attitude_moved = False
 
     @property
     def replaced_share(self) -> float:
@@ -423,9 +438,8 @@ class PhaseMachine:
         prev = self._prev_step_ms
         dt_s = (t_ms - prev) * 1e-3 if prev is not None else 0.0
         landed = self._landed()
-        still_ms = self.stale_s * 1000.0
-        frozen_att = fresh and not landed and tick.attitude_unchanged_ms > still_ms
-        frozen = frozen_att or (fresh and not landed and tick.position_unchanged_ms > still_ms)
+        frozen_att, frozen_pos = self._frozen(tick, fresh and not landed)
+        frozen = frozen_att or frozen_pos
         if frozen:
             res = computer.hold(tick, t_s, dt_s, self.period_s, landed, attitude_live=not frozen_att)
             # The controller resumes as at its start (dt 0): it integrates nothing across the hold.
@@ -466,6 +480,7 @@ class PhaseMachine:
                     self._saturated[i] = sat
                     if sat:
                         events.append(Saturated(t_ms, CHANNEL_NAMES[i]))
+        self._commanded(res.setpoint)
         abort: CompanionError | None = self._envelope(tick, fresh, events)
         if frozen and abort is None:
             for what, ms in (("attitude", tick.attitude_unchanged_ms), ("position", tick.position_unchanged_ms)):
@@ -474,6 +489,37 @@ class PhaseMachine:
                                       f"time_boot_ms advanced)")
                     break
         return Output(res.setpoint, t_ms, tuple(events), abort)
+
+    def _frozen(self, tick: Tick, airborne: bool) -> tuple[bool, bool]:
+        """Whether the attitude and the position are frozen at this tick: unchanged for longer
+        than the stale time while the commands that move them changed (the position: thrust by
+        more than :data:`FROZEN_EVIDENCE`; the attitude: a body rate by more than it), in the air.
+        Once frozen, each stays so until its values change (the held command is constant, so it
+        is no evidence either way). A state that has not changed once in the mission is not
+        frozen: the vehicle has not left the ground yet, whatever the land detector says."""
+        if tick.position_unchanged_ms == 0:
+            self._thrust_span, self._frozen_position, self._position_moved = None, False, True
+        if tick.attitude_unchanged_ms == 0:
+            self._rate_span, self._frozen_attitude, self._attitude_moved = None, False, True
+        still_ms = self.stale_s * 1000.0
+        if airborne and self._position_moved and tick.position_unchanged_ms > still_ms \
+                and self._thrust_span is not None:
+            lo, hi = self._thrust_span
+            self._frozen_position = self._frozen_position or hi - lo > FROZEN_EVIDENCE
+        if airborne and self._attitude_moved and tick.attitude_unchanged_ms > still_ms \
+                and self._rate_span is not None:
+            rlo, rhi = self._rate_span
+            self._frozen_attitude = self._frozen_attitude or max(b - a for a, b in zip(rlo, rhi)) > FROZEN_EVIDENCE
+        return self._frozen_attitude and airborne, self._frozen_position and airborne
+
+    def _commanded(self, sp: Setpoint) -> None:
+        """Widen the spans of what was sent since the state last changed by the setpoint ``sp``."""
+        t = sp.thrust_norm
+        self._thrust_span = (t, t) if self._thrust_span is None else \
+            (min(self._thrust_span[0], t), max(self._thrust_span[1], t))
+        r = sp.rates_frd_rad_s
+        self._rate_span = (tuple(r), tuple(r)) if self._rate_span is None else \
+            (tuple(map(min, self._rate_span[0], r)), tuple(map(max, self._rate_span[1], r)))
 
     def _envelope(self, tick: Tick, fresh: bool, events: list[Event]) -> EnvelopeExceeded | None:
         """EnvelopeExceeded (and its event) when a finite state is outside the envelope."""

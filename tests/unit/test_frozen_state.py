@@ -159,3 +159,17 @@ def test_the_aligner_measures_how_long_the_values_have_not_changed():
     pos(116, -1.001)
     assert att(116, 0.3)[5:] == (0, 0)
     assert not pos(116, -1.002) and counters.out_of_order_position == 1  # stamps that stop: dropped as before
+
+
+def test_a_state_that_never_changed_in_the_mission_is_still_on_the_ground_not_frozen():
+    """The land detector may say 'in the air' while an ideal simulation still reports the vehicle
+    sitting exactly still: that state has not frozen, it has not moved yet."""
+    p = Pipeline()
+    p.feed(0.0, 0.0, 0.0)
+    p.machine.expect_arm()
+    p.machine.on_arm_ack(True)
+    p.feed(0.0, 0.0, 0.0)
+    p.machine.on_landed_state(IN_AIR)
+    outs = [p.feed(0.0, 0.0, 0.0) for _ in range(100)]
+    assert p.machine.phase is Phase.MISSION
+    assert all(any(isinstance(e, MissionStep) for e in out.events) for out in outs) and p.counters.frozen == 0
