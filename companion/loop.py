@@ -16,7 +16,10 @@ received -> SET_ATTITUDE_TARGET sent, ``timing.latency_us`` in the sample).
 
 Safety: stale ticks (the newest position more than ``stale_s``, default 0.1 s of
 stamp time, from the ATTITUDE) and non-finite states or commands get the safe
-command (hover in the mission, idle otherwise) instead of the controller's; the
+command (hover in the mission, idle otherwise) instead of the controller's; a
+frozen state in the air (position or attitude values unchanged for longer than
+``stale_s`` while their stamps advance) gets hover thrust, levelled, and lands the
+vehicle after ``stale_timeout_s`` of stamp time (``companion.phases``); the
 tilt limit levels the vehicle (``companion.safety``). No fresh state for the
 watchdog time (the larger of 3 control periods and ``stale_s``) of wall-clock
 time (simulated time may stop): the safe command is sent every period; after
@@ -84,6 +87,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
+
+from ddsketch import DDSketch
 
 from companion import envelope, vehicle_check
 from companion.actuation import ActuationError
@@ -175,7 +180,8 @@ class CompanionConfig:
     trace_path: str | Path | None = None
     """Write every step sample as one JSON line here."""
     stale_timeout_s: float = 1.0
-    """Abort (and land) after this long [s, wall] without a fresh state in flight."""
+    """Abort (and land) after this long [s, wall] without a fresh state in flight, or
+    after this long [s of time_boot_ms] of a frozen state (companion.phases)."""
     stale_s: float | None = None
     """A tick whose newest LOCAL_POSITION_NED is more than this far [s of time_boot_ms]
     from its ATTITUDE is stale (replaced by the safe command); None: the mission file's
@@ -198,6 +204,37 @@ class CompanionConfig:
     timeouts: SessionTimeouts = SessionTimeouts()
 
 
+LATENCY_RELATIVE_ACCURACY = 0.005
+"""Relative accuracy of the reported latency percentiles (the maximum is exact)."""
+
+
+class LatencyStats:
+    """Reaction latencies [us] in memory that does not grow with the flight: a quantile sketch
+    (DDSketch, percentiles within :data:`LATENCY_RELATIVE_ACCURACY` of the true ones) and the
+    exact count and maximum. An hour at 250 Hz is 900,000 steps."""
+
+    def __init__(self) -> None:
+        self._sketch = DDSketch(relative_accuracy=LATENCY_RELATIVE_ACCURACY)
+        self.count = 0
+        self.max_us = -math.inf
+
+    def add(self, latency_us: float) -> None:
+        """One step's latency [us, >= 0]."""
+        self._sketch.add(latency_us)
+        self.count += 1
+        self.max_us = max(self.max_us, latency_us)
+
+    def percentiles(self) -> dict[str, float]:
+        """p50, p90, p99 and max [us] (NaN without steps)."""
+        if not self.count:
+            return {"p50": math.nan, "p90": math.nan, "p99": math.nan, "max": math.nan}
+        out = {"max": self.max_us}
+        for name, q in (("p50", 0.5), ("p90", 0.9), ("p99", 0.99)):
+            v = self._sketch.get_quantile_value(q)  # None only for an empty sketch
+            out[name] = math.nan if v is None else v
+        return {k: out[k] for k in ("p50", "p90", "p99", "max")}
+
+
 @dataclass
 class FlightReport:
     """What a completed flight reports."""
@@ -209,13 +246,13 @@ class FlightReport:
     """Controller steps flown."""
     counters: Counters
     bad_frames: int
-    latencies_us: list[float] = field(repr=False)
-    """Reaction latency of every controller step [us]."""
+    latencies_us: LatencyStats = field(repr=False)
+    """Reaction latency of the controller steps [us]."""
     ticks: int = 0
     """Mission ticks: controller steps plus the ticks replaced or missing."""
     replaced: dict[str, int] = field(default_factory=dict)
     """Replaced mission ticks by reason (``stale``, ``nonfinite_state``, ``nonfinite_command``,
-    ``gap``: control periods missing from a gap in the ATTITUDE stamps longer than the stale time)."""
+    ``frozen``, ``gap``: control periods missing from a gap in the ATTITUDE stamps longer than the stale time)."""
     max_replaced_share: float = DEFAULT_MAX_REPLACED_SHARE
     liftoff_s: float = math.nan
     """From the arm ACK to lift-off [s of time_boot_ms]."""
@@ -254,14 +291,7 @@ class FlightReport:
 
     def latency_percentiles_us(self) -> dict[str, float]:
         """p50, p90, p99 and max of the reaction latency [us] (NaN without steps)."""
-        xs = sorted(self.latencies_us)
-        if not xs:
-            return {"p50": math.nan, "p90": math.nan, "p99": math.nan, "max": math.nan}
-
-        def q(p: float) -> float:
-            return xs[min(len(xs) - 1, int(p * len(xs)))]
-
-        return {"p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "max": xs[-1]}
+        return self.latencies_us.percentiles()
 
 
 class ControlLoop:
@@ -288,8 +318,8 @@ class ControlLoop:
         self.aligner = StateAligner(self.counters, stale_s)
         self.machine = PhaseMachine(rate_hz, mission.timing.total_s, stale_s, stale_timeout_s, liftoff_timeout_s,
                                     mission.envelope, self.counters)
-        self.latencies_us: list[float] = []
-        """Reaction latency of every controller step [us]."""
+        self.latencies_us = LatencyStats()
+        """Reaction latency of the controller steps [us]."""
         self._seq = 0
         self._stops_seen = 0
 
@@ -378,7 +408,7 @@ class ControlLoop:
             raise out.abort
 
     def _step(self, ev: MissionStep, latency_us: float) -> None:
-        self.latencies_us.append(latency_us)
+        self.latencies_us.add(latency_us)
         assert ev.tick.measurement is not None  # the controller ran, so the tick had a measurement
         sample = step_sample(self._seq, ev.tick.time_boot_ms, ev.t_s, Phase.MISSION.value, ev.tick.measurement,
                              ev.result, TYPE_MASK_RATES_THRUST, ev.dt_s, latency_us)
@@ -393,8 +423,9 @@ class ControlLoop:
             self._event("saturation", ev.time_boot_ms, ev.channel)
         elif isinstance(ev, Replaced):
             if ev.so_far == 1 or ev.so_far % 250 == 0:  # the first, then one a second at 250 Hz
-                log.warning("%s (%d so far): hover command sent instead", ev.reason.replace("_", " "), ev.so_far)
-                self._event("safety", ev.time_boot_ms, f"{ev.reason}: hover command sent", count=ev.so_far)
+                what = "levelled hover" if ev.reason == "frozen" else "hover"
+                log.warning("%s (%d so far): %s command sent instead", ev.reason.replace("_", " "), ev.so_far, what)
+                self._event("safety", ev.time_boot_ms, f"{ev.reason}: {what} command sent", count=ev.so_far)
         elif isinstance(ev, TiltLimited):
             log.warning("tilt beyond %.2f rad: levelling", ev.tilt_max_rad)
             self._event("saturation", ev.time_boot_ms, "tilt_limit")
