@@ -16,7 +16,6 @@ import argparse
 import re
 import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -25,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mission.processes import ProcessGroup, free_port  # noqa: E402
-from tests.sitl.webflight import start_vehicle  # noqa: E402
+from tests.sitl.webflight import start_dashboard, start_vehicle  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 SUMMARY = re.compile(r"latency p50 (\d+) us p99 (\d+) us")
@@ -54,13 +53,8 @@ def main() -> int:
     results: dict[str, list[tuple[float, float]]] = {"closed": [], "open": []}
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as pw:
         root = Path(tmp)
-        dash = subprocess.Popen([sys.executable, "-m", "mission", "dashboard", "--port", str(ws_port), "--web-port",
-                                 str(web_port), "--zenoh-listen", f"tcp/127.0.0.1:{zport}"], cwd=ROOT,
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        dash = start_dashboard(zport, ws_port, web_port, ROOT)
         try:
-            for line in dash.stdout:
-                if line.startswith("PNG snapshots"):  # subscribed: Zenoh is up
-                    break
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
             for r in range(args.rounds):
                 order = ("closed", "open") if r % 2 == 0 else ("open", "closed")

@@ -40,6 +40,7 @@ from companion.control.common import Reference  # noqa: E402
 from companion.telemetry import ZenohTelemetry  # noqa: E402
 from mission.processes import free_port  # noqa: E402
 from tests.sitl.test_zenoh_flight import step_sample  # noqa: E402
+from tests.sitl.webflight import start_dashboard  # noqa: E402
 
 CHROMIUM = "/usr/bin/chromium"
 
@@ -84,13 +85,8 @@ def main() -> int:
     from playwright.sync_api import sync_playwright
 
     zport, ws_port, web_port = (free_port(socket.SOCK_STREAM) for _ in range(3))
-    dash = subprocess.Popen([sys.executable, "-m", "mission", "dashboard", "--port", str(ws_port), "--web-port",
-                             str(web_port), "--zenoh-listen", f"tcp/127.0.0.1:{zport}"], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    dash = start_dashboard(zport, ws_port, web_port, ROOT)
     try:
-        for line in dash.stdout:
-            if line.startswith("PNG snapshots"):  # subscribed: Zenoh is up
-                break
         tels = [ZenohTelemetry(n + 1, connect=[f"tcp/127.0.0.1:{zport}"]) for n in range(args.vehicles)]
         sent: list[dict[int, float]] = [{} for _ in tels]
         stop = threading.Event()

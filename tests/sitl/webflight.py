@@ -4,6 +4,7 @@ as processes on loopback, publishing to the Zenoh endpoints given."""
 from __future__ import annotations
 
 import socket
+import subprocess
 import sys
 from pathlib import Path
 
@@ -40,3 +41,17 @@ def start_vehicle(group: ProcessGroup, run_dir: Path, sysid: int, zenoh_connect:
                                       "--mission", str(mission_path), "--sysid", str(sysid), "--trace", str(trace), "-v",
                                       *z], expect_exit=True, stop_first=True, stop_grace_s=10.0)
     return trace
+
+
+def start_dashboard(zport: int, ws_port: int, web_port: int, cwd: Path) -> subprocess.Popen:
+    """``mission dashboard`` listening for Zenoh on ``zport`` (TCP, loopback), its Foxglove front on
+    ``ws_port`` and its page on ``web_port``, returned once it has subscribed (Zenoh is up); the
+    caller stops it."""
+    dash = subprocess.Popen([sys.executable, "-m", "mission", "dashboard", "--port", str(ws_port), "--web-port",
+                             str(web_port), "--zenoh-listen", f"tcp/127.0.0.1:{zport}"], cwd=cwd,
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    assert dash.stdout is not None
+    for line in dash.stdout:
+        if line.startswith("PNG snapshots"):  # subscribed: Zenoh is up
+            break
+    return dash

@@ -18,19 +18,11 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from companion.actuation import YAW_TORQUE_TAU_S, ActuationState, ThrustModel, to_setpoint
+from companion.actuation import YAW_TORQUE_TAU_S, ActuationState, to_setpoint
 from companion.autopilots import PX4
-from sitl_plant import allocation
 from sitl_plant import flightcontrol as fc
-from sitl_plant.airframe import QuadParams
 from sitl_plant.autopilot import Autopilot
-
-VEHICLE = QuadParams()
-INERTIA = (VEHICLE.ixx_kg_m2, VEHICLE.iyy_kg_m2, VEHICLE.izz_kg_m2)
-SCALE = allocation.torque_scale_n_m(VEHICLE)
-THRUST = ThrustModel.from_hover(VEHICLE.mass_kg, VEHICLE.gravity_m_s2, 0.32)
-PLANT_DT_S = 1e-3
-NO_SAT = (False, False, False)
+from tests.unit.test_rate_loop_inverse import INERTIA, NO_SAT, PLANT_DT_S, SCALE, THRUST
 
 
 def plant_period(params: dict[str, float], rate_sp: tuple[float, float, float], rate_z: float,
