@@ -203,8 +203,12 @@ class SessionTimeouts:
     arm_retry_s: float = 60.0
     """ArduPilot refuses to arm while it settles after boot: keep trying this long."""
     arm_retry_interval_s: float = 1.0
-    land_timeout_s: float = 60.0
-    """From the land command to landed (EXTENDED_SYS_STATE ON_GROUND) or disarmed."""
+    land_timeout_s: float = 120.0
+    """From the land command to landed (EXTENDED_SYS_STATE ON_GROUND) or disarmed, of wall time and,
+    while the autopilot streams ATTITUDE, of its time_boot_ms too, at most ``land_wall_cap_s`` of
+    wall time. A vehicle still drifting fast when it is told to land (a 10 s bank of 0.3 rad leaves
+    it at 30 m/s) brakes and flies back to where it was told: PX4 takes about a minute for that."""
+    land_wall_cap_s: float = 600.0
     disarm_wait_s: float = 5.0
     """After landing, wait this long for the autopilot's own disarm before sending one."""
 
@@ -767,7 +771,12 @@ class Session:
     def wait_landed_and_disarmed(self) -> None:
         """Wait for landed (or disarmed), then for the autopilot's disarm; disarm if it does not."""
         t = self.timeouts
-        if not self.wait_for(lambda: not self.armed or self.landed_state == LANDED_ON_GROUND, t.land_timeout_s):
+        start = (self._clock(), self._boot_ms)
+        while not (landed := not self.armed or self.landed_state == LANDED_ON_GROUND):
+            if self._waited(start, t.land_timeout_s, t.land_wall_cap_s) <= 0.0:
+                break
+            self.pump(0.05)
+        if not landed:
             raise SessionError(f"landing not confirmed within {t.land_timeout_s:g} s (vehicle still armed and "
                                f"not on the ground, mode {self.mode_name})")
         if self.wait_for(lambda: not self.armed, t.disarm_wait_s):
