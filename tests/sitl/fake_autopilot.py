@@ -60,7 +60,7 @@ AP_STABILIZE, AP_GUIDED, AP_LAND, AP_GUIDED_NOGPS = 0, 4, 9, 20
 ON_GROUND, IN_AIR = mavlink.MAV_LANDED_STATE_ON_GROUND, mavlink.MAV_LANDED_STATE_IN_AIR
 
 PX4_RATE_PARAMS = ([f"MC_{axis}_{suffix}" for axis in px4.RATE_AXES for suffix in ("P", "I", "D", "FF", "K", "MAX")]
-                   + list(px4.RATE_INT_LIM_PARAMS))
+                   + list(px4.RATE_INT_LIM_PARAMS) + ["MC_YAW_TQ_CUTOFF"])
 PX4_PARAMS = {"MPC_THR_HOVER": 0.32, "COM_OF_LOSS_T": px4.DEFAULTS["COM_OF_LOSS_T"],
               **{name: px4.DEFAULTS[name] for name in PX4_RATE_PARAMS}}
 ARDUPILOT_PARAMS = {
