@@ -11,11 +11,13 @@ Normalised torque 1 is a full-range differential on one pair of rotors:
 pitch up), ``yaw = m2 + m4 - m1 - m3`` (FRD yaw is clockwise from above; rotors 2
 and 4 spin counter-clockwise, so their reaction torque turns the body clockwise).
 
-Saturation is handled like PX4's sequential desaturation without air-mode: roll
-and pitch first (shifting the collective thrust, and scaling the torques only if
-the spread alone exceeds the range), then yaw with whatever room is left. The
-result reports which torque axes were limited and in which direction, for the
-rate controller's anti-windup.
+Saturation is handled like PX4's sequential desaturation without air-mode
+(MC_AIRMODE = 0, its default): the collective thrust may give way downwards to fit
+the torques under full power, but is never raised to make room for them, so at low
+thrust (on the ground, in a descent) a large torque cannot lift the vehicle; roll,
+then pitch are reduced until their motors fit; yaw comes last with whatever room is
+left. The result reports which torque axes were limited and in which direction, for
+the rate controller's anti-windup.
 """
 
 from __future__ import annotations
@@ -40,27 +42,51 @@ def _mix(t: float, roll: float, pitch: float, yaw: float) -> list[float]:
             t - 0.5 * pitch - 0.25 * yaw, t + 0.5 * roll + 0.25 * yaw]
 
 
+_THRUST = (1.0, 1.0, 1.0, 1.0)
+_ROLL = (0.0, -0.5, 0.0, 0.5)
+_PITCH = (0.5, 0.0, -0.5, 0.0)
+
+
+def _desaturation_gain(m: list[float], v: tuple[float, float, float, float]) -> float:
+    """PX4's gain along ``v`` that takes the motors ``m`` as far back into [0, 1] as one move can."""
+    k_min = k_max = 0.0
+    for mi, vi in zip(m, v):
+        if abs(vi) < 0.2:
+            continue  # a motor the axis hardly moves cannot unsaturate it
+        if mi < 0.0:
+            k = -mi / vi
+        elif mi > 1.0:
+            k = (1.0 - mi) / vi
+        else:
+            continue
+        k_min, k_max = min(k_min, k), max(k_max, k)
+    return k_min + k_max
+
+
+def _desaturate(m: list[float], v: tuple[float, float, float, float], reduce_only: bool = False) -> float:
+    """Move the motors ``m`` along ``v`` to unsaturate them (in place, in two passes as PX4 does).
+
+    With ``reduce_only`` a move of positive gain is refused. Returns the total gain applied.
+    """
+    gain = _desaturation_gain(m, v)
+    if reduce_only and gain > 0.0:
+        return 0.0
+    for i in range(4):
+        m[i] += gain * v[i]
+    half = 0.5 * _desaturation_gain(m, v)
+    for i in range(4):
+        m[i] += half * v[i]
+    return gain + half
+
+
 def allocate(thrust: float, roll: float, pitch: float, yaw: float) -> Allocation:
     """Motor commands for normalised thrust [0, 1] and FRD torques (see module doc)."""
-    # Roll and pitch with the thrust: shift, then scale if the spread is too wide.
     m = _mix(thrust, roll, pitch, 0.0)
-    lo, hi = min(m), max(m)
-    spread = hi - lo
-    r_scale = 1.0
-    if spread > 1.0:
-        r_scale = 1.0 / spread
-        roll *= r_scale
-        pitch *= r_scale
-        m = _mix(thrust, roll, pitch, 0.0)
-        lo, hi = min(m), max(m)
-    shift = 0.0
-    if hi > 1.0:
-        shift = 1.0 - hi
-    elif lo < 0.0:
-        shift = -lo
+    shift = _desaturate(m, _THRUST, reduce_only=True)  # thrust gives way downwards only
+    roll_applied = roll + _desaturate(m, _ROLL)  # a gain g along _ROLL changes roll = m4 - m2 by g
+    pitch_applied = pitch + _desaturate(m, _PITCH)
     t = thrust + shift
     # Yaw with the room left by roll, pitch and thrust.
-    m = _mix(t, roll, pitch, 0.0)
     room_up = min(1.0 - m[1], 1.0 - m[3], m[0], m[2])  # yaw > 0 raises 2, 4 and lowers 1, 3
     room_dn = min(m[1], m[3], 1.0 - m[0], 1.0 - m[2])
     y = yaw
@@ -68,10 +94,9 @@ def allocate(thrust: float, roll: float, pitch: float, yaw: float) -> Allocation
         y = 4.0 * max(room_up, 0.0)
     elif -0.25 * y > room_dn:
         y = -4.0 * max(room_dn, 0.0)
-    m = [min(1.0, max(0.0, v)) for v in _mix(t, roll, pitch, y)]
-    rp_limited = r_scale < 1.0
-    pos = (rp_limited and roll > 0, rp_limited and pitch > 0, y < yaw)
-    neg = (rp_limited and roll < 0, rp_limited and pitch < 0, y > yaw)
+    m = [min(1.0, max(0.0, v)) for v in _mix(t, roll_applied, pitch_applied, y)]
+    pos = (roll_applied < roll, pitch_applied < pitch, y < yaw)
+    neg = (roll_applied > roll, pitch_applied > pitch, y > yaw)
     return Allocation((m[0], m[1], m[2], m[3]), pos, neg, shift != 0.0)
 
 

@@ -160,26 +160,41 @@ def _mix(t, roll, pitch, yaw, m):  # noqa: ANN001 - compiled
     m[3] = t + 0.5 * roll + 0.25 * yaw
 
 
+def _desaturation_gain(m, v):  # noqa: ANN001 - compiled
+    k_min = 0.0
+    k_max = 0.0
+    for i in range(4):
+        if abs(v[i]) < 0.2:
+            continue
+        if m[i] < 0.0:
+            k = -m[i] / v[i]
+        elif m[i] > 1.0:
+            k = (1.0 - m[i]) / v[i]
+        else:
+            continue
+        k_min = min(k_min, k)
+        k_max = max(k_max, k)
+    return k_min + k_max
+
+
+def _desaturate(m, v, reduce_only):  # noqa: ANN001 - compiled
+    gain = _desaturation_gain(m, v)
+    if reduce_only and gain > 0.0:
+        return 0.0
+    for i in range(4):
+        m[i] += gain * v[i]
+    half = 0.5 * _desaturation_gain(m, v)
+    for i in range(4):
+        m[i] += half * v[i]
+    return gain + half
+
+
 def _allocate(thrust, roll, pitch, yaw, m, ctl):  # noqa: ANN001 - compiled
     _mix(thrust, roll, pitch, 0.0, m)
-    lo = min(min(m[0], m[1]), min(m[2], m[3]))
-    hi = max(max(m[0], m[1]), max(m[2], m[3]))
-    spread = hi - lo
-    r_scale = 1.0
-    if spread > 1.0:
-        r_scale = 1.0 / spread
-        roll *= r_scale
-        pitch *= r_scale
-        _mix(thrust, roll, pitch, 0.0, m)
-        lo = min(min(m[0], m[1]), min(m[2], m[3]))
-        hi = max(max(m[0], m[1]), max(m[2], m[3]))
-    shift = 0.0
-    if hi > 1.0:
-        shift = 1.0 - hi
-    elif lo < 0.0:
-        shift = -lo
+    shift = _desaturate(m, (1.0, 1.0, 1.0, 1.0), True)
+    roll_applied = roll + _desaturate(m, (0.0, -0.5, 0.0, 0.5), False)
+    pitch_applied = pitch + _desaturate(m, (0.5, 0.0, -0.5, 0.0), False)
     t = thrust + shift
-    _mix(t, roll, pitch, 0.0, m)
     room_up = min(min(1.0 - m[1], 1.0 - m[3]), min(m[0], m[2]))
     room_dn = min(min(m[1], m[3]), min(1.0 - m[0], 1.0 - m[2]))
     y = yaw
@@ -187,15 +202,14 @@ def _allocate(thrust, roll, pitch, yaw, m, ctl):  # noqa: ANN001 - compiled
         y = 4.0 * max(room_up, 0.0)
     elif -0.25 * y > room_dn:
         y = -4.0 * max(room_dn, 0.0)
-    _mix(t, roll, pitch, y, m)
+    _mix(t, roll_applied, pitch_applied, y, m)
     for i in range(4):
         m[i] = min(1.0, max(0.0, m[i]))
-    limited = r_scale < 1.0
-    ctl[CTL_SAT_POS] = 1.0 if (limited and roll > 0) else 0.0
-    ctl[CTL_SAT_POS + 1] = 1.0 if (limited and pitch > 0) else 0.0
+    ctl[CTL_SAT_POS] = 1.0 if roll_applied < roll else 0.0
+    ctl[CTL_SAT_POS + 1] = 1.0 if pitch_applied < pitch else 0.0
     ctl[CTL_SAT_POS + 2] = 1.0 if y < yaw else 0.0
-    ctl[CTL_SAT_NEG] = 1.0 if (limited and roll < 0) else 0.0
-    ctl[CTL_SAT_NEG + 1] = 1.0 if (limited and pitch < 0) else 0.0
+    ctl[CTL_SAT_NEG] = 1.0 if roll_applied > roll else 0.0
+    ctl[CTL_SAT_NEG + 1] = 1.0 if pitch_applied > pitch else 0.0
     ctl[CTL_SAT_NEG + 2] = 1.0 if y > yaw else 0.0
     ctl[CTL_THRUST_SHIFTED] = 1.0 if shift != 0.0 else 0.0
 
@@ -501,6 +515,8 @@ if njit is not None:
     _derivative = njit(cache=True)(_derivative)
     _rk4 = njit(cache=True)(_rk4)
     _mix = njit(cache=True)(_mix)
+    _desaturation_gain = njit(cache=True)(_desaturation_gain)
+    _desaturate = njit(cache=True)(_desaturate)
     _allocate = njit(cache=True)(_allocate)
     _rate_step = njit(cache=True)(_rate_step)
     _accept_step = njit(cache=True)(_accept_step)
