@@ -281,8 +281,12 @@ def _sweep_command(args: argparse.Namespace) -> int:
         raise ScenarioError("--workers must be >= 1")
     scenario = find(args.file)
     spec = _sweep_spec(args, scenario, args.draws, args.controller, args.criterion)
-    doc = sweep_run.run_sweep(scenario, spec, args.path, args.profile or scenario.plant_profile, args.out,
-                              args.workers, args.scheduler, sys.stderr, args.jobs)
+    try:
+        doc = sweep_run.run_sweep(scenario, spec, args.path, args.profile or scenario.plant_profile, args.out,
+                                  args.workers, args.scheduler, sys.stderr, args.jobs)
+    except Stopped as exc:
+        print("mission: sweep stopped; the flight in progress and its processes were stopped", file=sys.stderr)
+        return 128 + (exc.signum or signal.SIGINT)
     path = sweep_run.write_outputs(doc, args.out, args.file, args.vary)
     for c in spec.controllers:
         s = doc["summary"][c]

@@ -18,14 +18,18 @@ import math
 import multiprocessing
 import os
 import shlex
+import signal
+import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any, Protocol
 
 from mission.batch import fly_ideal_batch
 from mission.metrics import METRIC_NAMES
+from mission.processes import Stopped
 from mission.scenario import Scenario, from_mapping
 from mission.sweep import (
     SweepError,
@@ -45,6 +49,10 @@ IDEAL_BATCH = 20
 """Draws per ideal-path task (every controller flies each)."""
 REPORT_METRICS = ("ss_abs_max", "settling_time_s", "control_tv", "energy")
 WORST_SHOWN = 5
+
+_STOP = threading.Event()
+"""Set by SIGINT or SIGTERM while a full-stack sweep runs in this process: the flight in
+progress stops with every process it started (companions land first), and no other starts."""
 
 
 def ideal_task(doc: dict[str, Any], source: str, spec: SweepSpec, indices: Sequence[int]) -> list[tuple[int, dict]]:
@@ -75,8 +83,12 @@ def sitl_task(doc: dict[str, Any], source: str, spec: SweepSpec, index: int, con
     if latency:
         raise SweepError("control.latency_s can be varied on the ideal path only")
     run_dir = Path(run_root) / f"draw-{index}-{controller}"
+    if _STOP.is_set():
+        raise Stopped("stopped before it started")
     try:
-        res = fly_sitl(drawn, controller, run_dir, profile=profile)
+        res = fly_sitl(drawn, controller, run_dir, stop=_STOP, profile=profile)
+    except Stopped:
+        raise
     except Exception as exc:  # a failed flight is a failed draw, not a failed sweep
         log.warning("draw %d, %s: the full-stack run failed: %s", index, controller, exc)
         none = {ch: dict.fromkeys(METRIC_NAMES) for ch in METRIC_CHANNELS}
@@ -171,13 +183,40 @@ def _run_dask(tasks: Sequence[Task], workers: int | None, scheduler: str | None)
             cluster.close()
 
 
+@contextmanager
+def _stopped_by_signals(active: bool) -> Iterator[None]:
+    """While ``active`` (and in the main thread), SIGINT and SIGTERM set :data:`_STOP`; a
+    :class:`Stopped` raised inside then carries the signal's number."""
+    if not active or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    signals: list[int] = []
+
+    def on_signal(signum: int, frame: object) -> None:
+        if not signals:
+            log.warning("signal %d: stopping the sweep (the flight in progress lands first)", signum)
+        signals.append(signum)
+        _STOP.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    except Stopped as exc:
+        raise Stopped("stopped by a signal", signals[0] if signals else exc.signum) from exc
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+        _STOP.clear()
+
+
 def run_sweep(scenario: Scenario, spec: SweepSpec, path: str = "ideal", profile: str | None = None,
               out_dir: Path = Path("sweep"), workers: int | None = None, scheduler: str | None = None,
               progress_out: IO[str] | None = None, jobs: int | None = None) -> dict[str, Any]:
     """Fly the sweep and return the sweep.json document (not written).
 
     Without ``workers`` or ``scheduler`` it runs here: the ideal path's batches in ``jobs``
-    processes (default: the cores), the sitl path's runs one after the other.
+    processes (default: the cores), the sitl path's runs one after the other; there, SIGINT
+    or SIGTERM stops the flight in progress with its processes and raises :class:`Stopped`.
     """
     if path not in ("ideal", "sitl"):
         raise SweepError(f"--path must be ideal or sitl, got {path!r}")
@@ -189,19 +228,21 @@ def run_sweep(scenario: Scenario, spec: SweepSpec, path: str = "ideal", profile:
     tasks = _tasks(scenario, spec, path, profile if path == "sitl" else None, (out_dir / "runs").resolve())
     progress = Progress(spec.draws, progress_out or _NullOut(), f"sweep {scenario.name} ({path})")
     results: dict[int, dict[str, dict]] = {k: {} for k in range(spec.draws)}
-    if workers is None and scheduler is None:
+    local = workers is None and scheduler is None
+    if local:
         local_jobs = (jobs or os.cpu_count() or 1) if path == "ideal" else 1
         stream = _run_local(tasks, local_jobs)
     else:
         stream = _run_dask(tasks, workers, scheduler)
     n_c = len(spec.controllers)
-    for part in stream:
-        complete = 0
-        for k, per_c in part:
-            before = len(results[k])
-            results[k].update(per_c)
-            complete += before < n_c <= len(results[k])
-        progress.add(complete)
+    with _stopped_by_signals(local and path == "sitl"):
+        for part in stream:
+            complete = 0
+            for k, per_c in part:
+                before = len(results[k])
+                results[k].update(per_c)
+                complete += before < n_c <= len(results[k])
+            progress.add(complete)
     draws = []
     for k in range(spec.draws):
         controllers = {}

@@ -104,3 +104,34 @@ def test_sigterm_stops_every_run_and_mission_exits_143(monkeypatch, capsys):
     threading.Thread(target=kill_soon, daemon=True).start()
     assert cli.main(["run", "paper-z-step", "--path", "sitl", "--jobs", "1"]) == 143
     assert "every process of every run was stopped" in capsys.readouterr().err
+
+
+def test_sigterm_stops_a_full_stack_sweep_with_its_flight_and_mission_exits_143(monkeypatch, capsys, tmp_path):
+    from mission import sitl
+
+    flights: list[str] = []
+    started = threading.Event()
+
+    def fly_sitl(scenario, controller, run_dir, on_group=None, stop=None, profile=None):
+        flights.append(run_dir.name)
+        started.set()
+        assert stop is not None  # the sweep hands its stop to the flight, which stops its processes
+        while not stop.wait(0.01):
+            pass
+        raise Stopped("stopped while waiting for companion")
+
+    monkeypatch.setattr(sitl, "fly_sitl", fly_sitl)
+
+    def kill_soon() -> None:
+        started.wait(10.0)
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGTERM)
+
+    handler_before = signal.getsignal(signal.SIGTERM)
+    threading.Thread(target=kill_soon, daemon=True).start()
+    code = cli.main(["sweep", "paper-z-step", "--draws", "3", "--path", "sitl", "--controller", "itsmc3",
+                     "--out", str(tmp_path / "sweep")])
+    assert code == 143
+    assert flights == ["draw-0-itsmc3"]  # no draw starts after the signal
+    assert "sweep stopped" in capsys.readouterr().err
+    assert not (tmp_path / "sweep" / "sweep.json").exists()
+    assert signal.getsignal(signal.SIGTERM) == handler_before  # the sweep's handler is gone again
