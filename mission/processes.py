@@ -2,7 +2,10 @@
 
 Each child runs in its own session (process group) with stdout and stderr in a
 log file, so a run can be stopped as a whole and a failure reported with the
-process's name, exit code and the last lines of its log.
+process's name, exit code and the last lines of its log. On Linux each child
+also gets SIGTERM when the thread that started it dies (``PR_SET_PDEATHSIG``): a
+runner killed outright (SIGKILL, a Dask worker torn down) leaves no plant or
+companion behind; the companion still lands on that SIGTERM.
 
 Stopping order: children started with ``stop_first`` (the companion, which lands
 the vehicle on SIGTERM and needs the plant meanwhile) are stopped first, each
@@ -14,18 +17,42 @@ sends the second one on purpose.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import logging
 import os
 import signal
 import socket
 import subprocess
+import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 log = logging.getLogger(__name__)
+
+PR_SET_PDEATHSIG = 1
+"""prctl(2) option: the signal a process gets when its parent (the thread that forked it) dies."""
+
+
+def _parent_death_hook() -> Callable[[], None] | None:
+    """A ``preexec_fn`` that makes the child get SIGTERM when its parent dies (Linux), else None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+
+    def hook() -> None:  # in the child, between fork and exec: nothing that could take a lock
+        prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != parent:  # the parent died before the hook ran
+            os._exit(1)
+
+    return hook
 
 
 class Stopped(RuntimeError):
@@ -101,7 +128,8 @@ class ProcessGroup:
         path = self.run_dir / f"{name}.log"
         with open(path, "w", encoding="utf-8") as out:
             popen = subprocess.Popen(list(argv), stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     start_new_session=True, env=None if env is None else {**os.environ, **env})
+                                     start_new_session=True, env=None if env is None else {**os.environ, **env},
+                                     preexec_fn=_parent_death_hook())
         child = Child(name, popen, path, expect_exit, stop_first, stop_grace_s)
         self.children[name] = child
         log.debug("started %s (pid %d): %s", name, popen.pid, " ".join(argv))

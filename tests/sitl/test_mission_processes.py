@@ -135,3 +135,43 @@ def test_sigterm_stops_a_full_stack_sweep_with_its_flight_and_mission_exits_143(
     assert "sweep stopped" in capsys.readouterr().err
     assert not (tmp_path / "sweep" / "sweep.json").exists()
     assert signal.getsignal(signal.SIGTERM) == handler_before  # the sweep's handler is gone again
+
+
+PARENT = r'''
+import sys, time
+from pathlib import Path
+from mission.processes import ProcessGroup
+run_dir = Path(sys.argv[1])
+group = ProcessGroup(run_dir)
+child = group.start("plant", [sys.executable, "-c", "import time; time.sleep(120)"])
+(run_dir / "child.pid").write_text(str(child.popen.pid))
+time.sleep(120)
+'''
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_runner_killed_outright_leaves_no_child_behind(tmp_path):
+    import subprocess
+
+    script = tmp_path / "parent.py"
+    script.write_text(PARENT)
+    parent = subprocess.Popen([sys.executable, str(script), str(tmp_path)])
+    try:
+        pid_file = tmp_path / "child.pid"
+        wait_until(lambda: pid_file.exists() and pid_file.read_text() != "", 30.0, "the child to start")
+        child = int(pid_file.read_text())
+        assert _alive(child)
+        parent.kill()  # SIGKILL: the runner cannot stop anything itself
+        parent.wait(10)
+        wait_until(lambda: not _alive(child), timeout_s=10.0, what="the orphaned child to be stopped")
+    finally:
+        parent.kill()
+        parent.wait(10)
