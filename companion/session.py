@@ -177,7 +177,9 @@ class SessionTimeouts:
     """The autopilot is lost after this long without any message from it."""
     heartbeat_silence_s: float = 10.0
     """... or after this long without its HEARTBEAT while other messages still arrive
-    (the mode and arming state are unknown without it)."""
+    (the mode and arming state are unknown without it); while the autopilot streams
+    ATTITUDE, this long of its time_boot_ms too (a simulator in lockstep may run slower
+    than the wall clock and send its 1 Hz HEARTBEAT seconds of wall time apart)."""
     ready_timeout_s: float = 90.0
     """Wait this long for a state and the autopilot's readiness (ArduCopter SITL has a
     position 40-47 s after boot)."""
@@ -255,6 +257,8 @@ class Session:
         self._mismatches = 0
         self._commands_sent: dict[int, float] = {}
         self._boot_ms = -1
+        self._heartbeat_boot_ms = -1
+        """The newest ATTITUDE time_boot_ms [ms] when the last HEARTBEAT came."""
         self._boot_back = 0
         self.timeouts = timeouts
         self.handler: MessageHandler | None = None
@@ -317,12 +321,19 @@ class Session:
             if now - self._last_heard > t.heartbeat_loss_s:
                 raise AutopilotLost(f"autopilot lost: nothing from it for {now - self._last_heard:.1f} s"
                                     f"{self._foreign_note()}")
-            if now - self._last_heartbeat > t.heartbeat_silence_s:
+            if now - self._last_heartbeat > t.heartbeat_silence_s and self._heartbeat_silent_on_autopilot_clock():
                 raise AutopilotLost(f"autopilot HEARTBEAT lost: none for {now - self._last_heartbeat:.1f} s "
                                     "although other messages still arrive")
         if self._outbox and now - self._outbox_since > self._hold_s():
             self._flush_outbox()
         self._wake = self.handler.housekeeping(now) if self.handler is not None else math.inf
+
+    def _heartbeat_silent_on_autopilot_clock(self) -> bool:
+        """Whether the autopilot's own clock agrees that its HEARTBEAT is silent: more than
+        ``heartbeat_silence_s`` of ATTITUDE time since it, or no ATTITUDE time to tell."""
+        if self._boot_ms <= self._heartbeat_boot_ms:
+            return True  # no newer ATTITUDE since the HEARTBEAT: the wall clock decides
+        return self._boot_ms - self._heartbeat_boot_ms > 1000.0 * self.timeouts.heartbeat_silence_s
 
     def _foreign_note(self) -> str:
         senders = getattr(self.link, "foreign_senders", None)
@@ -499,6 +510,7 @@ class Session:
     def _on_heartbeat(self, msg: Message) -> None:
         assert self.autopilot is not None
         self._last_heartbeat = self._clock()
+        self._heartbeat_boot_ms = self._boot_ms
         armed = bool(msg.base_mode & autopilots.MAV_MODE_FLAG_SAFETY_ARMED)
         mode = msg.custom_mode
         handler = self.handler
