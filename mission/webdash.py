@@ -510,8 +510,10 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
         state: dict[str, Any] = {"sysid": None, "have": 0, "until_s": None, "kept_t": -math.inf, "slow_at": 0.0,
                                  "sent_rx": None, "sent_at": 0.0}
         ack = PageAck(name="ack")
-        empty: dict[str, list[Any]] = {c: [] for c in STEP_COLUMNS}
-        source = ColumnDataSource(dict(empty), name="steps")
+        def empty() -> dict[str, list[Any]]:
+            return {c: [] for c in STEP_COLUMNS}  # new lists: streaming extends the source's lists in place
+
+        source = ColumnDataSource(empty(), name="steps")
         events = ColumnDataSource({"t_s": [], "lane": [], "kind": [], "detail": []}, name="events")
         vehicle = Select(title="vehicle", options=[], value="", name="vehicle", width=120)
         window_options: list[str | tuple[Any, str]] = [f"{w:g}" for w in WINDOWS_S]
@@ -567,7 +569,7 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
             state["kept_t"] = -math.inf
             state["slow_at"] = 0.0
             state["sent_rx"] = None
-            source.data = dict(empty)
+            source.data = empty()
             events.data = {"t_s": [], "lane": [], "kind": [], "detail": []}
 
         def on_vehicle(attr: str, old: str, new: str) -> None:

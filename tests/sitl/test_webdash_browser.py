@@ -48,7 +48,8 @@ JS_STATE = """() => {
   const src = doc.get_model_by_name('steps'), sel = doc.get_model_by_name('vehicle');
   const d = src.data, n = d.seq.length;
   const last = n ? Object.fromEntries(Object.keys(d).map(k => [k, d[k][n - 1]])) : null;
-  return {n, last, vehicle: sel.value, options: sel.options, readout: doc.get_model_by_name('readout').text,
+  const increasing = d.t_s.every((t, i) => i == 0 || t > d.t_s[i - 1]);
+  return {n, last, increasing, vehicle: sel.value, options: sel.options, readout: doc.get_model_by_name('readout').text,
           health: doc.get_model_by_name('health').text, downloads: doc.get_model_by_name('downloads').text,
           drawn: (window.dash_drawn || []).length};
 }"""
@@ -133,11 +134,13 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
         mcap = page.request.get(url.rstrip("/") + mcap_href)
         assert mcap.ok and mcap.body().startswith(b"\x89MCAP0\r\n")
 
-        # A second vehicle appears in the selector when it starts, and can be shown.
+        # A second vehicle appears in the selector when it starts, and can be shown (its rows alone).
         start_vehicle(group, tmp_path / "uav2", 2, tcp(zport), duration_s=5.0)
         _wait(page, lambda s: "2" in s["options"], "vehicle 2 in the selector", 60, errors)
         _set(page, "vehicle", "value", "2")
-        _wait(page, lambda s: s["vehicle"] == "2" and s["n"] > 20 and "uav/2" in s["readout"], "vehicle 2's steps")
+        shown2 = _wait(page, lambda s: s["vehicle"] == "2" and s["n"] > 20 and "uav/2" in s["readout"],
+                       "vehicle 2's steps")
+        assert shown2["increasing"], "the page shows rows of vehicle 1 with vehicle 2's"
 
         # Receive -> drawn latency, in the browser's clock (the page's own rx stamps): printed, not
         # asserted; its requirement (p95 <= 200 ms) is checked by bench/dashboard_latency.py.
