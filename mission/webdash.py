@@ -79,14 +79,16 @@ MAX_DRAWN = 1000
 """Points per line the page draws over its window (steps are thinned to one per window / MAX_DRAWN
 seconds, plus the newest of each update)."""
 UPDATE_MS = 100
-"""How often each page takes the new samples [ms]."""
+"""How often at most each page's plots take the new samples [ms]."""
 ACK_TIMEOUT_MS = 5000
 """How long a page's update waits for the browser to draw the previous one [ms]: a page streams
 its next rows only once its browser has drawn the last ones, so a slow browser gets fewer, larger
 updates of the newest state instead of a queue; after this long it streams anyway (a page whose
 acknowledgement was lost must not stop)."""
 SLOW_MS = 1000
-"""How often each page refreshes its tables, events and download links [ms]."""
+"""How often each page refreshes its text (the readout of the newest step, the tables), its events and
+its download links [ms]: a Div's new text lays out its root again, which costs the browser more than
+the text is worth at the plots' rate."""
 LANES = ("mode", "arming", "failsafe", "stale_state", "other")
 """Timeline lanes; every event kind not named goes to ``other``."""
 
@@ -414,24 +416,49 @@ class DownloadHandler(web.RequestHandler):
 # ---------------------------------------------------------------------------------
 _DRAWN_JS = """
 const drawn = window.dash_drawn = [];
-let last = null;
+let last = null, painted = null;
 function frame() {
-    const seq = source.data.seq, n = seq.length;
-    if (n && seq[n - 1] !== last) {
-        last = seq[n - 1];
-        const now = Date.now();
-        drawn.push([vehicle.value, last, now, now - source.data.rx_ms[n - 1]]);
+    const now = Date.now();
+    if (painted !== null) {  // the previous frame painted these rows: they are on the screen now
+        const [v, seq, rx] = painted;
+        drawn.push([v, seq, now, now - rx]);
         if (drawn.length > 20000) drawn.splice(0, 10000);
+        ack.drawn_rx_ms = rx;
+        painted = null;
     }
-    const rx = source.data.rx_ms;
-    if (rx.length && rx[rx.length - 1] !== ack.drawn_rx_ms) ack.drawn_rx_ms = rx[rx.length - 1];
+    const seq = source.data.seq, n = seq.length;
+    if (n && seq[n - 1] !== last) {  // new rows: the plots paint them in this frame
+        last = seq[n - 1];
+        painted = [vehicle.value, last, source.data.rx_ms[n - 1]];
+    }
     requestAnimationFrame(frame);
 }
 requestAnimationFrame(frame);
 """
 """Notes in ``window.dash_drawn``, for tests and the bench, [vehicle, newest seq, wall ms, ms since the
-dashboard received that sample] for every animation frame whose plots hold a new newest point, and
-tells the server (:class:`PageAck`) the receive time of the newest row drawn."""
+dashboard received that sample] for every new newest point, at the start of the animation frame after
+the one that painted it (the plots paint in the first frame after new rows arrive), and then tells
+the server (:class:`PageAck`) the receive time of that row."""
+
+
+_STYLESHEETS_JS = """
+const sheet = Bokeh.require("core/dom").InlineStyleSheet;
+const update = sheet && sheet.prototype._update;
+if (typeof update === "function") {
+    sheet.prototype._update = function (css) { if (this.el.textContent !== css) update.call(this, css); };
+}
+"""
+"""Keeps BokehJS from rewriting a style sheet with the text it already has. Every renderer of a plot
+writes its position as a style sheet on every paint (the same text while the plot keeps its size), and
+then reads its colours from the computed style: each write made the browser compute the styles of the
+page again, for every renderer of every plot on every update (a fifth of the page's main-thread time)."""
+
+_KEYS_JS = """
+for (const [key, drawn] of pairs) {
+    key.connect(key.properties.visible.change, () => { drawn.visible = key.visible; });
+}
+"""
+"""Shows and hides each plotted line with its legend key (a click on the key toggles the key)."""
 
 
 class PageAck(DataModel):
@@ -502,13 +529,14 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
     from bokeh.application.handlers.function import FunctionHandler
     from bokeh.layouts import column, row
     from bokeh.models import ColumnDataSource, CustomJS, DataRange1d, FactorRange, HoverTool
+    from bokeh.models.annotations import Legend, LegendItem
     from bokeh.models.widgets import Div, Select, Toggle
     from bokeh.palettes import Category10_4
     from bokeh.plotting import figure
 
     def build(doc: Document) -> None:
         state: dict[str, Any] = {"sysid": None, "have": 0, "until_s": None, "kept_t": -math.inf, "slow_at": 0.0,
-                                 "sent_rx": None, "sent_at": 0.0}
+                                 "sent_rx": None, "sent_at": 0.0, "newest": None}
         ack = PageAck(name="ack")
         def empty() -> dict[str, list[Any]]:
             return {c: [] for c in STEP_COLUMNS}  # new lists: streaming extends the source's lists in place
@@ -533,33 +561,47 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
             f.toolbar.logo = None
             return f
 
+        # The legends' glyphs come from key lines of a source that never changes (one row of NaN, which
+        # draws nothing in the plot: a legend draws a key with its first row), each showing and hiding
+        # its plotted line (_KEYS_JS): a legend redraws all its entries whenever anything its
+        # renderers refer to changes, and naming the plotted lines would redraw them on every update.
+        keys = ColumnDataSource({c: [math.nan] for c in STEP_COLUMNS}, name="legend_keys")
+        legends: dict[Any, list[LegendItem]] = {}
+        key_pairs: list[list[Any]] = []
+
+        def line(f: Any, column: str, label: str, color: str, dash: str = "solid") -> None:
+            drawn = f.line("t_s", column, source=source, color=color, line_dash=dash, name=f"line_{column}")
+            key = f.line("t_s", column, source=keys, color=color, line_dash=dash)
+            key_pairs.append([key, drawn])
+            legends.setdefault(f, []).append(LegendItem(label=label, renderers=[key]))
+
         alt = fig("altitude", "z [m]")
-        alt.line("t_s", "z_m", source=source, legend_label="z", color=Category10_4[0])
-        alt.line("t_s", "z_ref_m", source=source, legend_label="z ref", color="black", line_dash="dashed")
+        line(alt, "z_m", "z", Category10_4[0])
+        line(alt, "z_ref_m", "z ref", "black", "dashed")
         rol = fig("roll", "roll [rad]")
-        rol.line("t_s", "roll_rad", source=source, legend_label="roll", color=Category10_4[1])
-        rol.line("t_s", "roll_ref_rad", source=source, legend_label="roll ref", color="black", line_dash="dashed")
+        line(rol, "roll_rad", "roll", Category10_4[1])
+        line(rol, "roll_ref_rad", "roll ref", "black", "dashed")
         u1 = fig("U1", "U1 [N]", 150)
-        u1.line("t_s", "u1_n", source=source, legend_label="U1", color=Category10_4[0])
+        line(u1, "u1_n", "U1", Category10_4[0])
         u24 = fig("U2..U4", "[N m]", 150)
         for i, name in enumerate(("u2_n_m", "u3_n_m", "u4_n_m")):
-            u24.line("t_s", name, source=source, legend_label=f"U{i + 2}", color=Category10_4[i + 1])
+            line(u24, name, f"U{i + 2}", Category10_4[i + 1])
         s_fig = fig("sliding variable s", "s", 150)
         xi_fig = fig("third-order variable xi", "xi", 150)
         for i, c in enumerate(CHANNELS):
-            s_fig.line("t_s", f"s_{c}", source=source, legend_label=c, color=Category10_4[i])
-            xi_fig.line("t_s", f"xi_{c}", source=source, legend_label=c, color=Category10_4[i])
+            line(s_fig, f"s_{c}", c, Category10_4[i])
+            line(xi_fig, f"xi_{c}", c, Category10_4[i])
+        for f, items in legends.items():
+            f.add_layout(Legend(items=items, location="top_left", click_policy="hide", background_fill_alpha=0.5))
         timeline = figure(title="events", height=170, sizing_mode="stretch_width", x_range=x_range,
                           y_range=FactorRange(factors=list(reversed(LANES))), tools=tools)
         timeline.toolbar.logo = None
         timeline.scatter("t_s", "lane", source=events, size=9, marker="diamond", color=Category10_4[3])
         timeline.add_tools(HoverTool(tooltips=[("t [s]", "@t_s{0.000}"), ("kind", "@kind"), ("detail", "@detail")]))
-        for f in (alt, rol, u1, u24, s_fig, xi_fig):
-            f.legend.location = "top_left"
-            f.legend.click_policy = "hide"
-            f.legend.background_fill_alpha = 0.5
         doc.js_on_event("document_ready", CustomJS(args={"source": source, "vehicle": vehicle, "ack": ack},
                                                           code=_DRAWN_JS))
+        doc.js_on_event("document_ready", CustomJS(args={"pairs": key_pairs}, code=_KEYS_JS))
+        doc.js_on_event("document_ready", CustomJS(code=_STYLESHEETS_JS))
 
         def window_s() -> float:
             return float(window.value)
@@ -569,6 +611,7 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
             state["kept_t"] = -math.inf
             state["slow_at"] = 0.0
             state["sent_rx"] = None
+            state["newest"] = None
             source.data = empty()
             events.data = {"t_s": [], "lane": [], "kind": [], "detail": []}
 
@@ -598,6 +641,18 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
         window.on_change("value", on_window)
         pause.on_change("active", on_pause)
 
+        def on_drawn(attr: str, old: float, new: float) -> None:
+            # The browser has drawn the last rows: the next ones go at once, or UPDATE_MS after the
+            # last ones went, rather than at the next tick of the periodic update.
+            if new == state["sent_rx"]:
+                wait_ms = (state["sent_at"] - time.monotonic()) * 1e3 + UPDATE_MS
+                if wait_ms <= 0:
+                    update()
+                else:
+                    doc.add_timeout_callback(update, wait_ms)
+
+        ack.on_change("drawn_rx_ms", on_drawn)
+
         def update() -> None:
             seen: list[str | tuple[Any, str]] = [str(s) for s in store.vehicles()]
             if seen != vehicle.options:
@@ -606,13 +661,14 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
                 vehicle.value = seen[0]  # on_vehicle runs and updates
                 return
             now = time.monotonic()
-            slow = now >= state["slow_at"]  # the tables, events and links: once per SLOW_MS
-            if slow:
+            sysid = state["sysid"]
+            if now >= state["slow_at"]:  # the text, events and links: once per SLOW_MS
                 state["slow_at"] = now + SLOW_MS / 1e3
                 health.text = _health_html(store.health())
-            sysid = state["sysid"]
-            if sysid is None or pause.active:
-                return
+                if sysid is not None and not pause.active:
+                    refresh_slow(sysid)
+            if sysid is None or pause.active or now < state["sent_at"] + UPDATE_MS / 1e3:
+                return  # at most one update of the plots per UPDATE_MS
             if (state["sent_rx"] is not None and ack.drawn_rx_ms != state["sent_rx"]
                     and now < state["sent_at"] + ACK_TIMEOUT_MS / 1e3):
                 return  # the browser has not drawn the last update yet: the rows wait for the next
@@ -635,12 +691,12 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
                 state["kept_t"] = rows[-1][1]
                 cols: dict[str, Any] = {c: [r[i] for r in keep] for i, c in enumerate(STEP_COLUMNS)}
                 source.stream(cols, rollover=MAX_DRAWN + int(w * 1e3 / UPDATE_MS) + 10)
-                state["sent_rx"], state["sent_at"] = rows[-1][-1], now
-                readout.text = _readout_html(rows[-1], sysid)
-            if not slow:
-                return
-            if rows or not links.text:
-                links.text = _links_html(sysid, w, None)
+                state["sent_rx"], state["sent_at"], state["newest"] = rows[-1][-1], now, rows[-1]
+
+        def refresh_slow(sysid: int) -> None:
+            if state["newest"] is not None:
+                readout.text = _readout_html(state["newest"], sysid)
+            links.text = _links_html(sysid, window_s(), None)
             evs = store.events(sysid)
             if len(evs) != len(events.data["t_s"]):
                 events.data = {"t_s": [e["t_boot_ms"] / 1000.0 for e in evs],
@@ -650,11 +706,12 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
 
         head = Div(text=f"{_STYLE}<b>itsmc-sitl live telemetry</b> · plant time [s] on x · "
                         f"Foxglove WebSocket: <code>{foxglove_url}</code>", sizing_mode="stretch_width")
-        # Roots of their own for what changes as text: a Div's new text lays out its root again, and
-        # one root for all would lay out and redraw every plot on every readout.
+        # Roots of their own for what changes as text and for each plot: a change of size in a root
+        # (a Div's new text, a plot's axis whose tick labels got wider) lays out and redraws everything
+        # in that root again; with one root for all, every readout and every new y range of one plot
+        # would lay out and redraw all seven plots.
         for root in (column(head, row(vehicle, window, pause, links), sizing_mode="stretch_width"), readout,
-                     column(alt, rol, u1, u24, s_fig, xi_fig, timeline, sizing_mode="stretch_width"), health, metrics,
-                     ack):
+                     alt, rol, u1, u24, s_fig, xi_fig, timeline, health, metrics, ack):
             doc.add_root(root)
         doc.title = "itsmc-sitl dashboard"
         doc.add_periodic_callback(update, UPDATE_MS)

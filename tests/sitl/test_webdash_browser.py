@@ -134,6 +134,14 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
         mcap = page.request.get(url.rstrip("/") + mcap_href)
         assert mcap.ok and mcap.body().startswith(b"\x89MCAP0\r\n")
 
+        # A click on a legend entry hides its line, a second click shows it again.
+        z_visible = "() => Bokeh.documents[0].get_model_by_name('line_z_m').visible"
+        entry = page.locator(".bk-item").filter(has_text="z").first  # the altitude plot's first: z
+        for visible in (False, True):
+            entry.click()
+            page.wait_for_function(f"() => ({z_visible})() === {str(visible).lower()}", timeout=10_000)
+        assert _wait(page, lambda s: True, "the page")["increasing"]
+
         # A second vehicle appears in the selector when it starts, and can be shown (its rows alone).
         start_vehicle(group, tmp_path / "uav2", 2, tcp(zport), duration_s=5.0)
         _wait(page, lambda s: "2" in s["options"], "vehicle 2 in the selector", 60, errors)
