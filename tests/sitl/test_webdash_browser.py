@@ -142,6 +142,15 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
             page.wait_for_function(f"() => ({z_visible})() === {str(visible).lower()}", timeout=10_000)
         assert _wait(page, lambda s: True, "the page")["increasing"]
 
+        # Pause freezes the plots and the links point at what is frozen; resume follows again.
+        _set(page, "pause", "active", True)
+        paused = _wait(page, lambda s: "until_s=" in s["downloads"], "the links of the paused view")
+        page.wait_for_timeout(1000)  # vehicle 1 flies on meanwhile
+        assert page.evaluate(JS_STATE)["last"]["seq"] == paused["last"]["seq"]
+        _set(page, "pause", "active", False)
+        _wait(page, lambda s: s["n"] and s["last"]["seq"] > paused["last"]["seq"] and "until_s=" not in s["downloads"],
+              "the plots following again")  # resumed, the plots start afresh from the window
+
         # A second vehicle appears in the selector when it starts, and can be shown (its rows alone).
         start_vehicle(group, tmp_path / "uav2", 2, tcp(zport), duration_s=5.0)
         _wait(page, lambda s: "2" in s["options"], "vehicle 2 in the selector", 60, errors)
