@@ -5,9 +5,9 @@ samples of ``--vehicles`` vehicles at ``--rate`` Hz each through ``companion.tel
 ZenohTelemetry (one publisher per vehicle, as each companion has, all connecting to the
 dashboard's Zenoh listener), noting the wall time each sample is handed to its publisher.
 Debian's chromium (Playwright, ``executable_path=/usr/bin/chromium``) opens the page; the page
-notes, per drawn frame, the newest seq drawn and the wall time of that frame
-(``window.dash_drawn``); latency = frame time - hand-off time of that seq (same clock, same
-machine). The page shows one vehicle at a time, the selected one (every vehicle is received,
+notes, per new newest point, its seq and the wall time of the start of the animation frame after
+the one that painted it (``window.dash_drawn``); latency = that time - hand-off time of that seq
+(same clock, same machine). The page shows one vehicle at a time, the selected one (every vehicle is received,
 kept and counted in its link health table); ``--cycle`` switches through them.
 
 Requirement: p95 <= 200 ms. Also printed: the machine's load average, and the CPU time the
