@@ -437,6 +437,11 @@ class Session:
         if not self.check_setpoints or self.guard_mode is None or not self._sent_setpoints:
             self._mismatches = 0
             return
+        if self._boot_back or msg.time_boot_ms + REBOOT_JUMP_MS < self._boot_ms:
+            # The autopilot's clock went back: a restart being confirmed. What it reports now
+            # is its own state after the restart, not a sign of another controller.
+            self._mismatches = 0
+            return
         now = self._clock()
         got = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust)
         recent = False

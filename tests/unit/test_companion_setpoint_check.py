@@ -68,3 +68,14 @@ def test_only_the_newest_setpoint_before_the_window_counts():
     with pytest.raises(SecondController):
         for k in range(SETPOINT_MISMATCHES):
             s._check_attitude_target(report(1000 + window_ms + 40 + 4 * k, older))
+
+
+def test_reports_of_an_autopilot_whose_clock_went_back_are_no_sign_of_another_controller():
+    # A restart: ATTITUDE went back from 2504 ms to 4 ms once (the restart is confirmed at the
+    # second); the restarted autopilot reports its own reset setpoint meanwhile.
+    s = session_with([(2500 + 4 * k, OLD) for k in range(2)] + [(4, OLD)])
+    s._check_boot_time(2504)
+    s._check_boot_time(4)
+    for k in range(SETPOINT_MISMATCHES + 2):
+        s._check_attitude_target(report(8 + 20 * k, (0.0, 0.0, 0.0, 0.72)))
+    assert s._mismatches == 0
