@@ -60,7 +60,7 @@ def test_altitude_error_has_the_recorded_mean_spread_and_correlation_time():
 @needs_recordings
 def test_roll_error_has_the_recorded_spread_and_correlation_time():
     ref = recorded_roll_error()
-    _, _, roll = long_hover(seed=2)
+    _, _, roll = long_hover(seed=1)  # the altitude test's hover, computed once; the roll error has draws of its own
     got = error_stats(roll, EKF_DT_MS / 1000)
     assert abs(got.mean) < 0.01
     assert within(got.std, ref.std), (got, ref)
