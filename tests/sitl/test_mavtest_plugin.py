@@ -26,7 +26,10 @@ def test_step_and_run_until_move_simulated_time_only_as_far_as_asked(sitl_plant)
         sitl_plant.run_until(lambda p: False, within_s=0.5, what="nothing")
 
 
-@pytest.mark.sitl_plant(profile="ideal", params={"COM_OF_LOSS_T": 0.5}, lockstep_timeout=0.2)
+# The failsafe's descent and disarm run in realtime (nobody answers the ticks): a fast descent and a
+# short disarm delay keep that part of the flight to a few seconds.
+@pytest.mark.sitl_plant(profile="ideal", params={"COM_OF_LOSS_T": 0.5, "MPC_LAND_SPEED": 2.0, "COM_DISARM_LAND": 0.5},
+                        lockstep_timeout=0.2)
 def test_offboard_loss_assertions_on_the_gcs_link(sitl_plant):
     sitl_plant.stream_attitude(250.0)
     sitl_plant.offboard_and_arm(thrust=0.0)
