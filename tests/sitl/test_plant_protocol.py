@@ -206,7 +206,7 @@ def test_land_then_auto_disarm(sitl_plant_factory):
     with sitl_plant_factory("--clock", "speedup:5", "--profile", "ideal") as plant:  # the true height, 0 on the ground
         plant.stream_attitude(250.0)
         plant.offboard_and_arm()
-        plant.fly(2.0, thrust=0.5)
+        plant.fly(1.0, thrust=0.45)  # up to about 2 m (2 s at 0.5 went to 10 m: 15 s of simulated descent)
         assert plant.api.command(mavlink.MAV_CMD_NAV_LAND).result == 0
         assert plant.api.wait(lambda m: m.get_type() == "EXTENDED_SYS_STATE"
                               and m.landed_state == mavlink.MAV_LANDED_STATE_LANDING).landed_state
