@@ -25,18 +25,25 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from companion.control.flight import CONTROLLER_NAMES
-from mission import report, sweep
-from mission.inprocess import RunResult
-from mission.processes import Stopped
-from mission.runner import Job, RunFailed, run_all
-from mission.scenario import PAPER_SCENARIOS, PLANT_PROFILES, Scenario, ScenarioError, bundled, find, load
+from mission.names import PAPER_SCENARIOS, PLANT_PROFILES
+
+if TYPE_CHECKING:  # loaded where used, so that the Zenoh subcommands start without numpy and the scenarios
+    from mission import sweep
+    from mission.inprocess import RunResult
+    from mission.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
+TELEMETRY_COMMANDS = ("analyze", "record", "dashboard", "snapshot")
+"""The subcommands on Zenoh's side, which need none of the flight code."""
+
 
 def write_outputs(results: Sequence[RunResult], scenarios: Sequence[Scenario], out_dir: Path) -> None:
+    from mission import report
+
     out_dir.mkdir(parents=True, exist_ok=True)
     primary = {s.name: s.primary_channel for s in scenarios}
     print(report.console_tables(results, primary))
@@ -52,6 +59,8 @@ def write_outputs(results: Sequence[RunResult], scenarios: Sequence[Scenario], o
 
 
 def _split(text: str | None, allowed: Sequence[str], what: str) -> list[str]:
+    from mission.scenario import ScenarioError
+
     if not text:
         return list(allowed)
     items = [t.strip() for t in text.split(",") if t.strip()]
@@ -166,9 +175,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    if args.command in TELEMETRY_COMMANDS:
+        return _telemetry_command(args)
+    return _flight_command(args)
+
+
+def _flight_command(args: argparse.Namespace) -> int:
+    """Dispatch of the subcommands that load scenarios and fly (or tune, or sweep) them."""
+    from mission.processes import Stopped
+    from mission.runner import Job, RunFailed, run_all
+    from mission.scenario import ScenarioError, bundled, find, load
+
     try:
-        if args.command in ("analyze", "record", "dashboard", "snapshot"):
-            return _telemetry_command(args)
         if args.command == "list":
             for path in bundled():
                 s = load(path)
@@ -269,6 +287,8 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
 
 def _sweep_spec(args: argparse.Namespace, scenario: Scenario, draws: int | None,
                 controllers: Sequence[str] | None, criteria: Sequence[str] = ()) -> sweep.SweepSpec:
+    from mission import sweep
+
     vary = [sweep.parse_vary_option(v) for v in args.vary]
     crit = [sweep.parse_criterion_option(c, scenario.primary_channel) for c in criteria]
     return sweep.spec_from(scenario, draws, args.seed, controllers, vary, crit)
@@ -276,6 +296,8 @@ def _sweep_spec(args: argparse.Namespace, scenario: Scenario, draws: int | None,
 
 def _sweep_command(args: argparse.Namespace) -> int:
     from mission import sweep_run
+    from mission.processes import Stopped
+    from mission.scenario import ScenarioError, find
 
     if args.workers is not None and args.workers < 1:
         raise ScenarioError("--workers must be >= 1")
@@ -299,7 +321,10 @@ def _run_draw(args: argparse.Namespace, scenarios: Sequence[Scenario], paths: Se
     """``mission run FILE --draw K``: the draw's scenario on each path, as the sweep flew it."""
     import tomli_w
 
+    from mission import sweep
     from mission.inprocess import fly_ideal
+    from mission.runner import Job, run_all
+    from mission.scenario import ScenarioError
 
     results: list[RunResult] = []
     drawn_all = []

@@ -61,6 +61,8 @@ from companion import mission_file
 from companion.control.flight import FlightGains, VehicleModel
 from companion.mission_file import Mission, MissionFileError
 from companion.references import ChannelReference
+from mission.names import PAPER_SCENARIOS as PAPER_SCENARIOS  # re-exported: defined there for mission.cli's start
+from mission.names import PLANT_PROFILES
 from sitl_plant.airframe import ParameterError, QuadParams
 from sitl_plant.allocation import torque_scale_n_m
 from sitl_plant.disturbance import DisturbanceError, Wind, wind_from_mapping
@@ -68,9 +70,6 @@ from sitl_plant.faults import FaultError, LinkFault, SensorFault, parse_fault
 from sitl_plant.vehicle import check_step
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
-PAPER_SCENARIOS = ("paper-z-step", "paper-z-sine", "paper-roll-step", "paper-roll-sine")
-PLANT_PROFILES = ("px4", "ideal")
-"""``sitl-plant --profile`` values; the first is the default."""
 
 
 class ScenarioError(ValueError):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from mission import cli
+from mission import cli, runner
 from mission.scenario import from_mapping
 from mission.sitl import SitlError, plant_command
 from sitl_plant import cli as plant_cli
@@ -41,7 +41,7 @@ def test_the_plant_flies_the_profile_asked_for_in_lockstep_with_its_truth_on_zen
 def jobs(monkeypatch):
     """The jobs ``mission`` would fly (nothing flown, nothing written)."""
     seen = []
-    monkeypatch.setattr(cli, "run_all", lambda jobs, *a: seen.extend(jobs) or [])
+    monkeypatch.setattr(runner, "run_all", lambda jobs, *a: seen.extend(jobs) or [])  # cli imports it when it runs
     monkeypatch.setattr(cli, "write_outputs", lambda *a: None)
     return seen
 
