@@ -11,7 +11,9 @@ second) over several windows, for two ways of waiting:
 * polling: the plant runs with ``--lockstep-spin 0.002`` and the responder polls
   too (with sched_yield), the configuration for dedicated cores.
 
-Target: >= 50x.
+Target: >= 50x. First it measures this machine's floor: the round trip of one datagram
+between two processes that sleep in the kernel (each lockstep tick pays one), and prints the
+real-time factor that alone allows.
 
     python bench/lockstep_plant.py [--seconds 4] [--windows 5] [--mode both|blocking|polling]
 """
@@ -47,6 +49,33 @@ def last_attitude_time(data: bytes) -> int | None:
     return found
 
 
+def wake_round_trip_us(n: int = 3000) -> float:
+    """Mean round trip [us] of a 1-byte datagram to a forked echo process, both blocking."""
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    a.bind(("127.0.0.1", 0))
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b.bind(("127.0.0.1", 0))
+    peer = b.getsockname()
+    pid = os.fork()
+    if pid == 0:  # the echo: answer until told to stop
+        while True:
+            data, src = b.recvfrom(16)
+            if data == b"q":
+                os._exit(0)
+            b.sendto(data, src)
+    try:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            a.sendto(b"x", peer)
+            a.recvfrom(16)
+        return (time.perf_counter() - t0) / n * 1e6
+    finally:
+        a.sendto(b"q", peer)
+        os.waitpid(pid, 0)
+        a.close()
+        b.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=4.0, help="wall seconds per window")
@@ -54,6 +83,9 @@ def main() -> None:
     ap.add_argument("--mode", choices=("both", "blocking", "polling"), default="both")
     args = ap.parse_args()
     modes = ("blocking", "polling") if args.mode == "both" else (args.mode,)
+    rtt = wake_round_trip_us()
+    print(f"this machine: a datagram round trip between two sleeping processes takes {rtt:.0f} us; "
+          f"a lockstep tick of 4 ms pays one, so blocking waits cannot exceed {4000.0 / rtt:.0f}x here")
     for mode in modes:
         factors = measure(args.seconds, args.windows, polling=mode == "polling")
         print(f"lockstep real-time factor, {mode} waits, {args.windows} windows of {args.seconds:g} s "
