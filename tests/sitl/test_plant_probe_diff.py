@@ -11,6 +11,7 @@ import pytest
 from mavtest.link import free_udp_port
 from mavtest.plant import PlantProcess
 from sitl_plant import probe as px4_probe
+from sitl_plant.messages import host_os_version
 
 pytestmark = pytest.mark.sitl
 
@@ -50,6 +51,8 @@ def test_every_answer_is_px4s_or_a_documented_difference(plant_probe, request):
         patterns += ideal
     left = px4_probe.undocumented(diffs, patterns)
     assert not left, "differences from PX4 not listed in docs/protocol.md:\n" + "\n".join(map(str, left))
+    # The documented difference of os_sw_version holds: it is this machine's kernel, as in PX4 SITL.
+    assert plant_probe["requests"]["REQUEST_MESSAGE(AUTOPILOT_VERSION)"]["reply"]["os_sw_version"] == host_os_version()
 
 
 def test_ack_latency_is_the_plants_simulated_delay(plant_probe):
