@@ -167,15 +167,15 @@ class LinkScheduler:
         self._p = default_seen_probability
         self._seen = dict(seen_probability)
         self._clocks: dict[int, StreamClock] = {}
+        self._rates_seen: dict[int, float] | None = None
+        self._plan: list[tuple[int, StreamClock, int, str | None, float]] = []
+        """Per stream with a rate, in ``rates_hz`` order: id, clock, the time since its last
+        send after which it is due [us], its topic, the probability it sees a step's sample.
+        Rebuilt when the rates change (rarely: SET_MESSAGE_INTERVAL), not every iteration."""
 
-    def iterate(self, now_ms: int, rates_hz: Mapping[int, float],
-                topics: Mapping[str, Topic]) -> list[tuple[int, Sample | None]]:
-        """One loop iteration at ``now_ms`` (a clock step): the streams to send, in
-        ``rates_hz`` order, each with the topic sample it carries (None: no topic)."""
-        published_at = float(self._rng.random())  # when, in this pass, EKF2's samples appear
-        t_us = now_ms * 1000
-        out: list[tuple[int, Sample | None]] = []
+    def _replan(self, rates_hz: Mapping[int, float]) -> None:
         clocks = self._clocks
+        plan = []
         for mid, rate in rates_hz.items():
             if rate <= 0.0:
                 clocks.pop(mid, None)
@@ -186,13 +186,26 @@ class LinkScheduler:
                 clock = clocks[mid] = StreamClock(iv)
             else:
                 clock.interval_us = iv  # set_interval keeps _last_sent
-            if not clock.due(t_us):
-                continue
-            topic_name = self._topics.get(mid)
+            plan.append((mid, clock, iv - INTERVAL_TOLERANCE_US, self._topics.get(mid), self._seen.get(mid, self._p)))
+        self._plan = plan
+        self._rates_seen = dict(rates_hz)
+
+    def iterate(self, now_ms: int, rates_hz: Mapping[int, float],
+                topics: Mapping[str, Topic]) -> list[tuple[int, Sample | None]]:
+        """One loop iteration at ``now_ms`` (a clock step): the streams to send, in
+        ``rates_hz`` order, each with the topic sample it carries (None: no topic)."""
+        published_at = float(self._rng.random())  # when, in this pass, EKF2's samples appear
+        if rates_hz != self._rates_seen:
+            self._replan(rates_hz)
+        t_us = now_ms * 1000
+        out: list[tuple[int, Sample | None]] = []
+        for mid, clock, due_after_us, topic_name, p_seen in self._plan:
+            last = clock.last_sent_us
+            if last is not None and (last > t_us or t_us - last <= due_after_us):
+                continue  # not due (StreamClock.due)
             sample = None
             if topic_name is not None:
-                seen = published_at < self._seen.get(mid, self._p)
-                sample = topics[topic_name].visible(now_ms, seen)
+                sample = topics[topic_name].visible(now_ms, published_at < p_seen)
                 if sample is None or sample.generation <= clock.generation:
                     continue  # send() found no new sample: stays due
                 clock.generation = sample.generation
