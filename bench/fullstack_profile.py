@@ -15,7 +15,10 @@ included, from ``os.times``), that per control tick, the profiled Python time pe
 thread, the stages of the tick (the inclusive time of the functions that make each
 stage, per tick) and the functions with the most time of their own. Ends with the
 run's real-time factor (unprofiled, the same scenario, measured first), and the
-CPU of the four processes per tick against the tick's 4 ms of simulated time.
+CPU of the four processes per tick against the tick's 4 ms of simulated time, and
+the flight's own real-time factor: the plant's simulated time in lockstep over the
+wall time from its first step to its last one (the companion gone),
+start-up and shut-down excluded (the runner's factor includes them).
 
     python bench/fullstack_profile.py [--scenario paper-z-step] [--controller itsmc3] [--top 12]
         [--profile px4|ideal]
@@ -40,7 +43,8 @@ _profile = os.environ.get("FULLSTACK_PROFILE_MODE") == "profile"
 # there (the imports, numba's warm-up and the Zenoh session's opening are not the tick's), and
 # the main thread is profiled from there (profiled, the start-up would outlast the companion's
 # HEARTBEAT wait). Profiled, every other Python thread is profiled from its start.
-_START = {"sitl_plant.server": [("Plant", "run", "main"), ("Plant", "_anchor_realtime", "end")],
+_START = {"sitl_plant.server": [("Plant", "run", "main"), ("Plant", "_anchor_realtime", "end"),
+                                ("Plant", "_after_step", "step")],
           "companion.loop": [("_Flight", "run", "main")],
           "mission.analyze": [("TelemetryStream", "_work", "thread")]}
 # The plant's CPU and simulated time are counted up to its first lockstep timeout (the
@@ -51,6 +55,8 @@ if _dir:
     _cpu0 = []
     _end = []
     _self = []
+    _wall0 = []
+    _last_step = [None]
 
     def _cpu():
         t = os.times()
@@ -76,13 +82,20 @@ if _dir:
         threading.Thread._bootstrap_inner = _bootstrap_inner
 
     def _wrap(fn, kind):
+        if kind == "step":  # the wall time of the newest step, for the flight's real-time factor
+            def stepped(*a, **k):
+                _last_step[0] = time.monotonic()
+                return fn(*a, **k)
+            return stepped
+
         def started(*a, **k):
             if kind == "end":
                 if not _end:
-                    _end.append((_cpu(), a[0].vehicle.t_s))
+                    _end.append((_cpu(), a[0].vehicle.t_s, _last_step[0]))
                 return fn(*a, **k)
             if not _cpu0:
                 _cpu0.append(_cpu())
+                _wall0.append(time.monotonic())
                 _self.append(a[0])
             if not (_profile and kind == "main"):
                 return fn(*a, **k)
@@ -119,8 +132,10 @@ if _dir:
         with open("/proc/self/cmdline", "rb") as f:
             argv = [a.decode() for a in f.read().split(b"\0") if a]
         vehicle = getattr(_self[0], "vehicle", None) if _self else None
-        end, sim_s = _end[0] if _end else (_cpu(), vehicle.t_s if vehicle is not None else None)
-        out = {"argv": argv, "cpu_s": end - (_cpu0[0] if _cpu0 else 0.0), "sim_s": sim_s, "threads": {}}
+        end, sim_s, wall1 = _end[0] if _end else (_cpu(), vehicle.t_s if vehicle is not None else None,
+                                                 _last_step[0])
+        out = {"argv": argv, "cpu_s": end - (_cpu0[0] if _cpu0 else 0.0), "sim_s": sim_s,
+               "wall_s": wall1 - _wall0[0] if _wall0 and wall1 is not None else None, "threads": {}}
         with _lock:
             for name, p in _profiles:
                 p.create_stats()
@@ -288,6 +303,11 @@ def main() -> None:
             print(f"    {role:10s} (no record: it did not exit normally)")
     print(f"    {'all four':10s} {1e6 * total / ticks:6.0f} us  (2 cores give at most "
           f"{2 * 0.004 * ticks / max(total, 1e-9):.1f}x real time of it; 1 core {0.004 * ticks / max(total, 1e-9):.1f}x)")
+    wall_s = cpu["plant"].get("wall_s") if "plant" in cpu else None
+    if wall_s:
+        print(f"  the flight in lockstep (the plant's first step to its last): {sim_s:.1f} s "
+              f"simulated in {wall_s:.2f} s wall, {sim_s / wall_s:.1f}x real time (target >= 10x); "
+              f"{1e6 * wall_s / ticks:.0f} us of wall per tick")
     if prof is None:
         return
     pdone, psim_s, procs = prof
