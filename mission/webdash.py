@@ -453,6 +453,25 @@ writes its position as a style sheet on every paint (the same text while the plo
 then reads its colours from the computed style: each write made the browser compute the styles of the
 page again, for every renderer of every plot on every update (a fifth of the page's main-thread time)."""
 
+_CSS_VALUES_JS = """
+const visual = Bokeh.require("core/visuals/visual").VisualProperties;
+const values = new WeakMap();  // element -> Map(custom property name -> value)
+visual.prototype._get_css_value = function (name) {
+    let known = values.get(this.obj.el);
+    if (known === undefined) values.set(this.obj.el, known = new Map());
+    const prop = `${this.css_prefix}${name}`;
+    let value = known.get(prop);
+    if (value === undefined) known.set(prop, value = getComputedStyle(this.obj.el).getPropertyValue(prop));
+    return value;
+};
+"""
+"""Reads each ``--bk-*`` custom property of an element once. BokehJS looks up a CSS custom property
+(``--bk-text-color``, ``--bk-line-width``, ...) in the computed style of the view's element before every
+colour, width and font it uses, and each lookup after a change to the page recomputes the page's
+styles: a plot's repaint did it for every tick label, title and legend entry (the largest single
+cost of a frame, with the tick labels' measuring). The page sets no such property and none changes
+while it is open, so the first answer (no value: the model's own) stays right."""
+
 _KEYS_JS = """
 for (const [key, drawn] of pairs) {
     key.connect(key.properties.visible.change, () => { drawn.visible = key.visible; });
@@ -602,6 +621,7 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
                                                           code=_DRAWN_JS))
         doc.js_on_event("document_ready", CustomJS(args={"pairs": key_pairs}, code=_KEYS_JS))
         doc.js_on_event("document_ready", CustomJS(code=_STYLESHEETS_JS))
+        doc.js_on_event("document_ready", CustomJS(code=_CSS_VALUES_JS))
 
         def window_s() -> float:
             return float(window.value)
