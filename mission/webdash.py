@@ -464,13 +464,21 @@ visual.prototype._get_css_value = function (name) {
     if (value === undefined) known.set(prop, value = getComputedStyle(this.obj.el).getPropertyValue(prop));
     return value;
 };
+const plot = Bokeh.require("models/plots/plot_canvas").PlotView.prototype;
+const font_size = Object.getOwnPropertyDescriptor(plot, "base_font_size").get;
+const font_sizes = new WeakMap();  // element -> its font size [px] (null: not in px)
+Object.defineProperty(plot, "base_font_size", {configurable: true, get() {
+    if (!font_sizes.has(this.el)) font_sizes.set(this.el, font_size.call(this));
+    return font_sizes.get(this.el);
+}});
 """
-"""Reads each ``--bk-*`` custom property of an element once. BokehJS looks up a CSS custom property
-(``--bk-text-color``, ``--bk-line-width``, ...) in the computed style of the view's element before every
-colour, width and font it uses, and each lookup after a change to the page recomputes the page's
-styles: a plot's repaint did it for every tick label, title and legend entry (the largest single
-cost of a frame, with the tick labels' measuring). The page sets no such property and none changes
-while it is open, so the first answer (no value: the model's own) stays right."""
+"""Reads each ``--bk-*`` custom property of an element, and each plot's font size, once. BokehJS looks
+up a CSS custom property (``--bk-text-color``, ``--bk-line-width``, ...) in the computed style of the
+view's element before every colour, width and font it uses, and a plot's font size before measuring
+each group of labels; each lookup after a change to the page recomputes the page's styles: a plot's
+repaint did it for every tick label, title and legend entry (the largest single cost of a frame, with
+the tick labels' measuring). The page sets no such property and no font size changes while it is open,
+so the first answer (no custom value: the model's own; 13 px) stays right."""
 
 _KEYS_JS = """
 for (const [key, drawn] of pairs) {
