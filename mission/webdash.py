@@ -444,14 +444,20 @@ the server (:class:`PageAck`) the receive time of that row."""
 _STYLESHEETS_JS = """
 const sheet = Bokeh.require("core/dom").InlineStyleSheet;
 const update = sheet && sheet.prototype._update;
+const rounded = (css) => css.replace(/-?\\d+(\\.\\d+)?(e-?\\d+)?/g, (x) => (+x).toFixed(3));
 if (typeof update === "function") {
-    sheet.prototype._update = function (css) { if (this.el.textContent !== css) update.call(this, css); };
+    sheet.prototype._update = function (css) {
+        const now = this.el.textContent;
+        if (now !== css && rounded(now) !== rounded(css)) update.call(this, css);
+    };
 }
 """
-"""Keeps BokehJS from rewriting a style sheet with the text it already has. Every renderer of a plot
-writes its position as a style sheet on every paint (the same text while the plot keeps its size), and
-then reads its colours from the computed style: each write made the browser compute the styles of the
-page again, for every renderer of every plot on every update (a fifth of the page's main-thread time)."""
+"""Keeps BokehJS from rewriting a style sheet with the text it already has, to a thousandth of a pixel.
+Every renderer of a plot writes its position as a style sheet on every paint (the same text while the
+plot keeps its size, but for rounding: a width of 1305 px comes as ``1304.9999999999998px`` on one
+paint and ``1305px`` on the next), and then reads its colours from the computed style: each write
+made the browser compute the styles of the page again, for every renderer of every plot on every
+update (a fifth of the page's main-thread time)."""
 
 _CSS_VALUES_JS = """
 const visual = Bokeh.require("core/visuals/visual").VisualProperties;
