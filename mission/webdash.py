@@ -696,11 +696,14 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
                 return
             now = time.monotonic()
             sysid = state["sysid"]
-            if now >= state["slow_at"]:  # the text, events and links: once per SLOW_MS
-                state["slow_at"] = now + SLOW_MS / 1e3
+            stream_rows(now, sysid)
+            if now >= state["slow_at"]:  # the text, events and links: once per SLOW_MS, after the rows
+                state["slow_at"] = now + SLOW_MS / 1e3  # (the readout shows the newest step streamed)
                 health.text = _health_html(store.health())
                 if sysid is not None and not pause.active:
                     refresh_slow(sysid)
+
+        def stream_rows(now: float, sysid: int | None) -> None:
             if sysid is None or pause.active or now < state["sent_at"] + UPDATE_MS / 1e3:
                 return  # at most one update of the plots per UPDATE_MS
             if (state["sent_rx"] is not None and ack.drawn_rx_ms != state["sent_rx"]
@@ -725,11 +728,12 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
                 state["kept_t"] = rows[-1][1]
                 cols: dict[str, Any] = {c: [r[i] for r in keep] for i, c in enumerate(STEP_COLUMNS)}
                 source.stream(cols, rollover=MAX_DRAWN + int(w * 1e3 / UPDATE_MS) + 10)
+                if state["newest"] is None:  # the view's first rows: the readout shows them at once
+                    readout.text = _readout_html(rows[-1], sysid)
                 state["sent_rx"], state["sent_at"], state["newest"] = rows[-1][-1], now, rows[-1]
 
         def refresh_slow(sysid: int) -> None:
-            if state["newest"] is not None:
-                readout.text = _readout_html(state["newest"], sysid)
+            readout.text = _readout_html(state["newest"], sysid)
             links.text = _links_html(sysid, window_s(), None)
             evs = store.events(sysid)
             if len(evs) != len(events.data["t_s"]):
