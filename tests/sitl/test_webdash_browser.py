@@ -103,7 +103,9 @@ def test_the_page_follows_two_real_flights_in_chromium(procs, tmp_path):
         page.goto(url, timeout=120_000)
         page.wait_for_function("() => window.Bokeh && Bokeh.documents.length > 0", timeout=120_000)
         assert "waiting for telemetry" in page.evaluate(JS_STATE)["readout"]
-        trace1 = start_vehicle(group, tmp_path / "uav1", 1, tcp(zport), duration_s=20.0)
+        # Long enough to be flying still when the plots resume below (lockstep runs faster than real
+        # time: 20 s of mission were over in 8 s here).
+        trace1 = start_vehicle(group, tmp_path / "uav1", 1, tcp(zport), duration_s=90.0)
 
         first = _wait(page, lambda s: s["n"] > 50 and s["vehicle"] == "1", "vehicle 1's steps", 60)
         later = _wait(page, lambda s: s["last"]["t_s"] > first["last"]["t_s"] + 0.5, "the plots advancing")
