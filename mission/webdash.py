@@ -444,14 +444,47 @@ the server (:class:`PageAck`) the receive time of that row."""
 _STYLESHEETS_JS = """
 const sheet = Bokeh.require("core/dom").InlineStyleSheet;
 const update = sheet && sheet.prototype._update;
+const rounded = (css) => css.replace(/-?\\d+(\\.\\d+)?(e-?\\d+)?/g, (x) => (+x).toFixed(3));
 if (typeof update === "function") {
-    sheet.prototype._update = function (css) { if (this.el.textContent !== css) update.call(this, css); };
+    sheet.prototype._update = function (css) {
+        const now = this.el.textContent;
+        if (now !== css && rounded(now) !== rounded(css)) update.call(this, css);
+    };
 }
 """
-"""Keeps BokehJS from rewriting a style sheet with the text it already has. Every renderer of a plot
-writes its position as a style sheet on every paint (the same text while the plot keeps its size), and
-then reads its colours from the computed style: each write made the browser compute the styles of the
-page again, for every renderer of every plot on every update (a fifth of the page's main-thread time)."""
+"""Keeps BokehJS from rewriting a style sheet with the text it already has, to a thousandth of a pixel.
+Every renderer of a plot writes its position as a style sheet on every paint (the same text while the
+plot keeps its size, but for rounding: a width of 1305 px comes as ``1304.9999999999998px`` on one
+paint and ``1305px`` on the next), and then reads its colours from the computed style: each write
+made the browser compute the styles of the page again, for every renderer of every plot on every
+update (a fifth of the page's main-thread time)."""
+
+_CSS_VALUES_JS = """
+const visual = Bokeh.require("core/visuals/visual").VisualProperties;
+const values = new WeakMap();  // element -> Map(custom property name -> value)
+visual.prototype._get_css_value = function (name) {
+    let known = values.get(this.obj.el);
+    if (known === undefined) values.set(this.obj.el, known = new Map());
+    const prop = `${this.css_prefix}${name}`;
+    let value = known.get(prop);
+    if (value === undefined) known.set(prop, value = getComputedStyle(this.obj.el).getPropertyValue(prop));
+    return value;
+};
+const plot = Bokeh.require("models/plots/plot_canvas").PlotView.prototype;
+const font_size = Object.getOwnPropertyDescriptor(plot, "base_font_size").get;
+const font_sizes = new WeakMap();  // element -> its font size [px] (null: not in px)
+Object.defineProperty(plot, "base_font_size", {configurable: true, get() {
+    if (!font_sizes.has(this.el)) font_sizes.set(this.el, font_size.call(this));
+    return font_sizes.get(this.el);
+}});
+"""
+"""Reads each ``--bk-*`` custom property of an element, and each plot's font size, once. BokehJS looks
+up a CSS custom property (``--bk-text-color``, ``--bk-line-width``, ...) in the computed style of the
+view's element before every colour, width and font it uses, and a plot's font size before measuring
+each group of labels; each lookup after a change to the page recomputes the page's styles: a plot's
+repaint did it for every tick label, title and legend entry (the largest single cost of a frame, with
+the tick labels' measuring). The page sets no such property and no font size changes while it is open,
+so the first answer (no custom value: the model's own; 13 px) stays right."""
 
 _KEYS_JS = """
 for (const [key, drawn] of pairs) {
@@ -602,6 +635,7 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
                                                           code=_DRAWN_JS))
         doc.js_on_event("document_ready", CustomJS(args={"pairs": key_pairs}, code=_KEYS_JS))
         doc.js_on_event("document_ready", CustomJS(code=_STYLESHEETS_JS))
+        doc.js_on_event("document_ready", CustomJS(code=_CSS_VALUES_JS))
 
         def window_s() -> float:
             return float(window.value)
@@ -662,11 +696,14 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
                 return
             now = time.monotonic()
             sysid = state["sysid"]
-            if now >= state["slow_at"]:  # the text, events and links: once per SLOW_MS
-                state["slow_at"] = now + SLOW_MS / 1e3
+            stream_rows(now, sysid)
+            if now >= state["slow_at"]:  # the text, events and links: once per SLOW_MS, after the rows
+                state["slow_at"] = now + SLOW_MS / 1e3  # (the readout shows the newest step streamed)
                 health.text = _health_html(store.health())
                 if sysid is not None and not pause.active:
                     refresh_slow(sysid)
+
+        def stream_rows(now: float, sysid: int | None) -> None:
             if sysid is None or pause.active or now < state["sent_at"] + UPDATE_MS / 1e3:
                 return  # at most one update of the plots per UPDATE_MS
             if (state["sent_rx"] is not None and ack.drawn_rx_ms != state["sent_rx"]
@@ -691,11 +728,12 @@ def make_app(store: LiveStore, foxglove_url: str) -> Application:
                 state["kept_t"] = rows[-1][1]
                 cols: dict[str, Any] = {c: [r[i] for r in keep] for i, c in enumerate(STEP_COLUMNS)}
                 source.stream(cols, rollover=MAX_DRAWN + int(w * 1e3 / UPDATE_MS) + 10)
+                if state["newest"] is None:  # the view's first rows: the readout shows them at once
+                    readout.text = _readout_html(rows[-1], sysid)
                 state["sent_rx"], state["sent_at"], state["newest"] = rows[-1][-1], now, rows[-1]
 
         def refresh_slow(sysid: int) -> None:
-            if state["newest"] is not None:
-                readout.text = _readout_html(state["newest"], sysid)
+            readout.text = _readout_html(state["newest"], sysid)
             links.text = _links_html(sysid, window_s(), None)
             evs = store.events(sysid)
             if len(evs) != len(events.data["t_s"]):
