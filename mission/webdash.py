@@ -484,7 +484,7 @@ view's element before every colour, width and font it uses, and a plot's font si
 each group of labels; each lookup after a change to the page recomputes the page's styles: a plot's
 repaint did it for every tick label, title and legend entry (the largest single cost of a frame, with
 the tick labels' measuring). The page sets no such property and no font size changes while it is open,
-so the first answer (no custom value: the model's own; 13 px) stays right."""
+so the first answer (no custom value: the model's own; 12 px, read in the page) stays right."""
 
 _KEYS_JS = """
 for (const [key, drawn] of pairs) {
