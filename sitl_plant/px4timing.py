@@ -168,10 +168,10 @@ class LinkScheduler:
         self._seen = dict(seen_probability)
         self._clocks: dict[int, StreamClock] = {}
         self._rates_seen: dict[int, float] | None = None
-        self._plan: list[tuple[int, StreamClock, int, str | None, float]] = []
-        """Per stream with a rate, in ``rates_hz`` order: id, clock, the time since its last
-        send after which it is due [us], its topic, the probability it sees a step's sample.
-        Rebuilt when the rates change (rarely: SET_MESSAGE_INTERVAL), not every iteration."""
+        self._plan: list[tuple[int, StreamClock, str | None, float]] = []
+        """Per stream with a rate, in ``rates_hz`` order: id, clock, its topic, the probability it
+        sees a step's sample. Rebuilt when the rates change (rarely: SET_MESSAGE_INTERVAL), not
+        every iteration."""
 
     def _replan(self, rates_hz: Mapping[int, float]) -> None:
         clocks = self._clocks
@@ -186,7 +186,7 @@ class LinkScheduler:
                 clock = clocks[mid] = StreamClock(iv)
             else:
                 clock.interval_us = iv  # set_interval keeps _last_sent
-            plan.append((mid, clock, iv - INTERVAL_TOLERANCE_US, self._topics.get(mid), self._seen.get(mid, self._p)))
+            plan.append((mid, clock, self._topics.get(mid), self._seen.get(mid, self._p)))
         self._plan = plan
         self._rates_seen = dict(rates_hz)
 
@@ -199,10 +199,9 @@ class LinkScheduler:
             self._replan(rates_hz)
         t_us = now_ms * 1000
         out: list[tuple[int, Sample | None]] = []
-        for mid, clock, due_after_us, topic_name, p_seen in self._plan:
-            last = clock.last_sent_us
-            if last is not None and (last > t_us or t_us - last <= due_after_us):
-                continue  # not due (StreamClock.due)
+        for mid, clock, topic_name, p_seen in self._plan:
+            if not clock.due(t_us):
+                continue
             sample = None
             if topic_name is not None:
                 sample = topics[topic_name].visible(now_ms, published_at < p_seen)
