@@ -7,9 +7,7 @@ clock while a thread records what it sends.
 
 from __future__ import annotations
 
-import selectors
 import socket
-import threading
 from typing import Any
 
 from mavtest.link import mavlink
@@ -43,8 +41,8 @@ class InProcessPlant:
         self._later: list[tuple[int, bytes]] = []
 
     def command(self, cmd: int, *params: float, at_ms: int | None = None) -> None:
-        """Send a COMMAND_LONG to the plant: now (handled at its first step), or once a
-        message stamped ``at_ms`` or later has arrived (handled a few steps after)."""
+        """Send a COMMAND_LONG to the plant: now (handled at its first step), or right after
+        the plant's first step at or past ``at_ms`` of simulated time (handled at the next one)."""
         p = list(params) + [0.0] * (7 - len(params))
         frame = mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p).pack(self._tx)
         self._tx.seq = (self._tx.seq + 1) & 0xFF
@@ -57,34 +55,37 @@ class InProcessPlant:
         self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz, at_ms=at_ms)
 
     def run(self, seconds_sim: float) -> list[Any]:
-        """Run the plant for ``seconds_sim`` of simulated time; the messages it sent, in order."""
-        stop = threading.Event()
+        """Run the plant for ``seconds_sim`` of simulated time; the messages it sent, in order.
+
+        Everything is read in the plant's own thread, between its steps (a loopback datagram is
+        queued when sendto returns): a reader thread of its own fell behind a plant running flat
+        out, the socket overflowed and whole streams came out short, more so the faster the plant."""
         sinks = [(self.messages, mavlink.MAVLink(None)), (self.gcs_messages, mavlink.MAVLink(None))]
+        for sock in self.socks:
+            sock.setblocking(False)
 
         def read() -> None:
-            sel = selectors.DefaultSelector()
-            for sock, sink in zip(self.socks, sinks):
-                sel.register(sock, selectors.EVENT_READ, sink)
-            while True:
-                ready = sel.select(0.05)
-                for key, _ in ready:
-                    out, parser = key.data
-                    assert isinstance(key.fileobj, socket.socket)  # registered above
-                    msgs = parser.parse_buffer(key.fileobj.recv(65536)) or []
-                    out.extend(msgs)
-                    newest = max((getattr(m, "time_boot_ms", -1) for m in msgs), default=-1)
-                    while self._later and newest >= self._later[0][0]:
-                        self.sock.sendto(self._later.pop(0)[1], self._plant_addr)
-                if not ready and stop.is_set():
-                    return
+            for sock, (out, parser) in zip(self.socks, sinks):
+                while True:
+                    try:
+                        data = sock.recv(65536)
+                    except BlockingIOError:
+                        break
+                    out.extend(parser.parse_buffer(data) or [])
 
-        reader = threading.Thread(target=read, daemon=True)
-        reader.start()
+        after_step = self.plant._after_step
+
+        def after_step_then_read() -> None:
+            after_step()
+            read()
+            while self._later and self.plant.time_ms >= self._later[0][0]:
+                self.sock.sendto(self._later.pop(0)[1], self._plant_addr)
+
+        self.plant._after_step = after_step_then_read  # type: ignore[method-assign]
         try:
             self.plant.run(max_steps=round(seconds_sim * 1000))
+            read()
         finally:
-            stop.set()
-            reader.join(10.0)
             for sock in self.socks:
                 sock.close()
         return self.messages
