@@ -606,7 +606,10 @@ class Probe:
         while len(first) < len(self.links) and time.monotonic() < end:
             self.pump(0.01)
             for link in self.links:
-                if link.name not in first and any(m.get_type() == "HEARTBEAT" for _, m in link.log):
+                # The autopilot's own: a plant forwards other components' HEARTBEATs between links,
+                # and the first to arrive on a link can be our other link's, forwarded.
+                if link.name not in first and self.target is not None and any(
+                        m.get_type() == "HEARTBEAT" and self._ours(m) for _, m in link.log):
                     first[link.name] = self.now_s()
         if self.target is None or len(first) < len(self.links):
             raise ProbeError(f"no autopilot HEARTBEAT on {' and '.join(lk.name for lk in self.links)} within "
