@@ -234,7 +234,9 @@ def run_mission(scenario: str, controller: str, profile: str, out: Path, site: P
     its DONE line's text, the plant's simulated seconds in lockstep and the processes' records by role."""
     profdir = out / "prof"
     profdir.mkdir(parents=True)
-    env = dict(os.environ, FULLSTACK_PROFILE_DIR=str(profdir), FULLSTACK_PROFILE_MODE=mode,
+    # MISSION_FORKSERVER=0: each process a new interpreter, which the sitecustomize hooks from its
+    # start and names by its command line (forked ones would all carry the forkserver's).
+    env = dict(os.environ, FULLSTACK_PROFILE_DIR=str(profdir), FULLSTACK_PROFILE_MODE=mode, MISSION_FORKSERVER="0",
                PYTHONPATH=os.pathsep.join([str(site), str(root), os.environ.get("PYTHONPATH", "")]))
     cmd = [sys.executable, "-m", "mission", "run", scenario, "--path", "sitl", "--profile", profile,
            "--controller", controller, "--out", str(out / "results"), "--jobs", "1"]

@@ -21,7 +21,7 @@ from typing import IO, Any
 
 from mavtest.link import MavClient, Tlog, mavlink
 from mavtest.tap import LinkTap
-from mavtest.zygote import ForkedPlant, Zygote
+from mission.forkserver import ForkedProcess, Forkserver
 from sitl_plant.parameters import BY_NAME
 
 
@@ -66,9 +66,9 @@ class PlantProcess:
     """
 
     def __init__(self, *args: str, gcs: bool = True, api_port: int | None = None, gcs_port: int | None = None,
-                 extra_ports: Sequence[int] = (), tlog: Path | None = None, zygote: Zygote | None = None) -> None:
-        """``args``: further ``sitl-plant`` options (see :func:`plant_args`); ``zygote``: fork the
-        plant from it instead of starting a new interpreter (:mod:`mavtest.zygote`)."""
+                 extra_ports: Sequence[int] = (), tlog: Path | None = None, forkserver: Forkserver | None = None) -> None:
+        """``args``: further ``sitl-plant`` options (see :func:`plant_args`); ``forkserver``: fork the
+        plant from it instead of starting a new interpreter (:mod:`mission.forkserver`)."""
         self.args = list(args)
         self.tlog = Tlog(tlog) if tlog is not None else None
         self.api = MavClient(tlog=self.tlog) if api_port is None else None
@@ -85,8 +85,9 @@ class PlantProcess:
         for port in extra_ports:
             cmd += ["--mavlink", f"udpout:127.0.0.1:{port}"]
         self._log = tempfile.NamedTemporaryFile(mode="w+", prefix="sitl-plant-", suffix=".log")  # noqa: SIM115
-        if zygote is not None:
-            self.proc: subprocess.Popen | ForkedPlant = zygote.start(cmd[3:] + self.args, Path(self._log.name))
+        if forkserver is not None:
+            self.proc: subprocess.Popen | ForkedProcess = forkserver.start("sitl_plant", cmd[3:] + self.args, None,
+                                                                           Path(self._log.name))
         else:
             self.proc = subprocess.Popen(cmd + self.args, stderr=self._log, stdout=subprocess.DEVNULL)
         self.lockstep = "lockstep" in self.args or any(a == "--clock=lockstep" for a in self.args)

@@ -32,7 +32,7 @@ if TYPE_CHECKING:  # loaded by the fixtures, so that runs without them do not im
     from pluggy import Result
 
     from mavtest.plant import PlantProcess
-    from mavtest.zygote import Zygote
+    from mission.forkserver import Forkserver
 
 _PLANTS = pytest.StashKey[list]()
 
@@ -48,10 +48,10 @@ def pytest_configure(config: pytest.Config) -> None:
 class PlantFactory:
     """Starts plants for one test (``__call__``) and stops and reaps them at its end."""
 
-    def __init__(self, tmp_path: Path, plants: list, zygote: Zygote | None) -> None:
+    def __init__(self, tmp_path: Path, plants: list, forkserver: Forkserver | None) -> None:
         self._tmp = tmp_path
         self._plants = plants
-        self._zygote = zygote
+        self._forkserver = forkserver
 
     def __call__(self, *args: str, gcs: bool = True, api_port: int | None = None, gcs_port: int | None = None,
                  extra_ports: Sequence[int] = (), **choices: Any) -> PlantProcess:
@@ -68,7 +68,7 @@ class PlantFactory:
 
         tlog = self._tmp / f"plant{len(self._plants)}.tlog"
         plant = PlantProcess(*plant_args(**choices), *args, gcs=gcs, api_port=api_port, gcs_port=gcs_port,
-                             extra_ports=extra_ports, tlog=tlog, zygote=self._zygote)
+                             extra_ports=extra_ports, tlog=tlog, forkserver=self._forkserver)
         self._plants.append(plant)
         return plant.__enter__()
 
@@ -78,25 +78,21 @@ class PlantFactory:
 
 
 @pytest.fixture(scope="session")
-def _mavtest_zygote() -> Iterator[Zygote | None]:
-    """One process that forks every plant of the session (None where pidfds are missing)."""
-    from mavtest.zygote import Zygote
+def _mavtest_forkserver() -> Forkserver | None:
+    """The process that forks every plant of the session (:mod:`mission.forkserver`; the
+    full-stack runs of the session fork from it too), None where it cannot or must not."""
+    from mission import forkserver
 
-    if not Zygote.available():
-        yield None
-        return
-    zygote = Zygote()
-    yield zygote
-    zygote.close()
+    return forkserver.default() if forkserver.enabled() else None
 
 
 @pytest.fixture
 def sitl_plant_factory(request: pytest.FixtureRequest, tmp_path: Path,
-                       _mavtest_zygote: Zygote | None) -> Iterator[PlantFactory]:
+                       _mavtest_forkserver: Forkserver | None) -> Iterator[PlantFactory]:
     """A factory of plants (see :class:`PlantFactory`), all stopped and reaped at the end of the test."""
     plants: list[PlantProcess] = []
     request.node.stash[_PLANTS] = plants
-    factory = PlantFactory(tmp_path, plants, _mavtest_zygote)
+    factory = PlantFactory(tmp_path, plants, _mavtest_forkserver)
     yield factory
     factory.close()
 

@@ -2,10 +2,15 @@
 
 Each child runs in its own session (process group) with stdout and stderr in a
 log file, so a run can be stopped as a whole and a failure reported with the
-process's name, exit code and the last lines of its log. On Linux each child
-also gets SIGTERM when the thread that started it dies (``PR_SET_PDEATHSIG``): a
-runner killed outright (SIGKILL, a Dask worker torn down) leaves no plant or
-companion behind; the companion still lands on that SIGTERM.
+process's name, exit code and the last lines of its log. The stack's own programs
+(``python -m sitl_plant``, ``companion``, ``mission``) are forked from
+:mod:`mission.forkserver`, which has them imported, instead of starting a new
+interpreter each (``MISSION_FORKSERVER=0``: they are not). A runner killed outright
+(SIGKILL, a Dask worker torn down) leaves no plant or companion behind: on Linux a
+child started here gets SIGTERM when the thread that started it dies
+(``PR_SET_PDEATHSIG``), a forked one when the forkserver dies, which stops its
+children when this process's end of its pipe closes; the companion still lands
+on that SIGTERM.
 
 Stopping order: children started with ``stop_first`` (the companion, which lands
 the vehicle on SIGTERM and needs the plant meanwhile) are stopped first, each
@@ -17,8 +22,6 @@ sends the second one on purpose.
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import logging
 import os
 import signal
@@ -31,24 +34,19 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from mission import forkserver
+
 log = logging.getLogger(__name__)
-
-PR_SET_PDEATHSIG = 1
-"""prctl(2) option: the signal a process gets when its parent (the thread that forked it) dies."""
-
 
 def _parent_death_hook() -> Callable[[], None] | None:
     """A ``preexec_fn`` that makes the child get SIGTERM when its parent dies (Linux), else None."""
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        prctl = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True).prctl
-    except (OSError, AttributeError):
+    prctl = forkserver.prctl()
+    if prctl is None:
         return None
     parent = os.getpid()
 
     def hook() -> None:  # in the child, between fork and exec: nothing that could take a lock
-        prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        prctl(forkserver.PR_SET_PDEATHSIG, signal.SIGTERM)
         if os.getppid() != parent:  # the parent died before the hook ran
             os._exit(1)
 
@@ -82,7 +80,7 @@ class ProcessFailed(RuntimeError):
 @dataclass
 class Child:
     name: str
-    popen: subprocess.Popen
+    popen: subprocess.Popen | forkserver.ForkedProcess
     log_path: Path
     expect_exit: bool
     stop_first: bool = False
@@ -126,10 +124,16 @@ class ProcessGroup:
         """Start ``argv`` as ``name``; ``expect_exit``: it ends by itself (and must end with 0);
         ``stop_first`` and ``stop_grace_s``: see the module doc."""
         path = self.run_dir / f"{name}.log"
-        with open(path, "w", encoding="utf-8") as out:
-            popen = subprocess.Popen(list(argv), stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     start_new_session=True, env=None if env is None else {**os.environ, **env},
-                                     preexec_fn=_parent_death_hook())
+        argv = list(argv)
+        popen: subprocess.Popen | forkserver.ForkedProcess
+        if (env is None and len(argv) > 2 and argv[:2] == [sys.executable, "-m"] and argv[2] in forkserver.PROGRAMS
+                and forkserver.enabled()):
+            popen = forkserver.default().start(argv[2], argv[3:], path, session=True)
+        else:
+            with open(path, "w", encoding="utf-8") as out:
+                popen = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                         start_new_session=True, env=None if env is None else {**os.environ, **env},
+                                         preexec_fn=_parent_death_hook())
         child = Child(name, popen, path, expect_exit, stop_first, stop_grace_s)
         self.children[name] = child
         log.debug("started %s (pid %d): %s", name, popen.pid, " ".join(argv))

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from mission import forkserver
 from mission.inprocess import RunResult, fly_ideal
 from mission.processes import ProcessGroup, Stopped
 from mission.scenario import Scenario, load
@@ -132,6 +133,8 @@ def run_all(jobs: Sequence[Job], out_dir: Path, workers: int, out: IO[str]) -> l
     try:
         ideal = [j for j in jobs if j.path == "ideal"]
         sitl = [j for j in jobs if j.path == "sitl"]
+        if sitl and forkserver.enabled():
+            forkserver.default().prepare()  # it imports the programs meanwhile
         if ideal:
             with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
                 futs = [(j, pool.submit(_fly_ideal, j.scenario.source, j.controller)) for j in ideal]
