@@ -2,7 +2,7 @@
 
 Runs `python -m mission paper --out TMP` (both paths, every scenario and
 controller, runs in parallel on the machine's cores) and prints the wall time of
-the whole job (target: under 2 minutes on 2 cores), then the distribution of the
+the whole job (target: at most 40 s on 2 cores), then the distribution of the
 per-run real-time factor (simulated seconds flown per wall second, start-up and
 landing included) of the full-stack runs.
 
@@ -45,7 +45,7 @@ def main() -> None:
                 factors.append(float(m.group(5)))
     print(f"mission paper (both paths, 4 scenarios x 5 controllers), {args.repeats} run(s):")
     print(f"  wall s: min {min(walls):.1f}  median {statistics.median(walls):.1f}  max {max(walls):.1f}"
-          "   (target < 120 s on 2 cores)")
+          "   (target <= 40 s on 2 cores)")
     if factors:
         factors.sort()
         run_walls.sort()
