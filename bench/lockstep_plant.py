@@ -13,9 +13,10 @@ second) over several windows, for two ways of waiting:
 
 Target: >= 50x. First it measures this machine's floor: the round trip of one datagram
 between two processes that sleep in the kernel (each lockstep tick pays one), and prints the
-real-time factor that alone allows.
+real-time factor that alone allows. ``--cpu N``: the plant's loop (its ``--cpu N``) and the
+responder on CPU N, the floor measured there too (a tick then changes hands on one CPU).
 
-    python bench/lockstep_plant.py [--seconds 4] [--windows 5] [--mode both|blocking|polling]
+    python bench/lockstep_plant.py [--seconds 4] [--windows 5] [--mode both|blocking|polling] [--cpu N]
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ import time
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from mavwire import cpu  # noqa: E402
 
 ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
 
@@ -81,22 +84,30 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=4.0, help="wall seconds per window")
     ap.add_argument("--windows", type=int, default=5)
     ap.add_argument("--mode", choices=("both", "blocking", "polling"), default="both")
+    ap.add_argument("--cpu", type=int, metavar="N", help="the plant's loop and the responder on CPU N")
     args = ap.parse_args()
+    if args.cpu is not None:
+        cpu.check_cpu(args.cpu)
     modes = ("blocking", "polling") if args.mode == "both" else (args.mode,)
-    rtt = wake_round_trip_us()
-    print(f"this machine: a datagram round trip between two sleeping processes takes {rtt:.0f} us; "
-          f"a lockstep tick of 4 ms pays one, so blocking waits cannot exceed {4000.0 / rtt:.0f}x here")
-    for mode in modes:
-        factors = measure(args.seconds, args.windows, polling=mode == "polling")
-        print(f"lockstep real-time factor, {mode} waits, {args.windows} windows of {args.seconds:g} s "
-              f"(physics 1 kHz, control 250 Hz, minimal responder):")
-        print(f"  min {factors[0]:.1f}x  median {statistics.median(factors):.1f}x  max {factors[-1]:.1f}x"
-              f"   (target >= 50x)")
+    where = "on one CPU" if args.cpu is not None else "on any CPUs"
+    with cpu.pinned(args.cpu):
+        rtt = wake_round_trip_us()
+        print(f"this machine: a datagram round trip between two sleeping processes {where} takes {rtt:.0f} us; "
+              f"a lockstep tick of 4 ms pays one, so blocking waits cannot exceed {4000.0 / rtt:.0f}x here")
+        for mode in modes:
+            factors = measure(args.seconds, args.windows, polling=mode == "polling", cpu_n=args.cpu)
+            print(f"lockstep real-time factor, {mode} waits, {args.windows} windows of {args.seconds:g} s "
+                  f"(physics 1 kHz, control 250 Hz, minimal responder, {where}):")
+            print(f"  min {factors[0]:.1f}x  median {statistics.median(factors):.1f}x  max {factors[-1]:.1f}x"
+                  f"   (target >= 50x)")
 
 
-def measure(seconds: float, windows: int, polling: bool) -> list[float]:
-    """Run one plant and return the sorted real-time factors of ``windows`` windows."""
+def measure(seconds: float, windows: int, polling: bool, cpu_n: int | None = None) -> list[float]:
+    """Run one plant (its loop on CPU ``cpu_n`` if given) and return the sorted real-time factors
+    of ``windows`` windows."""
     plant_args = ["--lockstep-spin", "0.002"] if polling else []
+    if cpu_n is not None:
+        plant_args += ["--cpu", str(cpu_n)]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]

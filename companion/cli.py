@@ -6,7 +6,7 @@
               [--ready-timeout S] [--liftoff-timeout S]
               [--signing-key FILE] [--signing-link-id N]
               [--trace FILE] [--zenoh-connect ENDPOINT]... [--zenoh-listen ENDPOINT]...
-              [--zenoh-config FILE] [--no-telemetry] [--busy-poll] [-v]
+              [--zenoh-config FILE] [--no-telemetry] [--busy-poll] [--cpu N] [-v]
 
 ENDPOINT: udpin:HOST:PORT (default udpin:127.0.0.1:14540), udpout:HOST:PORT,
 tcp:HOST:PORT, serial:DEVICE[:BAUD].
@@ -128,6 +128,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-telemetry", action="store_true", help="publish no telemetry")
     p.add_argument("--busy-poll", action="store_true",
                    help="poll the link without sleeping: lower, steadier reaction latency for one busy CPU core")
+    p.add_argument("--cpu", type=int, metavar="N",
+                   help="run the control loop's thread on CPU N only (Linux); against sitl-plant in lockstep, the "
+                        "CPU of its --cpu: each tick then changes hands without waking another CPU")
     p.add_argument("-v", "--verbose", action="count", default=0,
                    help="log warnings and progress to stderr (-vv: debug); by default only errors")
     return p
@@ -206,7 +209,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sink = make_sink(args)
         config = CompanionConfig(endpoint=args.connect, autopilot=args.autopilot, sysid=args.sysid,
                                  compid=args.compid, controller=args.controller, rate_hz=args.rate,
-                                 trace_path=args.trace, busy_poll=args.busy_poll, stale_s=args.stale_s,
+                                 trace_path=args.trace, busy_poll=args.busy_poll, cpu=args.cpu, stale_s=args.stale_s,
                                  max_replaced_share=args.max_replaced, liftoff_timeout_s=args.liftoff_timeout,
                                  signing_key=key, signing_link_id=args.signing_link_id,
                                  timeouts=replace(SessionTimeouts(), ready_timeout_s=args.ready_timeout,

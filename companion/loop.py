@@ -139,6 +139,7 @@ from companion.session import (
 )
 from companion.telemetry import NullTelemetry, TelemetrySink
 from companion.tick import Counters, FlightComputer, StateAligner, step_sample
+from mavwire import cpu
 from mavwire.errors import LinkError
 from mavwire.link import open_link
 
@@ -193,6 +194,9 @@ class CompanionConfig:
     ground (ArduCopter: ARMING_DELAY 2 s, then spool-up; about 2.5 s)."""
     busy_poll: bool = False
     """Poll the link without sleeping (Session.busy_poll): lower latency, one busy core."""
+    cpu: int | None = None
+    """The CPU the control loop's thread (the one calling :func:`fly`) runs on
+    (:mod:`mavwire.cpu`; None: any)."""
     landed_state_rate_hz: float = 50.0
     """EXTENDED_SYS_STATE rate requested (landed flag of the rate-loop model)."""
     attitude_target_rate_hz: float = 50.0
@@ -701,6 +705,11 @@ def fly(mission: Mission, config: CompanionConfig = CompanionConfig(), sink: Tel
     """
     rate_hz = config.rate_hz or mission.timing.control_rate_hz
     try:
+        if config.cpu is not None:
+            cpu.check_cpu(config.cpu)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    try:
         envelope.check_mission(mission.envelope, mission.references, rate_hz, mission.timing.total_s)
     except envelope.EnvelopeError as exc:
         raise InputError(f"{mission.source}: {exc}") from None
@@ -718,7 +727,8 @@ def fly(mission: Mission, config: CompanionConfig = CompanionConfig(), sink: Tel
     try:
         session = Session(link, config.sysid, config.compid, config.autopilot, config.timeouts,
                           signing_key=config.signing_key, signing_link_id=config.signing_link_id)
-        return _Flight(session, mission, config, sink or NullTelemetry(), trace, stop or StopRequest()).run()
+        with cpu.pinned(config.cpu):
+            return _Flight(session, mission, config, sink or NullTelemetry(), trace, stop or StopRequest()).run()
     finally:
         sys.setswitchinterval(switch)
         senders = getattr(link, "foreign_senders", {})

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
+from mavwire import cpu
 from mission import forkserver
 from mission.inprocess import RunResult, fly_ideal
 from mission.processes import ProcessGroup, Stopped
@@ -97,6 +98,11 @@ def run_all(jobs: Sequence[Job], out_dir: Path, workers: int, out: IO[str]) -> l
                 holder.append(group)
                 groups.add(group)
 
+    # Each full-stack run in flight has a CPU of its own for its plant's and companion's loops
+    # (as many as there are CPUs; runs beyond that are not pinned).
+    free_cpus = cpu.allowed_cpus()
+    cpus_lock = threading.Lock()
+
     def sitl_job(job: Job) -> RunResult:
         if stop.is_set():
             raise Stopped("stopped before it started")
@@ -104,13 +110,19 @@ def run_all(jobs: Sequence[Job], out_dir: Path, workers: int, out: IO[str]) -> l
         t0 = time.monotonic()
         holder: list[ProcessGroup] = []
         run_dir = out_dir / "runs" / f"{job.scenario.name}-{job.controller}"
+        with cpus_lock:
+            mine = free_cpus.pop(0) if free_cpus else None
         try:
             res = fly_sitl(job.scenario, job.controller, run_dir, lambda g: track(g, holder), stop,
-                           profile=job.profile)
+                           profile=job.profile, cpu=mine)
         except Stopped:
             raise
         except Exception as exc:
             raise RunFailed(f"{job.label} failed: {exc}\n(logs in {run_dir})") from exc
+        finally:
+            if mine is not None:
+                with cpus_lock:
+                    free_cpus.append(mine)
         progress.finished(job, time.monotonic() - t0)
         return res
 

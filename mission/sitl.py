@@ -188,7 +188,7 @@ def read_trace(path: Path) -> Trace:
 def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
              on_group: Callable[[ProcessGroup | None], None] | None = None,
              stop: threading.Event | None = None, zenoh_router: str | None = None,
-             companion_trace: bool = False, profile: str | None = None) -> RunResult:
+             companion_trace: bool = False, profile: str | None = None, cpu: int | None = None) -> RunResult:
     """Fly ``scenario`` with ``controller`` through the full stack, logs and results in ``run_dir``.
 
     ``profile``: the plant's realism profile (``px4`` or ``ideal``), default the
@@ -200,6 +200,8 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
     reaches the others only through that router, instead of peer to peer.
     ``companion_trace``: the companion also writes its own samples to
     ``trace.jsonl`` (JSON lines), to compare with what telemetry delivered.
+    ``cpu``: the CPU of both the plant's simulation loop and the companion's control loop
+    (their ``--cpu``: a lockstep tick then changes hands on one CPU; see :mod:`mavwire.cpu`).
     """
     profile = profile or scenario.plant_profile
     if scenario.timing.physics_rate_hz != PLANT_PHYSICS_HZ:
@@ -218,7 +220,8 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
     else:  # clients of the router, nothing else
         sub_a = sub_r = pub = ["--zenoh-connect", zenoh_router]
     trace_args = ["--trace", str(run_dir / "trace.jsonl")] if companion_trace else []
-    plant = plant_command(scenario, api, profile, pub)
+    pin = ["--cpu", str(cpu)] if cpu is not None else []
+    plant = [*plant_command(scenario, api, profile, pub), *pin]
     budget_s = STARTUP_TIMEOUT_S + (scenario.timing.total_s + 30.0) / MIN_REALTIME_FACTOR
     py = sys.executable
     with ProcessGroup(run_dir) as group:
@@ -237,7 +240,7 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
             group.start("companion", [py, "-m", "companion", "--connect", f"udpin:127.0.0.1:{api}",
                                       "--mission", str(mission_path), "--controller", controller, "-v",
                                       "--heartbeat-timeout", f"{STARTUP_TIMEOUT_S:g}",
-                                      *trace_args, *pub], expect_exit=True, stop_first=True,
+                                      *trace_args, *pin, *pub], expect_exit=True, stop_first=True,
                         stop_grace_s=COMPANION_STOP_GRACE_S)
             group.wait_for_log("companion", "waiting for an autopilot HEARTBEAT", STARTUP_TIMEOUT_S)
             group.start("plant", plant)

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from mavwire.cpu import check_cpu
 from mavwire.errors import LinkError, TelemetryError
 from mavwire.link import parse_endpoint
 from mavwire.signing import load_key
@@ -43,6 +44,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep-spin", type=float, default=0.0, metavar="S",
                    help="lockstep: poll the API link up to S wall seconds without sleeping before blocking; "
                         "faster on dedicated cores, wasteful when the machine is oversubscribed (default 0)")
+    p.add_argument("--cpu", type=int, metavar="N",
+                   help="run the simulation loop's thread on CPU N only (Linux); in lockstep, give the companion's "
+                        "loop the same CPU: each tick then changes hands without waking another CPU")
     p.add_argument("--params", metavar="FILE", help="a file of NAME VALUE lines applied at boot")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at boot (after --params); repeatable, e.g. --set SIM_MASS=0.7")
@@ -94,6 +98,8 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
         raise ValueError("--lockstep-timeout must be > 0")
     if not 0.0 <= args.lockstep_spin <= 1.0:
         raise ValueError("--lockstep-spin must be in [0, 1] s")
+    if args.cpu is not None:
+        check_cpu(args.cpu)
     if args.profile not in PROFILES:
         raise ValueError(f"--profile must be {' or '.join(PROFILES)}, got {args.profile!r}")
     if not 1 <= args.sysid <= 250:
@@ -122,6 +128,7 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
         speedup=speedup,
         lockstep_timeout_s=args.lockstep_timeout,
         lockstep_spin_s=args.lockstep_spin,
+        cpu=args.cpu,
         sysid=args.sysid,
         params=params,
         wind_axes=wind_axes,

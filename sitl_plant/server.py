@@ -32,6 +32,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from mavwire import cpu
 from mavwire.codec import Encoder, InputStats, mavlink
 from mavwire.errors import WireInputError
 from mavwire.link import Endpoint, UdpLink
@@ -101,6 +102,8 @@ class PlantConfig:
     lockstep_timeout_s: float = 2.0
     lockstep_spin_s: float = 0.0
     """Lockstep: poll the API link this long without sleeping before blocking (0: always block)."""
+    cpu: int | None = None
+    """The CPU the simulation loop's thread runs on (:mod:`mavwire.cpu`; None: any)."""
     sysid: int = 1
     params: Mapping[str, float] = field(default_factory=dict)
     wind_axes: Mapping[str, AxisModel] = field(default_factory=dict)
@@ -304,17 +307,18 @@ class Plant:
         gc.freeze()
         gc.set_threshold(50_000, 20, 20)
         try:
-            while not self._stop and (max_steps is None or steps < max_steps):
-                self._wait_for_next_step()
-                if self._stop:
-                    break
-                n = self._steps_to_next_output() if self._lockstep else 1
-                if max_steps is not None:
-                    n = min(n, max_steps - steps)
-                self.ap.advance(n)
-                steps += n
-                self._services()
-                self._after_step()
+            with cpu.pinned(self.config.cpu):
+                while not self._stop and (max_steps is None or steps < max_steps):
+                    self._wait_for_next_step()
+                    if self._stop:
+                        break
+                    n = self._steps_to_next_output() if self._lockstep else 1
+                    if max_steps is not None:
+                        n = min(n, max_steps - steps)
+                    self.ap.advance(n)
+                    steps += n
+                    self._services()
+                    self._after_step()
         finally:
             self.close()
 

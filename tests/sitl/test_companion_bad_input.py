@@ -52,6 +52,11 @@ def test_rate_option_outside_the_envelope_is_refused(tmp_path, capsys):
     assert code == 2 and "control_rate_hz = 5000 is outside the envelope" in err
 
 
+def test_a_cpu_this_process_may_not_use_is_refused(tmp_path, capsys):
+    code, err = run(tmp_path, capsys, BASE.format(timing="", z="1.0", extra=""), "--cpu", "4096")
+    assert code == 2 and err.startswith("companion: --cpu 4096: not one of this process's CPUs (0"), err
+
+
 def test_a_mission_file_that_is_not_utf8_is_bad_input(tmp_path, capsys):
     code, err = run(tmp_path, capsys, b'name = "caf\xe9"\n')
     assert code == 2

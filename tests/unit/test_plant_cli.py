@@ -19,6 +19,7 @@ from sitl_plant import cli
     (["--params", "/nonexistent/params.txt"], "cannot read parameter file"),
     (["--sysid", "0"], "--sysid must be 1..250"),
     (["--profile", "px5"], "--profile must be px4 or ideal, got 'px5'"),
+    (["--cpu", "4096"], "--cpu 4096: not one of this process's CPUs (0"),
 ])
 def test_bad_command_line_fails_with_a_named_reason(args, message, capsys):
     assert cli.main(args) == 2
