@@ -15,10 +15,11 @@ the medians over rounds are reported. Each with the autopilot sleeping between
 messages (the companion's sendto then pays the kernel's wake-up of a process on
 the same machine) or awake (polling, as a flight controller on its own processor
 is), and the companion sleeping until data arrives (default) or busy-polling
-(--busy-poll). A profile of the hot path (decode, pairing, controller +
-actuation, encode) comes first.
+(--busy-poll). ``--cpu N``: the scripted autopilot and the companion's control loop
+on CPU N (a message and its answer then change hands on one CPU). A profile of the
+hot path (decode, pairing, controller + actuation, encode) comes first.
 
-    python bench/companion_latency.py [--seconds S] [--rounds N] [--rate HZ] [--controller NAME]
+    python bench/companion_latency.py [--seconds S] [--rounds N] [--rate HZ] [--controller NAME] [--cpu N]
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from __future__ import annotations
 import argparse
 import logging
 import multiprocessing as mp
+import os
 import socket
 import statistics
 import subprocess
@@ -46,8 +48,11 @@ from companion.mission_file import Mission, from_mapping  # noqa: E402
 from companion.tick import Counters, FlightComputer, StateAligner  # noqa: E402
 
 
-def _autopilot(conn, seconds: float, spin: bool) -> None:
+def _autopilot(conn, seconds: float, spin: bool, cpu_n: int | None) -> None:
     from tests.sitl.fake_autopilot import FakeAutopilot, wait_until
+
+    if cpu_n is not None:
+        os.sched_setaffinity(0, {cpu_n})  # the whole autopilot process, before its threads start
 
     with FakeAutopilot("px4", heartbeat_hz=1.0, land_time_ms=300, spin=spin) as fake:
         fake.position_ned = [0.0, 0.0, -5.0]
@@ -125,14 +130,15 @@ def _slow_subscriber(sink: telemetry.ZenohTelemetry, port: int) -> subprocess.Po
     raise SystemExit("the slow subscriber did not appear")
 
 
-def _one(mission: Mission, controller: str, mode: str, busy: bool, spins: bool) -> dict[str, float]:
+def _one(mission: Mission, controller: str, mode: str, busy: bool, spins: bool,
+         cpu_n: int | None = None) -> dict[str, float]:
     """One run with telemetry ``off``, ``on`` (no subscriber) or with a ``slow sub``scriber."""
     port = _free_tcp_port()
     sink = telemetry.NullTelemetry() if mode == "off" else telemetry.ZenohTelemetry(
         sysid=1, listen=[f"tcp/127.0.0.1:{port}"])
     slow = _slow_subscriber(sink, port) if mode == "slow sub" else None
     try:
-        return run(mission, controller, sink, busy, spins)
+        return run(mission, controller, sink, busy, spins, cpu_n)
     finally:
         sink.close()
         if slow is not None:
@@ -141,17 +147,17 @@ def _one(mission: Mission, controller: str, mode: str, busy: bool, spins: bool) 
 
 
 def run(mission: Mission, controller: str, sink: telemetry.TelemetrySink, busy_poll: bool,
-        autopilot_spins: bool) -> dict[str, float]:
+        autopilot_spins: bool, cpu_n: int | None = None) -> dict[str, float]:
     """Fly ``mission`` against the scripted autopilot; the latency distribution [us], the step count and
     the companion's CPU per step [us] (this process: every thread, Zenoh's included; start-up and
     landing included)."""
     parent, child = mp.Pipe()
-    proc = mp.get_context("spawn").Process(target=_autopilot, args=(child, mission.timing.total_s, autopilot_spins),
-                                           daemon=True)
+    proc = mp.get_context("spawn").Process(target=_autopilot, daemon=True,
+                                           args=(child, mission.timing.total_s, autopilot_spins, cpu_n))
     proc.start()
     try:
         endpoint = parent.recv()
-        config = CompanionConfig(endpoint=endpoint, controller=controller, busy_poll=busy_poll)
+        config = CompanionConfig(endpoint=endpoint, controller=controller, busy_poll=busy_poll, cpu=cpu_n)
         cpu0 = time.process_time()
         report = fly(mission, config, sink)
         cpu_s = time.process_time() - cpu0
@@ -172,6 +178,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5, help="rounds of off / on / slow subscriber (default 5)")
     ap.add_argument("--rate", type=float, default=250.0, help="control rate (default 250 Hz)")
     ap.add_argument("--controller", default="itsmc3", choices=CONTROLLER_NAMES)
+    ap.add_argument("--cpu", type=int, metavar="N",
+                    help="the scripted autopilot and the companion's control loop (its --cpu) on CPU N")
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)  # keep the table readable (stale-state warnings on a busy machine)
     mission = _mission(args.seconds, args.rate)
@@ -185,7 +193,7 @@ def main() -> None:
         results: dict[str, list[dict[str, float]]] = {m: [] for m in modes}
         for rnd in range(args.rounds):
             for mode in modes[rnd % 3:] + modes[:rnd % 3]:  # rotate the order, round by round
-                results[mode].append(_one(mission, args.controller, mode, busy, spins))
+                results[mode].append(_one(mission, args.controller, mode, busy, spins, args.cpu))
         off = {k: statistics.median(r[k] for r in results["off"]) for k in ("p50", "p90", "p99", "max")}
         for mode in modes:
             med = {k: statistics.median(r[k] for r in results[mode]) for k in ("p50", "p90", "p99", "max", "cpu")}

@@ -88,7 +88,7 @@ def test_a_failure_names_the_process_once_and_prints_its_log_once():
 def test_sigterm_stops_every_run_and_mission_exits_143(monkeypatch, capsys):
     started = threading.Event()
 
-    def fly_sitl(scenario, controller, run_dir, on_group, stop, profile=None):
+    def fly_sitl(scenario, controller, run_dir, on_group, stop, profile=None, cpu=None):
         started.set()
         while not stop.wait(0.01):
             pass
@@ -97,9 +97,9 @@ def test_sigterm_stops_every_run_and_mission_exits_143(monkeypatch, capsys):
     monkeypatch.setattr(runner, "fly_sitl", fly_sitl)
 
     def kill_soon() -> None:
-        started.wait(10.0)
-        time.sleep(0.05)
-        signal.pthread_kill(threading.main_thread().ident, signal.SIGTERM)
+        if started.wait(10.0):  # never a stray signal into a later test of this process
+            time.sleep(0.05)
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGTERM)
 
     threading.Thread(target=kill_soon, daemon=True).start()
     assert cli.main(["run", "paper-z-step", "--path", "sitl", "--jobs", "1"]) == 143
@@ -112,7 +112,7 @@ def test_sigterm_stops_a_full_stack_sweep_with_its_flight_and_mission_exits_143(
     flights: list[str] = []
     started = threading.Event()
 
-    def fly_sitl(scenario, controller, run_dir, on_group=None, stop=None, profile=None):
+    def fly_sitl(scenario, controller, run_dir, on_group=None, stop=None, profile=None, cpu=None):
         flights.append(run_dir.name)
         started.set()
         assert stop is not None  # the sweep hands its stop to the flight, which stops its processes
