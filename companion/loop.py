@@ -704,11 +704,11 @@ def fly(mission: Mission, config: CompanionConfig = CompanionConfig(), sink: Tel
     otherwise.
     """
     rate_hz = config.rate_hz or mission.timing.control_rate_hz
-    try:
-        if config.cpu is not None:
+    if config.cpu is not None:
+        try:
             cpu.check_cpu(config.cpu)
-    except ValueError as exc:
-        raise InputError(str(exc)) from None
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
     try:
         envelope.check_mission(mission.envelope, mission.references, rate_hz, mission.timing.total_s)
     except envelope.EnvelopeError as exc:
