@@ -150,12 +150,15 @@ class Forkserver:
         self._servers: list[_Server] = []
         self._lock = threading.Lock()
 
+    def _serving(self, env: dict[str, str]) -> _Server | None:
+        """The live server started with ``env`` (without the volatile variables), if any (lock held)."""
+        return next((s for s in self._servers if s.env == env and s.alive()), None)
+
     def _server(self) -> _Server:
-        env = _stable(os.environ)
         with self._lock:
-            for s in self._servers:
-                if s.env == env and s.alive():
-                    return s
+            found = self._serving(_stable(os.environ))
+            if found is not None:
+                return found
             idle = [s for s in self._servers if not s.live]
             self._servers = [s for s in self._servers if s.live]
             for s in idle:
@@ -183,9 +186,9 @@ class Forkserver:
 
     def server_pid(self) -> int | None:
         """The pid of the server the next start would use if the environment stays as it is now (None: none yet)."""
-        env = _stable(os.environ)
         with self._lock:
-            return next((s.pid for s in self._servers if s.env == env and s.alive()), None)
+            found = self._serving(_stable(os.environ))
+        return found.pid if found is not None else None
 
     def close(self) -> None:
         """End every server; each stops the children it still runs first."""
