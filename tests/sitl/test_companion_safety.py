@@ -38,7 +38,9 @@ def is_hover(sp, hover: float) -> bool:
 
 def test_nan_state_never_reaches_the_wire_and_hover_is_sent_instead(fake_autopilot, mission_file, companion):
     fake = fake_autopilot("px4")
-    flight = companion(mission_file(1.5), fake)
+    # Only the NaN rule is under test: on a loaded machine this thread may take longer than the
+    # fixture's 0.5 s stale timeout to end the burst of NaN states, which would land the vehicle.
+    flight = companion(mission_file(1.5), fake, stale_timeout_s=3.0)
     wait_until(flying(fake), what="the mission to start")
     n0 = len(fake.setpoints)
     fake.bad.nan_roll = True
