@@ -55,6 +55,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import orjson
 import zenoh
 
 from mavwire.errors import TelemetryError
@@ -88,14 +89,27 @@ def _builtin(obj: Any) -> Any:
 
 
 def encode(value: dict[str, Any]) -> tuple[bytes, bool]:
-    """JSON bytes of ``value`` and whether a non-finite float had to become null.
+    """JSON bytes of ``value`` (compact, UTF-8) and whether a non-finite float had to become null.
 
-    Raises TypeError or ValueError for a value JSON cannot hold.
+    orjson encodes (about 1 us for a truth sample, against 13 us for the standard library's
+    encoder, paid for every sample of every channel); it writes a non-finite float as null
+    without saying so, so a payload holding a null is checked again by the standard library,
+    which refuses non-finite floats (nulls are rare: a missing setpoint, a vector without an
+    estimate). What orjson cannot hold (an integer beyond 64 bits, a key that is not a
+    string) is left to the standard library as well. Raises TypeError or ValueError for a
+    value JSON cannot hold.
     """
     try:
-        return json.dumps(value, allow_nan=False, default=_builtin).encode(), False
+        payload = orjson.dumps(value, default=_builtin)
+    except orjson.JSONEncodeError:
+        payload = None
+    if payload is not None and b"null" not in payload:
+        return payload, False
+    try:
+        text = json.dumps(value, allow_nan=False, default=_builtin)
     except ValueError:
         return json.dumps(_finite(json.loads(json.dumps(value, default=_builtin))), allow_nan=False).encode(), True
+    return (payload if payload is not None else text.encode()), False
 
 
 def zenoh_error_text(exc: BaseException) -> str:

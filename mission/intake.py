@@ -57,6 +57,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import orjson
+
 from mavwire import schema
 
 log = logging.getLogger(__name__)
@@ -147,53 +149,78 @@ def _check_numbers(v: Any, name: str, depth: int = 0) -> None:
 
 
 # -- schemas ---------------------------------------------------------------------------
+_ABSENT = object()
+"""What a missing field reads as (the validators run on every sample: one lookup per field)."""
+
+
 def _need(obj: dict[str, Any], name: str) -> Any:
-    if name not in obj:
+    v = obj.get(name, _ABSENT)
+    if v is _ABSENT:
         raise Refused("schema", f"missing {name}")
-    return obj[name]
+    return v
 
 
 def _int_field(obj: dict[str, Any], name: str, required: bool = True, nullable: bool = False) -> None:
-    if not required and name not in obj:
+    v = obj.get(name, _ABSENT)
+    if v is _ABSENT:
+        if required:
+            raise Refused("schema", f"missing {name}")
         return
-    v = _need(obj, name)
-    if not (_is_int(v) or (nullable and v is None)):
+    if not (type(v) is int or _is_int(v) or (nullable and v is None)):
         raise Refused("schema", f"{name} must be an integer")
 
 
 def _num_field(obj: dict[str, Any], name: str, required: bool = True, nullable: bool = True) -> None:
-    if not required and name not in obj:
+    v = obj.get(name, _ABSENT)
+    if v is _ABSENT:
+        if required:
+            raise Refused("schema", f"missing {name}")
         return
-    v = _need(obj, name)
-    if not (_is_num(v) or (nullable and v is None)):
+    if not (type(v) is float or _is_num(v) or (nullable and v is None)):
         raise Refused("schema", f"{name} must be a number" + (" or null" if nullable else ""))
 
 
 def _str_field(obj: dict[str, Any], name: str, required: bool = True) -> None:
-    if not required and name not in obj:
+    v = obj.get(name, _ABSENT)
+    if v is _ABSENT:
+        if required:
+            raise Refused("schema", f"missing {name}")
         return
-    if not isinstance(_need(obj, name), str):
+    if not isinstance(v, str):
         raise Refused("schema", f"{name} must be a string")
 
 
 def _numbers_obj(obj: dict[str, Any], name: str, fields: tuple[str, ...], required: bool = True) -> None:
-    if not required and name not in obj:
+    v = obj.get(name, _ABSENT)
+    if v is _ABSENT:
+        if required:
+            raise Refused("schema", f"missing {name}")
         return
-    v = _need(obj, name)
     if not isinstance(v, dict):
         raise Refused("schema", f"{name} must be an object")
     for f in fields:
-        _num_field(v, f)
-        if f not in v:
+        x = v.get(f, _ABSENT)
+        if type(x) is float:
+            continue
+        if x is _ABSENT:
             raise Refused("schema", f"missing {name}.{f}")
+        if not (_is_num(x) or x is None):
+            raise Refused("schema", f"{f} must be a number or null")
 
 
 def _vector(obj: dict[str, Any], name: str, n: int, required: bool = True) -> None:
-    if not required and name not in obj:
+    v = obj.get(name, _ABSENT)
+    if v is _ABSENT:
+        if required:
+            raise Refused("schema", f"missing {name}")
         return
-    v = _need(obj, name)
-    if not isinstance(v, list) or len(v) != n or not all(_is_num(x) or x is None for x in v):
-        raise Refused("schema", f"{name} must be a list of {n} numbers or nulls")
+    if isinstance(v, list) and len(v) == n:
+        for x in v:
+            if not (type(x) is float or _is_num(x) or x is None):
+                break
+        else:
+            return
+    raise Refused("schema", f"{name} must be a list of {n} numbers or nulls")
 
 
 _CHANNELS = ("z", "roll", "pitch", "yaw")
@@ -291,6 +318,21 @@ def parse_key(key: str) -> tuple[int, str] | None:
     return parsed
 
 
+def _loads_exactly(payload: bytes) -> Any:
+    """The JSON value of ``payload`` by the standard library's reader (the reference)."""
+    try:
+        return json.loads(payload)
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise Refused("malformed_json", f"not JSON: {str(exc)[:80]}") from None
+
+
+def _check(topic: str, obj: Any) -> None:
+    if not isinstance(obj, dict):
+        raise Refused("not_object", f"a JSON {type(obj).__name__}, not an object")
+    VALIDATORS[topic](obj)
+    _check_numbers(obj, "")
+
+
 def decode(key: str, payload: bytes) -> tuple[int, str, dict[str, Any]]:
     """``(sysid, topic, value)`` of one sample if its key, JSON, schema and ranges are valid.
 
@@ -301,14 +343,18 @@ def decode(key: str, payload: bytes) -> tuple[int, str, dict[str, Any]]:
     parsed = parse_key(key)
     if parsed is None:
         raise Refused("unknown_key", f"not a telemetry key: {key[:120]!r}")
+    # orjson reads (about 5x faster than the standard library, paid for every sample by every
+    # subscriber). Where the two readers differ, the sample is refused on orjson's reading: it
+    # refuses NaN and Infinity tokens, lone surrogates and a byte order mark, and reads an
+    # integer beyond 64 bits as a float beyond MAX_ABS_VALUE. A refused sample is read again by
+    # the standard library and checked again, so that what is admitted and why a sample is
+    # refused do not depend on the reader.
     try:
-        obj = json.loads(payload)
-    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
-        raise Refused("malformed_json", f"not JSON: {str(exc)[:80]}") from None
-    if not isinstance(obj, dict):
-        raise Refused("not_object", f"a JSON {type(obj).__name__}, not an object")
-    VALIDATORS[parsed[1]](obj)
-    _check_numbers(obj, "")
+        obj = orjson.loads(payload)
+        _check(parsed[1], obj)
+    except (orjson.JSONDecodeError, Refused):
+        obj = _loads_exactly(payload)
+        _check(parsed[1], obj)
     return parsed[0], parsed[1], obj
 
 

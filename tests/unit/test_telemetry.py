@@ -34,6 +34,16 @@ def test_non_finite_values_become_null_and_numpy_scalars_plain_numbers():
         zs.encode({"x": object()})
 
 
+def test_nulls_are_not_counted_as_replaced_and_what_the_fast_encoder_cannot_hold_still_encodes():
+    payload, replaced = zs.encode({"setpoint": None, "u": [1.0, None], "mode": "null"})
+    assert not replaced and json.loads(payload) == {"setpoint": None, "u": [1.0, None], "mode": "null"}
+    payload, replaced = zs.encode({"setpoint": None, "z": math.nan})
+    assert replaced and json.loads(payload) == {"setpoint": None, "z": None}
+    big = {"seq": 2 ** 70, 3: "an integer key"}  # beyond orjson: 64-bit integers, string keys
+    payload, replaced = zs.encode(big)
+    assert not replaced and json.loads(payload) == {"seq": 2 ** 70, "3": "an integer key"}
+
+
 def test_keys_and_their_parsing():
     assert schema.step_key(3) == "uav/3/companion/step"
     assert schema.event_key(3) == "uav/3/companion/event"

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from mission.analysis import Analysis, format_summary
 from mission.dashboard import History, plot_messages, render_png
+from mission import intake as intake_module
 from mission.intake import REASONS, Intake, Refused, decode
 from mission.record import McapRecorder
 from tests.unit.test_telemetry_analysis import flight
@@ -206,3 +207,53 @@ def test_no_sample_crashes_analysis_recorder_or_dashboard_and_every_refusal_is_c
     rec.finish()
     cols = history.columns()
     assert all(math.isnan(v) or abs(v) <= 1e9 for col in cols.values() for v in col)
+
+
+def _decode_by_the_standard_library(key, payload):
+    """What :func:`decode` must give: the standard library's reading, the same checks."""
+    parsed = intake_module.parse_key(key)
+    if len(payload) > intake_module.MAX_PAYLOAD_BYTES or parsed is None:
+        return decode(key, payload)  # refused before it is read
+    obj = intake_module._loads_exactly(payload)
+    intake_module._check(parsed[1], obj)
+    return parsed[0], parsed[1], obj
+
+
+def _outcome(key, payload, reader=decode):
+    """The decoded sample or the refusal, as text: an integer and a float of the same value differ."""
+    try:
+        return repr(reader(key, payload))
+    except Refused as exc:
+        return exc.reason, str(exc)
+
+
+def _reference_outcome(key, payload):
+    return _outcome(key, payload, _decode_by_the_standard_library)
+
+
+def test_the_fast_reader_admits_and_refuses_as_the_standard_library_where_the_two_readers_differ():
+    good = flight(n=1)[0]
+    step = json.dumps(next(o for k, o in good if k.endswith("step"))).encode()
+    truth = json.dumps(next(o for k, o in good if k.endswith("truth"))).encode()
+    cases = [
+        ("uav/1/companion/step", step.replace(b'"z_m": 0.0', b'"z_m": NaN')),  # a token orjson refuses
+        ("uav/1/companion/step", step.replace(b'"z_m": 0.0', b'"z_m": -Infinity')),
+        ("uav/1/companion/step", step.replace(b'"seq": 0', b'"seq": ' + str(2 ** 70).encode())),  # orjson: a float
+        ("uav/1/plant/truth", truth.replace(b'"t_boot_ms": ', b'"t_boot_ms": 1' + b"0" * 25 + b", \"x\": ")),
+        ("uav/1/companion/step", b"\xef\xbb\xbf" + step),  # a byte order mark
+        ("uav/1/companion/step", step.replace(b'"phase": "', b'"phase": "\\ud800')),  # a lone surrogate
+        ("uav/1/companion/step", step),
+        ("uav/1/plant/truth", truth),
+    ]
+    for key, payload in cases:
+        assert _outcome(key, payload) == _reference_outcome(key, payload), payload[:80]
+    assert _outcome(*cases[0]) == ("out_of_range", "z_m is not finite")
+    assert _outcome(*cases[2])[0] == "out_of_range" and "must be an integer in" in _outcome(*cases[2])[1]
+    assert "'seq': 0" in _outcome(*cases[-2]) and _outcome(*cases[-1]).startswith("(1, 'plant/truth'")
+
+
+@settings(max_examples=300, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
+@given(_samples())
+def test_any_sample_is_decoded_as_the_standard_library_reads_it(sample):
+    key, payload, _, _ = sample
+    assert _outcome(key, payload) == _reference_outcome(key, payload)
