@@ -1,6 +1,7 @@
 """Many runs, in parallel, with progress; the first failure stops them all (runtime).
 
-Ideal-path runs are pure computation and go to a process pool; full-stack runs
+Ideal-path runs are pure computation and go to a process pool (at idle priority while full-stack
+runs fly beside them, so that they use only the CPU time the lockstep runs leave); full-stack runs
 are mostly waiting on their child processes and go to a thread pool, each with
 its own :class:`~mission.processes.ProcessGroup`. Whatever happens (a failed
 process, SIGINT/SIGTERM, an exception), every child of every run is stopped
@@ -12,12 +13,15 @@ companions stop at once. :class:`~mission.processes.Stopped` carries the signal.
 
 from __future__ import annotations
 
+import functools
 import logging
+import os
 import signal
 import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import FIRST_EXCEPTION, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -51,6 +55,19 @@ class Job:
 
 class RunFailed(RuntimeError):
     """A run failed; the message names the run and, for a process, its name, exit code and log."""
+
+
+def _idle_priority() -> None:
+    """Run this process only when a CPU has nothing else to do (SCHED_IDLE; else nice 19)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        os.nice(19)
+
+
+def _report_ideal(progress: _Progress, job: Job, future: Future[RunResult]) -> None:
+    if not future.cancelled() and future.exception() is None:
+        progress.finished(job)
 
 
 def _fly_ideal(source: str, controller: str) -> RunResult:
@@ -147,28 +164,41 @@ def run_all(jobs: Sequence[Job], out_dir: Path, workers: int, out: IO[str]) -> l
         sitl = [j for j in jobs if j.path == "sitl"]
         if sitl and forkserver.enabled():
             forkserver.default().prepare()  # it imports the programs meanwhile
-        if ideal:
-            with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-                futs = [(j, pool.submit(_fly_ideal, j.scenario.source, j.controller)) for j in ideal]
-                for j, f in futs:
-                    results.append(f.result())
-                    progress.finished(j)
-        if sitl:
-            with ThreadPoolExecutor(max_workers=max(1, workers)) as threads:
-                futures: list[Future[RunResult]] = [threads.submit(sitl_job, j) for j in sitl]
-                done, pending = wait(futures, return_when=FIRST_EXCEPTION)
-                failed = next((f for f in done if f.exception() is not None), None)
-                if failed is not None or stop.is_set():
-                    stop.set()
-                    for f in pending:
-                        f.cancel()
-                    wait(pending)
-                    _stop_groups(groups, groups_lock)
-                    exc = failed.exception() if failed is not None else None
-                    if exc is not None and not isinstance(exc, Stopped):
-                        raise exc
-                    raise Stopped("stopped by a signal", signals[0] if signals else 0)
-                results += [f.result() for f in futures]
+        with ExitStack() as stack:
+            ideal_futures: list[tuple[Job, Future[RunResult]]] = []
+            if ideal:
+                # Beside full-stack runs, the ideal path's computation runs at idle priority: it
+                # takes the CPU time the lockstep runs leave (each waits on its other half a
+                # tick at a time), never the time they would run.
+                pool = stack.enter_context(ProcessPoolExecutor(
+                    max_workers=max(1, workers), initializer=_idle_priority if sitl else None))
+                ideal_futures = [(j, pool.submit(_fly_ideal, j.scenario.source, j.controller)) for j in ideal]
+                if not sitl:
+                    for j, f in ideal_futures:
+                        results.append(f.result())
+                        progress.finished(j)
+            sitl_results: list[RunResult] = []
+            if sitl:
+                with ThreadPoolExecutor(max_workers=max(1, workers)) as threads:
+                    futures: list[Future[RunResult]] = [threads.submit(sitl_job, j) for j in sitl]
+                    for j, f in ideal_futures:
+                        f.add_done_callback(functools.partial(_report_ideal, progress, j))
+                    everything: list[Future[RunResult]] = futures + [f for _, f in ideal_futures]
+                    done, pending = wait(everything, return_when=FIRST_EXCEPTION)
+                    failed = next((f for f in done if f.exception() is not None), None)
+                    if failed is not None or stop.is_set():
+                        stop.set()
+                        for f in pending:
+                            f.cancel()
+                        wait([f for f in pending if f in futures])
+                        _stop_groups(groups, groups_lock)
+                        exc = failed.exception() if failed is not None else None
+                        if exc is not None and not isinstance(exc, Stopped):
+                            raise exc
+                        raise Stopped("stopped by a signal", signals[0] if signals else 0)
+                    results += [f.result() for _, f in ideal_futures]
+                    sitl_results = [f.result() for f in futures]
+            results += sitl_results
     finally:
         stop.set()
         _stop_groups(groups, groups_lock)
