@@ -41,7 +41,8 @@ TELEMETRY_COMMANDS = ("analyze", "record", "dashboard", "snapshot")
 """The subcommands on Zenoh's side, which need none of the flight code."""
 
 
-def write_outputs(results: Sequence[RunResult], scenarios: Sequence[Scenario], out_dir: Path) -> None:
+def write_outputs(results: Sequence[RunResult], scenarios: Sequence[Scenario], out_dir: Path, workers: int = 1) -> None:
+    """Print the tables and checks; write results.json, the figures (``workers`` drawn at once) and report.md."""
     from mission import report
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -53,7 +54,7 @@ def write_outputs(results: Sequence[RunResult], scenarios: Sequence[Scenario], o
         print(report.format_text_table(checks))
         print()
     report.write_results(results, out_dir)
-    figures = report.write_figures(results, primary, out_dir)
+    figures = report.write_figures(results, primary, out_dir, workers)
     (out_dir / "report.md").write_text(report.markdown_report(results, primary, figures) + "\n", encoding="utf-8")
     print(f"wrote {out_dir / 'results.json'}, {out_dir / 'report.md'} and {len(figures)} figures")
 
@@ -103,7 +104,7 @@ def _parser() -> argparse.ArgumentParser:
                              "streams and the truth as the estimate (default: each scenario's [plant] profile, "
                              "px4 unless it says otherwise)")
         sp.add_argument("--out", type=Path, default=Path("results"), help="output folder (default: results)")
-        sp.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel (default: cores)")
+        sp.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel, and figures drawn at once (default: cores)")
 
     pp = sub.add_parser("paper", help="the paper's four experiments with every controller")
     common(pp)
@@ -212,7 +213,7 @@ def _flight_command(args: argparse.Namespace) -> int:
                 raise ScenarioError("--seed and --vary choose a sweep's draw: they need --draw K")
             jobs = [Job(s, args.controller or s.controller, p, _profile(args, s, p)) for p in paths for s in scenarios]
         results = run_all(jobs, args.out, args.jobs, sys.stderr)
-        write_outputs(results, scenarios, args.out)
+        write_outputs(results, scenarios, args.out, args.jobs)
         return 0
     except ScenarioError as exc:
         print(f"mission: {exc}", file=sys.stderr)

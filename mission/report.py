@@ -27,7 +27,10 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
 from collections.abc import Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -349,48 +352,73 @@ def markdown_report(runs: Sequence[Run], primary: dict[str, str], figures: dict[
     return "\n".join(lines)
 
 
-def write_figures(runs: Sequence[Run], primary: dict[str, str], out_dir: Path) -> dict[tuple[str, str], str]:
+def write_figures(runs: Sequence[Run], primary: dict[str, str], out_dir: Path,
+                  workers: int = 1) -> dict[tuple[str, str], str]:
     """One PNG per scenario and path like the paper's Figures 1-4: (a) tracking, (b) control effort.
 
     The tracking is that of the estimate (the state the controller was given); on the
-    ideal path it is the exact state."""
+    ideal path it is the exact state. ``workers`` (>= 1): figures drawn at once, each in a
+    process of its own (matplotlib draws in one thread: 8 figures take about 3 s one after
+    the other)."""
+    plots: list[_Figure] = []
+    for scenario in _scenarios(runs):
+        seen: set[str] = set()
+        for variant in _variants(runs, scenario):
+            if variant[0] in seen:  # one figure per path (a second profile of it: tables only)
+                continue
+            seen.add(variant[0])
+            plots.append(_Figure(scenario, variant, primary.get(scenario, "z"), _in(runs, scenario, variant), out_dir))
+    if workers > 1 and len(plots) > 1:
+        with ProcessPoolExecutor(max_workers=min(workers, len(plots)),
+                                 mp_context=multiprocessing.get_context("fork")) as pool:
+            names = list(pool.map(_draw, plots))
+    else:
+        names = [_draw(p) for p in plots]
+    return {(p.scenario, p.variant[0]): name for p, name in zip(plots, names)}
+
+
+@dataclass(frozen=True)
+class _Figure:
+    """What one figure of :func:`write_figures` shows, and where it goes."""
+
+    scenario: str
+    variant: Variant
+    channel: str
+    runs: Sequence[Run]
+    out_dir: Path
+
+
+def _draw(f: _Figure) -> str:
+    """Draw and save one figure; its file name."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figures: dict[tuple[str, str], str] = {}
-    for scenario in _scenarios(runs):
-        ch = primary.get(scenario, "z")
-        xu, uu = UNITS[ch]
-        k = 0 if ch == "z" else 1
-        for variant in _variants(runs, scenario):
-            path = variant[0]
-            if (scenario, path) in figures:  # one figure per path (a second profile of it: tables only)
-                continue
-            sel = _in(runs, scenario, variant)
-            fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
-            first = sel[0]
-            i0, i1 = first.trace.window(first.warmup_s, float("inf"))
-            t0 = first.warmup_s
-            ax1.plot([t - t0 for t in first.trace.t[i0:i1]], first.trace.r[ch][i0:i1], "k--", lw=1.2, label="reference")
-            for run in sel:
-                j0, j1 = run.trace.window(run.warmup_s, float("inf"))
-                tt = [t - run.warmup_s for t in run.trace.t[j0:j1]]
-                ax1.plot(tt, run.trace.x[ch][j0:j1], lw=1.0, label=run.controller)
-                ax2.plot(tt, [u[k] for u in run.trace.u[j0:j1]], lw=0.8, label=run.controller)
-            what = "exact state" if path == "ideal" else "estimate"
-            ax1.set_ylabel(f"{ch} [{xu}] ({what})")
-            ax1.set_title(f"(a) {scenario}: tracking, {what} ({variant_label(variant)}, paper's wind)")
-            ax1.legend(loc="best", fontsize=8)
-            ax1.grid(alpha=0.3)
-            ax2.set_ylabel(f"U{k + 1} [{uu}]")
-            ax2.set_xlabel("time in the measured window [s]")
-            ax2.set_title("(b) control effort")
-            ax2.grid(alpha=0.3)
-            fig.tight_layout()
-            name = f"fig-{scenario}-{path}.png"
-            fig.savefig(out_dir / name, dpi=110)
-            plt.close(fig)
-            figures[(scenario, path)] = name
-    return figures
+    ch, path, sel = f.channel, f.variant[0], f.runs
+    xu, uu = UNITS[ch]
+    k = 0 if ch == "z" else 1
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
+    first = sel[0]
+    i0, i1 = first.trace.window(first.warmup_s, float("inf"))
+    t0 = first.warmup_s
+    ax1.plot([t - t0 for t in first.trace.t[i0:i1]], first.trace.r[ch][i0:i1], "k--", lw=1.2, label="reference")
+    for run in sel:
+        j0, j1 = run.trace.window(run.warmup_s, float("inf"))
+        tt = [t - run.warmup_s for t in run.trace.t[j0:j1]]
+        ax1.plot(tt, run.trace.x[ch][j0:j1], lw=1.0, label=run.controller)
+        ax2.plot(tt, [u[k] for u in run.trace.u[j0:j1]], lw=0.8, label=run.controller)
+    what = "exact state" if path == "ideal" else "estimate"
+    ax1.set_ylabel(f"{ch} [{xu}] ({what})")
+    ax1.set_title(f"(a) {f.scenario}: tracking, {what} ({variant_label(f.variant)}, paper's wind)")
+    ax1.legend(loc="best", fontsize=8)
+    ax1.grid(alpha=0.3)
+    ax2.set_ylabel(f"U{k + 1} [{uu}]")
+    ax2.set_xlabel("time in the measured window [s]")
+    ax2.set_title("(b) control effort")
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    name = f"fig-{f.scenario}-{path}.png"
+    fig.savefig(f.out_dir / name, dpi=110)
+    plt.close(fig)
+    return name
