@@ -104,7 +104,8 @@ def _parser() -> argparse.ArgumentParser:
                              "streams and the truth as the estimate (default: each scenario's [plant] profile, "
                              "px4 unless it says otherwise)")
         sp.add_argument("--out", type=Path, default=Path("results"), help="output folder (default: results)")
-        sp.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="runs in parallel, and figures drawn at once (default: cores)")
+        sp.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                        help="runs in parallel, and figures drawn at once (default: cores)")
 
     pp = sub.add_parser("paper", help="the paper's four experiments with every controller")
     common(pp)

@@ -227,10 +227,7 @@ class Autopilot:
         rg = self._rg
         self._kernel_gains = np.array(rg.p + rg.i + rg.d + rg.ff + rg.k + rg.int_lim + (self._yaw_alpha,))
         vp = self.vehicle.params
-        self._kernel_prm = np.array([
-            vp.mass_kg, vp.ixx_kg_m2, vp.iyy_kg_m2, vp.izz_kg_m2, vp.arm_length_m, vp.kf_n_s2, vp.km_n_m_s2,
-            vp.jr_kg_m2, vp.omega_max_rad_s, vp.omega_min_rad_s, vp.motor_tau_s, vp.drag_x_n_s_m,
-            vp.drag_y_n_s_m, vp.drag_z_n_s_m, vp.gravity_m_s2, *self.vehicle.rotor_efficiency])
+        self._kernel_prm = kernel.physics_params(vp, self.vehicle.rotor_efficiency)
         pg = self._pg
         self._kernel_pos_gains = np.array([
             pg.xy_p, pg.z_p, pg.xy_vel_p, pg.xy_vel_i, pg.xy_vel_d, pg.z_vel_p, pg.z_vel_i, pg.z_vel_d,

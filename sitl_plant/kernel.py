@@ -44,12 +44,13 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from mavwire.px4 import RATE_I_ATTENUATION_RAD_S
+from sitl_plant.airframe import QuadParams
 
 njit: Callable[..., Any] | None
 try:  # numba is a dependency; the plain path stays the reference and the fallback.
@@ -88,19 +89,34 @@ PCTL_SIZE = 12
 
 
 def _derivative(x, cmd, prm, d, out):  # noqa: ANN001 - compiled
+    o1, o2, o3, o4 = x[13], x[14], x[15], x[16]
+    w1, w2, w3, w4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+    kf = prm[5]
+    lkf = prm[4] * kf
+    e1, e2, e3, e4 = w1 * prm[15], w2 * prm[16], w3 * prm[17], w4 * prm[18]
+    _body_derivative(x, kf * (e1 + e2 + e3 + e4), lkf * (e4 - e2), lkf * (e3 - e1), prm[6] * (e1 - e2 + e3 - e4),
+                     prm, d, out)
+    inv_tau = 1.0 / prm[10]
+    out[13] = (cmd[0] - o1) * inv_tau
+    out[14] = (cmd[1] - o2) * inv_tau
+    out[15] = (cmd[2] - o3) * inv_tau
+    out[16] = (cmd[3] - o4) * inv_tau
+
+
+def _derivative_applied(x, u, prm, d, out):  # noqa: ANN001 - compiled
+    """:func:`sitl_plant.dynamics.derivative` with a directly applied wrench ``u`` (4): the rotors hold."""
+    _body_derivative(x, u[0], u[1], u[2], u[3], prm, d, out)
+    for i in range(13, 17):
+        out[i] = 0.0
+
+
+def _body_derivative(x, u1, u2, u3, u4, prm, d, out):  # noqa: ANN001 - compiled
+    """The rigid body's derivative under the wrench (u1 [N], u2..u4 [N m]) and the rotors' power."""
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     pr, qr, rr = x[10], x[11], x[12]
     o1, o2, o3, o4 = x[13], x[14], x[15], x[16]
     w1, w2, w3, w4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
     m = prm[0]
-    kf = prm[5]
-    lkf = prm[4] * kf
-    e1, e2, e3, e4 = w1 * prm[15], w2 * prm[16], w3 * prm[17], w4 * prm[18]
-    u1 = kf * (e1 + e2 + e3 + e4)
-    u2 = lkf * (e4 - e2)
-    u3 = lkf * (e3 - e1)
-    u4 = prm[6] * (e1 - e2 + e3 - e4)
-    inv_tau = 1.0 / prm[10]
     thrust_acc = u1 / m
     bzx = 2.0 * (qx * qz + qw * qy)
     bzy = 2.0 * (qy * qz - qw * qx)
@@ -123,26 +139,23 @@ def _derivative(x, cmd, prm, d, out):  # noqa: ANN001 - compiled
     out[10] = tau_x / ixx + d[3]
     out[11] = tau_y / iyy + d[4]
     out[12] = tau_z / izz + d[5]
-    out[13] = (cmd[0] - o1) * inv_tau
-    out[14] = (cmd[1] - o2) * inv_tau
-    out[15] = (cmd[2] - o3) * inv_tau
-    out[16] = (cmd[3] - o4) * inv_tau
     out[17] = prm[6] * (w1 * o1 + w2 * o2 + w3 * o3 + w4 * o4)
 
 
-def _rk4(x, cmd, prm, h, d0, dm, d1, xn, k1, k2, k3, k4, tmp):  # noqa: ANN001 - compiled
+def _rk4(x, cmd, prm, h, d0, dm, d1, xn, k1, k2, k3, k4, tmp, applied=False):  # noqa: ANN001 - compiled
+    """One RK4 step of ``x`` into ``xn``: rotor commands ``cmd``, or with ``applied`` the wrench ``cmd``."""
     h2 = 0.5 * h
     n = x.shape[0]
-    _derivative(x, cmd, prm, d0, k1)
+    _stage(x, cmd, prm, d0, k1, applied)
     for i in range(n):
         tmp[i] = x[i] + h2 * k1[i]
-    _derivative(tmp, cmd, prm, dm, k2)
+    _stage(tmp, cmd, prm, dm, k2, applied)
     for i in range(n):
         tmp[i] = x[i] + h2 * k2[i]
-    _derivative(tmp, cmd, prm, dm, k3)
+    _stage(tmp, cmd, prm, dm, k3, applied)
     for i in range(n):
         tmp[i] = x[i] + h * k3[i]
-    _derivative(tmp, cmd, prm, d1, k4)
+    _stage(tmp, cmd, prm, d1, k4, applied)
     h6 = h / 6.0
     for i in range(n):
         xn[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
@@ -151,6 +164,22 @@ def _rk4(x, cmd, prm, h, d0, dm, d1, xn, k1, k2, k3, k4, tmp):  # noqa: ANN001 -
     xn[7] /= q
     xn[8] /= q
     xn[9] /= q
+
+
+def _stage(x, cmd, prm, d, out, applied):  # noqa: ANN001 - compiled
+    if applied:
+        _derivative_applied(x, cmd, prm, d, out)
+    else:
+        _derivative(x, cmd, prm, d, out)
+
+
+def _rk4_step(x, cmd, applied, prm, h, wind, xn):  # noqa: ANN001 - compiled
+    k1 = np.empty_like(x)
+    k2 = np.empty_like(x)
+    k3 = np.empty_like(x)
+    k4 = np.empty_like(x)
+    tmp = np.empty_like(x)
+    _rk4(x, cmd, prm, h, wind[0], wind[1], wind[2], xn, k1, k2, k3, k4, tmp, applied)
 
 
 def _mix(t, roll, pitch, yaw, m):  # noqa: ANN001 - compiled
@@ -494,6 +523,13 @@ def _position_steps(x, n, h, nav, prm, gains, pg, ctl, pctl, wind):  # noqa: ANN
     return done
 
 
+def physics_params(p: QuadParams, efficiency: Sequence[float] = (1.0, 1.0, 1.0, 1.0)) -> np.ndarray:
+    """The ``prm`` array (see the module doc) of airframe ``p`` with per-rotor ``efficiency`` (4, in [0, 1])."""
+    return np.array([p.mass_kg, p.ixx_kg_m2, p.iyy_kg_m2, p.izz_kg_m2, p.arm_length_m, p.kf_n_s2, p.km_n_m_s2,
+                     p.jr_kg_m2, p.omega_max_rad_s, p.omega_min_rad_s, p.motor_tau_s, p.drag_x_n_s_m,
+                     p.drag_y_n_s_m, p.drag_z_n_s_m, p.gravity_m_s2, *efficiency], dtype=float)
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) before flying, so no step ever waits for it."""
     if offboard_rate_steps is None:
@@ -512,7 +548,10 @@ def warm_up() -> None:
 
 
 if njit is not None:
+    _body_derivative = njit(cache=True)(_body_derivative)
     _derivative = njit(cache=True)(_derivative)
+    _derivative_applied = njit(cache=True)(_derivative_applied)
+    _stage = njit(cache=True)(_stage)
     _rk4 = njit(cache=True)(_rk4)
     _mix = njit(cache=True)(_mix)
     _desaturation_gain = njit(cache=True)(_desaturation_gain)
@@ -530,8 +569,10 @@ if njit is not None:
     _attitude_control = njit(cache=True)(_attitude_control)
     offboard_rate_steps = njit(cache=True)(_offboard_rate_steps)
     position_steps = njit(cache=True)(_position_steps)
+    rk4_step = njit(cache=True)(_rk4_step)
     AVAILABLE = True
 else:
     offboard_rate_steps = None
     position_steps = None
+    rk4_step = None
     AVAILABLE = False

@@ -10,9 +10,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mission import intake as intake_module
 from mission.analysis import Analysis, format_summary
 from mission.dashboard import History, plot_messages, render_png
-from mission import intake as intake_module
 from mission.intake import REASONS, Intake, Refused, decode
 from mission.record import McapRecorder
 from tests.unit.test_telemetry_analysis import flight
