@@ -545,6 +545,8 @@ def warm_up() -> None:
     nav[7] = 1.0  # heading north
     position_steps(x, 1, 1e-3, nav, prm, np.zeros(19), pg, np.zeros(CTL_SIZE), np.zeros(PCTL_SIZE),
                    np.zeros((1, 3, 6)))
+    for applied in (False, True):
+        rk4_step(x, np.zeros(4), applied, prm, 1e-3, np.zeros((3, 6)), np.empty(18))
 
 
 if njit is not None:

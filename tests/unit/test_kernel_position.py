@@ -106,5 +106,5 @@ def test_hypot_is_cpythons():
         assert hyp(x, y) == math.hypot(x, y), (x, y)
 
 
-def test_warm_up_runs_both_kernels():
+def test_warm_up_runs_every_kernel():
     kernel.warm_up()  # the plant calls it before flying; a failure here would stop the plant at start-up
