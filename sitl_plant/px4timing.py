@@ -200,8 +200,9 @@ class LinkScheduler:
         t_us = now_ms * 1000
         out: list[tuple[int, Sample | None]] = []
         for mid, clock, topic_name, p_seen in self._plan:
-            if not clock.due(t_us):
-                continue
+            last = clock.last_sent_us
+            if last is not None and (last > t_us or t_us - last <= clock.interval_us - INTERVAL_TOLERANCE_US):
+                continue  # not due (StreamClock.due, inlined: this loop runs for every stream at every step)
             sample = None
             if topic_name is not None:
                 sample = topics[topic_name].visible(now_ms, published_at < p_seen)

@@ -978,11 +978,14 @@ class Plant:
             # an answer leaves in the datagram of the first loop iteration at or after it is due.
             self._send_deferred(float(now))
             f = self.factory
+            self._newest_estimate()
+            newest_att, newest_pos = f.att, f.pos
             for link in self.links:
                 assert link.scheduler is not None
                 attitude: tuple[int, float, float, float, float, float, float] | None = None
                 for mid, sample in link.scheduler.iterate(now, link.rates_hz, self._topics):
-                    self._newest_estimate()
+                    # Each message carries the newest samples, but for the one its stream was sent for.
+                    f.att, f.pos = newest_att, newest_pos
                     if sample is not None:
                         if isinstance(sample.data, AttitudeEstimate):
                             f.att = sample.data
