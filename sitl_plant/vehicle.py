@@ -130,7 +130,8 @@ class Vehicle:
 
     def _compiled_rk4_step(self, x: list[float], omega_cmd: Sequence[float], wrench: Sequence[float] | None,
                            wind: tuple[dyn.Vec6, dyn.Vec6, dyn.Vec6]) -> list[float]:
-        """:func:`sitl_plant.dynamics.rk4_step` in :mod:`sitl_plant.kernel` (the same floats, 5x faster)."""
+        """:func:`sitl_plant.dynamics.rk4_step` in :mod:`sitl_plant.kernel`: the same floats, about 3x faster
+        (4 us against 12 us a step, the conversions to and from arrays included)."""
         p = self._params
         eff = self.rotor_efficiency
         of = self._kernel_prm_of
