@@ -12,7 +12,7 @@ so a step's RK4 stages see one value and a run is reproducible from its seed.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -121,6 +121,24 @@ class Turbulence:
         self._x = a * self._x + self.sigma * math.sqrt(1.0 - a * a) * float(self._rng.standard_normal())
 
 
+class Sum:
+    """Several axis models on one axis, added (in their order)."""
+
+    def __init__(self, models: Sequence[AxisModel]) -> None:
+        self.models = list(models)
+
+    def value(self, t_s: float) -> float:
+        return sum(m.value(t_s) for m in self.models)
+
+    def advance(self, t_s: float, h_s: float) -> None:
+        for m in self.models:
+            m.advance(t_s, h_s)
+
+
+TERM_CONSTANT, TERM_SINE, TERM_GUST = 0, 1, 2
+"""Kinds of the rows of :meth:`Wind.terms`."""
+
+
 class Wind:
     """Per-axis disturbance accelerations (missing axes are zero)."""
 
@@ -146,6 +164,27 @@ class Wind:
     def advance(self, t_s: float, h_s: float) -> None:
         for _, model in self._active:
             model.advance(t_s, h_s)
+
+    def terms(self) -> np.ndarray | None:
+        """The wind as rows ``(axis, models on the axis, kind, p1, p2, p3, p4)`` for a compiled
+        evaluation (:func:`sitl_plant.wind_kernel.wind_samples`), axis by axis in :attr:`axes`'
+        order and, on an axis of a :class:`Sum`, in the sum's order. Kinds: ``TERM_CONSTANT``
+        (magnitude), ``TERM_SINE`` (amplitude, frequency [Hz], phase [rad], offset),
+        ``TERM_GUST`` (magnitude, start [s], duration [s], rise [s]). None when a model is not a
+        pure function of time (:class:`Turbulence`, which draws as it advances) or not one of these."""
+        rows: list[tuple[float, ...]] = []
+        for axis, model in self._active:
+            models = model.models if isinstance(model, Sum) else [model]
+            for m in models:
+                if type(m) is Constant:
+                    rows.append((axis, len(models), TERM_CONSTANT, m.magnitude, 0.0, 0.0, 0.0))
+                elif type(m) is Sine:
+                    rows.append((axis, len(models), TERM_SINE, m.amplitude, m.frequency_hz, m.phase_rad, m.offset))
+                elif type(m) is StepGust:
+                    rows.append((axis, len(models), TERM_GUST, m.magnitude, m.start_s, m.duration_s, m.rise_s))
+                else:
+                    return None
+        return np.array(rows, dtype=float).reshape(len(rows), 7)
 
 
 def paper_wind(amplitude: float = 0.5) -> Wind:

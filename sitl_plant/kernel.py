@@ -531,7 +531,8 @@ def physics_params(p: QuadParams, efficiency: Sequence[float] = (1.0, 1.0, 1.0, 
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) before flying, so no step ever waits for it."""
+    """Compile (or load from numba's cache) every kernel of the plant (this module's and
+    :mod:`sitl_plant.wind_kernel`'s) before flying, so no step ever waits for one."""
     if offboard_rate_steps is None:
         return
     x = np.zeros(18)
@@ -547,6 +548,9 @@ def warm_up() -> None:
                    np.zeros((1, 3, 6)))
     for applied in (False, True):
         rk4_step(x, np.zeros(4), applied, prm, 1e-3, np.zeros((3, 6)), np.empty(18))
+    from sitl_plant import wind_kernel  # here, not at the top: it imports this module
+
+    wind_kernel.warm_up()
 
 
 if njit is not None:

@@ -41,7 +41,7 @@ from sitl_plant import autopilot as apm
 from sitl_plant import frames, kernel, protocol, px4timing
 from sitl_plant.airframe import ParameterError
 from sitl_plant.autopilot import AttitudeTarget, Autopilot, CommandResult
-from sitl_plant.disturbance import AXES, AxisModel, Sine, Turbulence, Wind
+from sitl_plant.disturbance import AXES, AxisModel, Sine, Sum, Turbulence, Wind
 from sitl_plant.estimator import AttitudeEstimate, Estimator, PositionEstimate
 from sitl_plant.faults import LinkFault, LinkFaults, RotorFault, SensorFault, SensorFaults, faults_of_link
 from sitl_plant.mavlink_io import DatagramDecoder, MAVLinkMessage
@@ -1034,20 +1034,6 @@ def _param_name(raw: object) -> str:
     return str(raw).split("\x00", 1)[0]
 
 
-class _Sum:
-    """Several axis models on one axis, added."""
-
-    def __init__(self, models: Sequence[AxisModel]) -> None:
-        self.models = list(models)
-
-    def value(self, t_s: float) -> float:
-        return sum(m.value(t_s) for m in self.models)
-
-    def advance(self, t_s: float, h_s: float) -> None:
-        for m in self.models:
-            m.advance(t_s, h_s)
-
-
 def wind_from_params(params: ParamTable, base: Mapping[str, AxisModel], rng: np.random.Generator) -> Wind:
     """``base`` (from ``--wind``) plus the SIM_WIND_* sine and the SIM_TURB_* turbulence."""
     per_axis: dict[str, list[AxisModel]] = {a: [m] for a, m in base.items()}
@@ -1062,4 +1048,4 @@ def wind_from_params(params: ParamTable, base: Mapping[str, AxisModel], rng: np.
         for i, axis in enumerate(AXES):
             if int(params["SIM_TURB_AXES"]) & (1 << i):
                 per_axis.setdefault(axis, []).append(Turbulence(sigma, params["SIM_TURB_TAU"], rng))
-    return Wind({a: (ms[0] if len(ms) == 1 else _Sum(ms)) for a, ms in per_axis.items()})
+    return Wind({a: (ms[0] if len(ms) == 1 else Sum(ms)) for a, ms in per_axis.items()})

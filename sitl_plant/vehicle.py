@@ -23,7 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from sitl_plant import dynamics as dyn
-from sitl_plant import kernel
+from sitl_plant import kernel, wind_kernel
 from sitl_plant.airframe import ParameterError, QuadParams
 from sitl_plant.disturbance import Wind
 
@@ -64,6 +64,9 @@ class Vehicle:
         """Simulated time at which the wind clock reads 0; None keeps the air calm."""
         self._wind_pending: list[tuple[dyn.Vec6, dyn.Vec6, dyn.Vec6]] = []
         self._calm = np.zeros((4, 3, 6))
+        self._wind_terms: np.ndarray | None = None
+        self._wind_terms_of: Wind | None = None
+        """The wind :attr:`_wind_terms` were made from (they are remade when :attr:`wind` is replaced)."""
         self.x = list(state) if state is not None else dyn.initial_state()
         if len(self.x) != dyn.STATE_SIZE:
             raise ValueError(f"state must have {dyn.STATE_SIZE} entries, got {len(self.x)}")
@@ -176,14 +179,25 @@ class Vehicle:
     def wind_samples(self, n: int) -> np.ndarray:
         """The disturbance of the next ``n`` steps, shape (n, 3, 6), without consuming them.
 
-        The samples stay pending, in order, until :meth:`commit_steps` or the next
-        steps consume them, so a stateful wind (turbulence) draws each step once.
+        A wind that is a pure function of time is computed in one compiled call
+        (:mod:`sitl_plant.wind_kernel`). Any other (turbulence) is sampled step by step, and
+        the samples stay pending, in order, until :meth:`commit_steps` or the next steps
+        consume them, so it draws each step once.
         """
         if self.wind.is_calm or self.wind_start_s is None:
             if len(self._calm) < n:
                 self._calm = np.zeros((n, 3, 6))
             return self._calm[:n]
         pending = self._wind_pending
+        if not pending and wind_kernel.wind_samples is not None:
+            if self._wind_terms_of is not self.wind:
+                self._wind_terms = self.wind.terms()
+                self._wind_terms_of = self.wind
+            if self._wind_terms is not None:  # a pure function of time: nothing to keep pending
+                out = np.empty((n, 3, 6))
+                wind_kernel.wind_samples(self._wind_terms, self.steps - round(self.wind_start_s / self.dt_s),
+                                         self.dt_s, out)
+                return out
         while len(pending) < n:
             pending.append(self._wind_sample(self.steps + len(pending)))
         return np.array(pending[:n], dtype=float)
