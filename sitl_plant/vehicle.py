@@ -109,14 +109,19 @@ class Vehicle:
 
     def _advance(self, omega_cmd: Sequence[float], wrench: Sequence[float] | None) -> None:
         h = self.dt_s
-        d0, dm, d1 = self._wind_pending.pop(0) if self._wind_pending else self._wind_sample(self.steps)
         x = self.x
         thrust = None if wrench is None else wrench[0]
-        held = self.on_ground and dyn.vertical_acceleration(x, self.params, d0[2], thrust) <= 0.0
-        if kernel.AVAILABLE:
-            xn = self._compiled_rk4_step(x, omega_cmd, wrench, (d0, dm, d1))
+        timed = self._timed_wind(1) if kernel.AVAILABLE else None
+        if timed is not None:
+            held = self.on_ground and dyn.vertical_acceleration(x, self.params, float(timed[0, 0, 2]), thrust) <= 0.0
+            xn = self._compiled_rk4_step(x, omega_cmd, wrench, timed[0])
         else:
-            xn = dyn.rk4_step(x, omega_cmd, self.params, h, d0, dm, d1, wrench, self.rotor_efficiency)
+            d0, dm, d1 = self._wind_pending.pop(0) if self._wind_pending else self._wind_sample(self.steps)
+            held = self.on_ground and dyn.vertical_acceleration(x, self.params, d0[2], thrust) <= 0.0
+            if kernel.AVAILABLE:
+                xn = self._compiled_rk4_step(x, omega_cmd, wrench, np.array((d0, dm, d1)))
+            else:
+                xn = dyn.rk4_step(x, omega_cmd, self.params, h, d0, dm, d1, wrench, self.rotor_efficiency)
         if held:
             # The ground carries the vehicle: only the rotors (and their energy) evolve.
             xn[: dyn.W1] = x[: dyn.W1]
@@ -132,9 +137,10 @@ class Vehicle:
         self.t_s = self.steps * h
 
     def _compiled_rk4_step(self, x: list[float], omega_cmd: Sequence[float], wrench: Sequence[float] | None,
-                           wind: tuple[dyn.Vec6, dyn.Vec6, dyn.Vec6]) -> list[float]:
+                           wind: np.ndarray) -> list[float]:
         """:func:`sitl_plant.dynamics.rk4_step` in :mod:`sitl_plant.kernel`: the same floats, about 3x faster
-        (4 us against 12 us a step, the conversions to and from arrays included)."""
+        (4 us against 12 us a step, the conversions to and from arrays included). ``wind``: the step's
+        disturbance at its start, middle and end (3, 6)."""
         p = self._params
         eff = self.rotor_efficiency
         of = self._kernel_prm_of
@@ -144,7 +150,7 @@ class Vehicle:
         xn = np.empty(dyn.STATE_SIZE)
         assert kernel.rk4_step is not None
         kernel.rk4_step(np.array(x), np.array(omega_cmd if wrench is None else wrench, dtype=float), wrench is not None,
-                        self._kernel_prm, self.dt_s, np.array(wind), xn)
+                        self._kernel_prm, self.dt_s, wind, xn)
         return xn.tolist()
 
     def _wind_sample(self, step: int) -> tuple[dyn.Vec6, dyn.Vec6, dyn.Vec6]:
@@ -184,23 +190,31 @@ class Vehicle:
         the samples stay pending, in order, until :meth:`commit_steps` or the next steps
         consume them, so it draws each step once.
         """
+        timed = self._timed_wind(n)
+        if timed is not None:
+            return timed
+        pending = self._wind_pending
+        while len(pending) < n:
+            pending.append(self._wind_sample(self.steps + len(pending)))
+        return np.array(pending[:n], dtype=float)
+
+    def _timed_wind(self, n: int) -> np.ndarray | None:
+        """The disturbance of the next ``n`` steps (n, 3, 6) when nothing needs drawing for it: calm air,
+        or (compiled) a wind that is a pure function of time with no samples pending. None otherwise."""
         if self.wind.is_calm or self.wind_start_s is None:
             if len(self._calm) < n:
                 self._calm = np.zeros((n, 3, 6))
             return self._calm[:n]
-        pending = self._wind_pending
-        if not pending and wind_kernel.wind_samples is not None:
-            if self._wind_terms_of is not self.wind:
-                self._wind_terms = self.wind.terms()
-                self._wind_terms_of = self.wind
-            if self._wind_terms is not None:  # a pure function of time: nothing to keep pending
-                out = np.empty((n, 3, 6))
-                wind_kernel.wind_samples(self._wind_terms, self.steps - round(self.wind_start_s / self.dt_s),
-                                         self.dt_s, out)
-                return out
-        while len(pending) < n:
-            pending.append(self._wind_sample(self.steps + len(pending)))
-        return np.array(pending[:n], dtype=float)
+        if self._wind_pending or wind_kernel.wind_samples is None:
+            return None
+        if self._wind_terms_of is not self.wind:
+            self._wind_terms = self.wind.terms()
+            self._wind_terms_of = self.wind
+        if self._wind_terms is None:
+            return None
+        out = np.empty((n, 3, 6))
+        wind_kernel.wind_samples(self._wind_terms, self.steps - round(self.wind_start_s / self.dt_s), self.dt_s, out)
+        return out
 
     def commit_steps(self, k: int, state: list[float], accel: tuple[float, float, float]) -> None:
         """Accept ``k`` airborne steps computed elsewhere (the compiled kernel)."""

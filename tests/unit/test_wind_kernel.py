@@ -101,3 +101,24 @@ def test_a_flight_on_compiled_wind_is_the_flight_on_the_reference(wind, monkeypa
     assert len(compiled) == len(reference) > 500
     assert all(a == b for a, b in zip(compiled, reference))
     assert not all(math.isclose(compiled[0][i], compiled[-1][i]) for i in range(3))  # it flew
+
+
+def _steps_on_wrench(wind: Wind) -> list[list[float]]:
+    v = Vehicle(QuadParams(), wind, wind_start_s=0.01)
+    weight = v.params.mass_kg * v.params.gravity_m_s2
+    states = []
+    for k in range(3000):  # on the ground, a climb, a roll torque, and back down to the ground
+        thrust = weight * (0.9 if k < 200 else 1.2 if k < 1500 else 0.7)
+        v.step_wrench((thrust, 0.002 if 500 <= k < 700 else 0.0, 0.0, 0.0))
+        states.append(list(v.x))
+    return states
+
+
+@pytest.mark.parametrize("wind", [paper_wind(), Wind({"z": Sum([Constant(-0.3), StepGust(2.0, 0.5, 1.0, 0.2)])})],
+                         ids=["paper", "sum"])
+def test_single_steps_on_compiled_wind_are_the_reference_ones(wind, monkeypatch):
+    compiled = _steps_on_wrench(wind)
+    monkeypatch.setattr(wind_kernel, "wind_samples", None)
+    reference = _steps_on_wrench(wind)
+    assert compiled == reference
+    assert max(s[2] for s in compiled) > 0.1  # it left the ground
