@@ -57,6 +57,13 @@ tests/unit/test_estimator.py):
   first-order one (the small rough part), plus a little white noise; yaw: first
   order plus the white noise. Body rates carry a small white noise (the filtered
   gyro).
+
+The code below is the reference. With numba (``sitl_plant.kernel.AVAILABLE``) an
+:class:`Estimator` runs the same steps, operation for operation, in
+:func:`sitl_plant.kernel.estimate_attitude` and :func:`~sitl_plant.kernel.estimate_position`
+on one array of the processes' states, and draws the same normals from the same
+generator in the same order: the estimates are the same to the bit
+(tests/unit/test_estimator_kernel.py).
 """
 
 from __future__ import annotations
@@ -65,6 +72,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from sitl_plant import kernel
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -241,14 +250,19 @@ def _wrap(a: float) -> float:
 
 class Estimator:
     """Truth in, estimate out: call :meth:`attitude` per IMU sample and :meth:`position`
-    per estimator update, with non-decreasing times."""
+    per estimator update, with non-decreasing times.
 
-    def __init__(self, rng: np.random.Generator, model: ErrorModel = PX4_SIH) -> None:
+    ``compiled`` runs the compiled kernel (default: when it is available) or, False, the
+    reference code; both give the same estimates from the same generator."""
+
+    def __init__(self, rng: np.random.Generator, model: ErrorModel = PX4_SIH, compiled: bool | None = None) -> None:
+        if compiled and not kernel.AVAILABLE:
+            raise ValueError("the compiled estimator needs numba (and SITL_PLANT_PURE_PYTHON unset)")
         self.model = model
         self._rng = rng
         lo, hi = model.ground_offset_m
         self.ground_offset_m = float(rng.uniform(lo, hi)) if hi > lo else lo
-        self.bias_m = self.ground_offset_m
+        self._bias_m = self.ground_offset_m
         self._alt = _Cascade(model.alt_drift_std_m, model.alt_drift_corr_s, 3)
         self._alt_wander = _Cascade(model.alt_wander_std_m, model.alt_wander_corr_s, 2)
         self._xy = (_Cascade(model.xy_drift_std_m, model.xy_drift_corr_s, 3),
@@ -272,15 +286,64 @@ class Estimator:
             gm.x = gm.std * ni
         self._t_att_ms: int | None = None
         self._t_pos_ms: int | None = None
+        self._state: np.ndarray | None = None
+        """The compiled path's processes (layout: ``kernel.EST_*``); then the objects above are
+        brought up to date only when read (:meth:`_sync`)."""
+        if kernel.AVAILABLE if compiled is None else compiled:
+            self._state = self._to_array()
+            self._n_att = np.empty(11)
+            self._n_pos = np.empty(5)
+
+    def _blocks(self) -> tuple[tuple[int, _Cascade | _GaussMarkov], ...]:
+        """Each error process and where its block starts in the compiled path's array."""
+        return ((kernel.EST_TILT, self._tilt[0]), (kernel.EST_TILT + 4, self._tilt[1]),
+                (kernel.EST_TILT_WANDER, self._tilt_wander[0]), (kernel.EST_TILT_WANDER + 3, self._tilt_wander[1]),
+                (kernel.EST_YAW, self._yaw), (kernel.EST_ALT, self._alt), (kernel.EST_XY, self._xy[0]),
+                (kernel.EST_XY + 5, self._xy[1]), (kernel.EST_ALT_WANDER, self._alt_wander),
+                (kernel.EST_ALT_NOISE, self._alt_noise))
+
+    def _to_array(self) -> np.ndarray:
+        s = np.zeros(kernel.EST_SIZE)
+        for i, p in self._blocks():
+            block = [p.a, p.s1, *p.x] if isinstance(p, _Cascade) else [p.tau, p.std, p.x]
+            s[i:i + len(block)] = block
+        m = self.model
+        s[kernel.EST_ATTITUDE_WHITE] = m.attitude_white_rad
+        s[kernel.EST_RATE_WHITE] = m.rate_white_rad_s
+        s[kernel.EST_BIAS] = self._bias_m
+        s[kernel.EST_GROUND_OFFSET] = self.ground_offset_m
+        s[kernel.EST_FLIGHT_BIAS] = m.flight_bias_m
+        s[kernel.EST_BIAS_TAU] = m.bias_tau_s
+        return s
+
+    def _sync(self) -> None:
+        """Compiled path: copy the array's states into the process objects and the bias."""
+        s = self._state
+        if s is None:
+            return
+        for i, p in self._blocks():
+            if isinstance(p, _Cascade):
+                p.x = s[i + 2:i + 2 + len(p.x)].tolist()
+            else:
+                p.x = float(s[i + 2])
+        self._bias_m = float(s[kernel.EST_BIAS])
 
     # --- the error itself ----------------------------------------------------------
     @property
+    def bias_m(self) -> float:
+        """The altitude bias (estimate above truth) [m], as of the last position sample."""
+        self._sync()
+        return self._bias_m
+
+    @property
     def altitude_error_m(self) -> float:
         """Estimate minus truth of the altitude (up) [m], as of the last position sample."""
-        return self.bias_m + self._alt.value + self._alt_wander.value + self._alt_noise.value
+        self._sync()
+        return self._bias_m + self._alt.value + self._alt_wander.value + self._alt_noise.value
 
     def attitude_error_rad(self) -> Vec3:
         """Roll, pitch, yaw errors without their white noise [rad], as of the last attitude sample."""
+        self._sync()
         return (self._tilt[0].value + self._tilt_wander[0].x, self._tilt[1].value + self._tilt_wander[1].x,
                 self._yaw.x)
 
@@ -297,6 +360,10 @@ class Estimator:
         """The attitude estimate at ``t_ms`` from the true Euler angles and body rates (NED/FRD)."""
         h = self._dt(self._t_att_ms, t_ms, "attitude")
         self._t_att_ms = t_ms
+        if self._state is not None:
+            self._rng.standard_normal(out=self._n_att)
+            e, q, r = kernel.estimate_attitude(self._state, h, self._n_att, euler_rad, rates_rad_s)
+            return AttitudeEstimate(t_ms, e, q, r)
         m = self.model
         n = self._rng.standard_normal(11).tolist()  # Python floats: numpy scalars make every operation slow
         if h > 0.0:
@@ -319,14 +386,19 @@ class Estimator:
         flight bias)."""
         h = self._dt(self._t_pos_ms, t_ms, "position")
         self._t_pos_ms = t_ms
+        if self._state is not None:
+            if h > 0.0:
+                self._rng.standard_normal(out=self._n_pos)
+            pos, vel = kernel.estimate_position(self._state, h, self._n_pos, position_m, velocity_m_s, landed)
+            return PositionEstimate(t_ms, pos, vel)
         m = self.model
         target = self.ground_offset_m if landed else m.flight_bias_m
         bias_rate = 0.0
         if h > 0.0:
             n = self._rng.standard_normal(5).tolist()
             phi = math.exp(-h / m.bias_tau_s)
-            self.bias_m = target + (self.bias_m - target) * phi
-            bias_rate = (target - self.bias_m) / m.bias_tau_s
+            self._bias_m = target + (self._bias_m - target) * phi
+            bias_rate = (target - self._bias_m) / m.bias_tau_s
             self._alt.step(h, n[0])
             self._xy[0].step(h, n[1])
             self._xy[1].step(h, n[2])

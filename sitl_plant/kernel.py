@@ -88,6 +88,39 @@ POS_GAINS_SIZE = 21
 PCTL_SIZE = 12
 
 
+# The estimator's array (:class:`sitl_plant.estimator.Estimator`): its error processes' parameters and
+# states, where each block starts. A cascade of order k takes 2 + k values (rate a [1/s], the first
+# stage's std, the stages x1..xk), a first-order process 3 (time constant [s], std, value).
+EST_TILT = 0
+"""The slow roll and pitch errors: two cascades of order 2 [rad]."""
+EST_TILT_WANDER = 8
+"""The roll and pitch errors' first-order parts [rad], two processes."""
+EST_YAW = 14
+"""The yaw error, first order [rad]."""
+EST_ATTITUDE_WHITE = 17
+"""Std of the white noise on each Euler angle [rad]."""
+EST_RATE_WHITE = 18
+"""Std of the white noise on each body rate [rad/s]."""
+EST_ALT = 19
+"""The altitude drift: a cascade of order 3 [m]."""
+EST_XY = 24
+"""The north and east drifts: two cascades of order 3 [m]."""
+EST_ALT_WANDER = 34
+"""The altitude wander: a cascade of order 2 [m]."""
+EST_ALT_NOISE = 38
+"""The altitude error of the position alone: a cascade of order 2 [m]."""
+EST_BIAS = 42
+"""The altitude bias [m]."""
+EST_GROUND_OFFSET = 43
+"""The bias' target on the ground [m]."""
+EST_FLIGHT_BIAS = 44
+"""The bias' target in the air [m]."""
+EST_BIAS_TAU = 45
+"""The bias' time constant [s]."""
+EST_SIZE = 46
+"""Length of the estimator's array."""
+
+
 def _derivative(x, cmd, prm, d, out):  # noqa: ANN001 - compiled
     o1, o2, o3, o4 = x[13], x[14], x[15], x[16]
     w1, w2, w3, w4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
@@ -523,6 +556,92 @@ def _position_steps(x, n, h, nav, prm, gains, pg, ctl, pctl, wind):  # noqa: ANN
     return done
 
 
+def _cascade_step(s, i, order, h, n):  # noqa: ANN001 - compiled
+    """:meth:`sitl_plant.estimator._Cascade.step` of the cascade of ``order`` stages at ``s[i]``, in place."""
+    a = s[i]
+    x = i + 2
+    phi = math.exp(-a * h)
+    x1 = phi * s[x] + s[i + 1] * math.sqrt(1.0 - phi * phi) * n
+    ah = a * h
+    for k in range(order - 1, 0, -1):  # the last stage first: each reads the stages before it as they were
+        acc, term = 0.0, 1.0
+        for j in range(k, 0, -1):
+            acc += (s[x + j] - x1) * term
+            term *= ah / (k - j + 1)
+        s[x + k] = x1 + phi * acc
+    s[x] = x1
+
+
+def _cascade_rate(s, i, order):  # noqa: ANN001 - compiled
+    """:attr:`sitl_plant.estimator._Cascade.rate` of the cascade at ``s[i]``."""
+    return s[i] * (s[i + order] - s[i + order + 1])
+
+
+def _gauss_markov_step(s, i, h, n):  # noqa: ANN001 - compiled
+    """:meth:`sitl_plant.estimator._GaussMarkov.step` of the process at ``s[i]``, in place."""
+    phi = math.exp(-h / s[i])
+    s[i + 2] = phi * s[i + 2] + s[i + 1] * math.sqrt(1.0 - phi * phi) * n
+
+
+def _wrap_angle(a):  # noqa: ANN001 - compiled
+    """:func:`sitl_plant.estimator._wrap` (numba's float ``%`` is Python's: the divisor's sign)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _euler_to_quaternion(roll, pitch, yaw):  # noqa: ANN001 - compiled
+    """:func:`sitl_plant.estimator.euler_to_quaternion`."""
+    cr, sr = math.cos(roll / 2.0), math.sin(roll / 2.0)
+    cp, sp = math.cos(pitch / 2.0), math.sin(pitch / 2.0)
+    cy, sy = math.cos(yaw / 2.0), math.sin(yaw / 2.0)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def _estimate_attitude(s, h, n, euler, rates):  # noqa: ANN001 - compiled
+    """:meth:`sitl_plant.estimator.Estimator.attitude` after its time check: the error processes
+    stepped by ``h`` [s] (none if 0) with ``n[0:5]``, the white noise from ``n[5:11]``.
+    Returns the Euler angles, quaternion and body rates."""
+    if h > 0.0:
+        _cascade_step(s, EST_TILT, 2, h, n[0])
+        _cascade_step(s, EST_TILT + 4, 2, h, n[1])
+        _gauss_markov_step(s, EST_TILT_WANDER, h, n[2])
+        _gauss_markov_step(s, EST_TILT_WANDER + 3, h, n[3])
+        _gauss_markov_step(s, EST_YAW, h, n[4])
+    e_roll = s[EST_TILT + 3] + s[EST_TILT_WANDER + 2]
+    e_pitch = s[EST_TILT + 7] + s[EST_TILT_WANDER + 5]
+    e_yaw = s[EST_YAW + 2]
+    w = s[EST_ATTITUDE_WHITE]
+    roll = euler[0] + e_roll + w * n[5]
+    pitch = euler[1] + e_pitch + w * n[6]
+    yaw = _wrap_angle(euler[2] + e_yaw + w * n[7])
+    r = s[EST_RATE_WHITE]
+    return ((roll, pitch, yaw), _euler_to_quaternion(roll, pitch, yaw),
+            (rates[0] + r * n[8], rates[1] + r * n[9], rates[2] + r * n[10]))
+
+
+def _estimate_position(s, h, n, position, velocity, landed):  # noqa: ANN001 - compiled
+    """:meth:`sitl_plant.estimator.Estimator.position` after its time check: the bias and the
+    error processes stepped by ``h`` [s] with ``n[0:5]`` (none, and ``n`` unread, if 0).
+    Returns the position and velocity."""
+    target = s[EST_GROUND_OFFSET] if landed else s[EST_FLIGHT_BIAS]
+    bias_rate = 0.0
+    if h > 0.0:
+        tau = s[EST_BIAS_TAU]
+        phi = math.exp(-h / tau)
+        s[EST_BIAS] = target + (s[EST_BIAS] - target) * phi
+        bias_rate = (target - s[EST_BIAS]) / tau
+        _cascade_step(s, EST_ALT, 3, h, n[0])
+        _cascade_step(s, EST_XY, 3, h, n[1])
+        _cascade_step(s, EST_XY + 5, 3, h, n[2])
+        _cascade_step(s, EST_ALT_WANDER, 2, h, n[3])
+        _cascade_step(s, EST_ALT_NOISE, 2, h, n[4])
+    up_err = s[EST_BIAS] + s[EST_ALT + 4] + s[EST_ALT_WANDER + 3] + s[EST_ALT_NOISE + 3]
+    up_rate = bias_rate + _cascade_rate(s, EST_ALT, 3) + _cascade_rate(s, EST_ALT_WANDER, 2)
+    return ((position[0] + s[EST_XY + 4], position[1] + s[EST_XY + 9], position[2] - up_err),
+            (velocity[0] + _cascade_rate(s, EST_XY, 3), velocity[1] + _cascade_rate(s, EST_XY + 5, 3),
+             velocity[2] - up_rate))
+
+
 def physics_params(p: QuadParams, efficiency: Sequence[float] = (1.0, 1.0, 1.0, 1.0)) -> np.ndarray:
     """The ``prm`` array (see the module doc) of airframe ``p`` with per-rotor ``efficiency`` (4, in [0, 1])."""
     return np.array([p.mass_kg, p.ixx_kg_m2, p.iyy_kg_m2, p.izz_kg_m2, p.arm_length_m, p.kf_n_s2, p.km_n_m_s2,
@@ -547,6 +666,10 @@ def warm_up() -> None:
                    np.zeros((1, 3, 6)))
     for applied in (False, True):
         rk4_step(x, np.zeros(4), applied, prm, 1e-3, np.zeros((3, 6)), np.empty(18))
+    est = np.ones(EST_SIZE)
+    estimate_attitude(est, 4e-3, np.zeros(11), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for landed in (False, True):
+        estimate_position(est, 8e-3, np.zeros(5), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), landed)
 
 
 if njit is not None:
@@ -572,9 +695,18 @@ if njit is not None:
     offboard_rate_steps = njit(cache=True)(_offboard_rate_steps)
     position_steps = njit(cache=True)(_position_steps)
     rk4_step = njit(cache=True)(_rk4_step)
+    _cascade_step = njit(cache=True)(_cascade_step)
+    _cascade_rate = njit(cache=True)(_cascade_rate)
+    _gauss_markov_step = njit(cache=True)(_gauss_markov_step)
+    _wrap_angle = njit(cache=True)(_wrap_angle)
+    _euler_to_quaternion = njit(cache=True)(_euler_to_quaternion)
+    estimate_attitude = njit(cache=True)(_estimate_attitude)
+    estimate_position = njit(cache=True)(_estimate_position)
     AVAILABLE = True
 else:
     offboard_rate_steps = None
     position_steps = None
     rk4_step = None
+    estimate_attitude = None
+    estimate_position = None
     AVAILABLE = False
