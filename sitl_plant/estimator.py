@@ -69,6 +69,7 @@ generator in the same order: the estimates are the same to the bit
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -188,7 +189,7 @@ class _Cascade:
         self.s1 = std / math.sqrt(_CASCADE_LAST_VAR[order])  # first stage's std
         self.x = [0.0] * order
 
-    def start(self, n: np.ndarray) -> None:
+    def start(self, n: Sequence[float]) -> None:
         """Draw the stationary state from ``order`` standard normals."""
         self.x = [self.s1 * sum(c * ni for c, ni in zip(row, n)) for row in _CASCADE_CHOL[len(self.x)]]
 
@@ -268,7 +269,7 @@ class Estimator:
         self._xy = (_Cascade(model.xy_drift_std_m, model.xy_drift_corr_s, 3),
                     _Cascade(model.xy_drift_std_m, model.xy_drift_corr_s, 3))
         self._alt_noise = _Cascade(model.alt_position_noise_std_m, model.alt_position_noise_corr_s, 2)
-        n = rng.standard_normal(13)
+        n = rng.standard_normal(13).tolist()  # Python floats, and so every state after them
         self._alt.start(n[0:3])
         self._alt_wander.start(n[3:5])
         self._xy[0].start(n[5:8])
@@ -279,7 +280,7 @@ class Estimator:
         self._tilt_wander = (_GaussMarkov(model.tilt_wander_std_rad, model.tilt_wander_corr_s),
                              _GaussMarkov(model.tilt_wander_std_rad, model.tilt_wander_corr_s))
         self._yaw = _GaussMarkov(model.yaw_std_rad, model.yaw_corr_s)
-        n = rng.standard_normal(7)
+        n = rng.standard_normal(7).tolist()
         self._tilt[0].start(n[0:2])
         self._tilt[1].start(n[2:4])
         for gm, ni in zip((*self._tilt_wander, self._yaw), n[4:7]):

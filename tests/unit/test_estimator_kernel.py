@@ -70,9 +70,9 @@ def test_compiled_and_reference_estimates_are_identical(model, seed):
     for i, (a, b) in enumerate(zip(trail_ref, trail_fast)):
         assert a == b, (i, samples[i], a, b)
     assert len(trail_fast) == len(samples)
-    # Python numbers out, as the reference gives them
-    assert {type(v) for row in trail_fast for part in row[1:] for v in (part if isinstance(part, tuple) else (part,))} \
-        == {float}
+    for trail in (trail_ref, trail_fast):  # Python numbers out, in both
+        assert {type(v) for row in trail for part in row[1:] for v in (part if isinstance(part, tuple) else (part,))} \
+            == {float}
     # the same draws: both generators are left in the same state
     assert fast._rng.bit_generator.state == ref._rng.bit_generator.state
     # the yaw was wrapped from far outside, negative and positive
