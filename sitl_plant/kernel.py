@@ -18,6 +18,13 @@ results (tests compare them); both stop before a step that ends below the ground
 leaving the controller state as it was before that step. They are used only when
 numba is importable and ``SITL_PLANT_PURE_PYTHON`` is not set.
 
+:func:`estimate_attitude` and :func:`estimate_position` are the px4 profile's estimator
+(:class:`sitl_plant.estimator.Estimator`, its code the reference) after its time check,
+on the normals it drew: the same operations in the same order (Python's float ``%``
+included), so the same estimates to the bit (tests compare with ``==``). Per call, with
+the draw and the result built, min of 7 timeit, alternated at a load of 2 on 2 cores:
+attitude 2.3-3.9 us against 6.6-11.3 us, position 2.1-3.3 us against 9.6-16.3 us.
+
 Array layouts (float64):
 
 * ``x``: the vehicle state of :mod:`sitl_plant.dynamics` (18), updated in place;
@@ -37,7 +44,9 @@ Array layouts (float64):
   the largest horizontal acceleration ``g tan(MPC_TILTMAX_AIR)`` [m/s^2], the attitude P
   gains (3), the rate limits [rad/s] (3) (21);
 * ``pctl`` (position modes): velocity integral (3), previous velocity (3), has previous
-  velocity, thrust and attitude setpoint (4, NED) of the last step (12), updated in place.
+  velocity, thrust and attitude setpoint (4, NED) of the last step (12), updated in place;
+* ``s`` (estimator): its error processes' parameters and states and the altitude bias, laid
+  out by the ``EST_*`` offsets below (:data:`EST_SIZE` values), updated in place.
 """
 
 from __future__ import annotations
