@@ -36,6 +36,7 @@ import logging
 import math
 import os
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import TypeAlias
 
@@ -217,9 +218,42 @@ def clamp_int_fields(msg: Message) -> None:
             setattr(msg, name, clamp_int(v, ftype))
 
 
-def _wire_types(cls: type[Message]) -> list[str]:
-    by_name = dict(zip(cls.fieldnames, cls.fieldtypes))
-    return [by_name[n] for n in cls.ordered_fieldnames]
+_WIRE_LAYOUTS: dict[type[Message], tuple[tuple[tuple[str, int], ...], tuple[str, ...]]] = {}
+
+
+def _wire_layout(cls: type[Message]) -> tuple[tuple[tuple[str, int], ...], tuple[str, ...]]:
+    """The packed values of ``cls`` in wire order: per field its name and count of values (an
+    array's length; 0 for a scalar and for a ``char`` array, packed as one ``bytes``), and the
+    MAVLink type of each value, arrays flattened."""
+    layout = _WIRE_LAYOUTS.get(cls)
+    if layout is None:
+        by_name = dict(zip(cls.fieldnames, cls.fieldtypes))
+        counts = tuple((name, 0 if by_name[name] == "char" else n)
+                       for name, n in zip(cls.ordered_fieldnames, cls.array_lengths))
+        types = tuple(by_name[name] for name, n in counts for _ in range(n or 1))
+        layout = _WIRE_LAYOUTS[cls] = (counts, types)
+    return layout
+
+
+def message_from_wire(cls: type[Message], values: Sequence[object]) -> Message:
+    """The message ``cls`` of ``values``, its field values in wire order (``cls.ordered_fieldnames``)
+    with arrays flattened: what :meth:`Encoder.pack_scalars` takes, as a message object.
+
+    Raises ValueError when ``values`` is not one value per packed value of ``cls``.
+    """
+    counts, types = _wire_layout(cls)
+    if len(values) != len(types):
+        raise ValueError(f"{cls.msgname}: {len(values)} values for {len(types)}")
+    kwargs: dict[str, object] = {}
+    i = 0
+    for name, n in counts:
+        if n:
+            kwargs[name] = list(values[i:i + n])
+            i += n
+        else:
+            kwargs[name] = values[i]
+            i += 1
+    return cls(**kwargs)
 
 
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
@@ -258,18 +292,20 @@ class Encoder:
         return self._finish(bytes(head[:10]), bytes(head[10:]), msg.crc_extra)
 
     def pack_scalars(self, cls: type[Message], *values: float) -> bytes:
-        """The frame ``cls(*values).pack()`` would give, for a message of scalar fields only.
+        """The frame :meth:`pack` gives for ``message_from_wire(cls, values)``, without building
+        the message object: the streams sent every control tick use it.
 
-        ``values`` in wire order (``cls.ordered_fieldnames``). The same bytes as
-        pymavlink's packer (MAVLink 2, trailing zeros trimmed), without building the
-        message object: the streams sent every control tick use it.
+        ``values`` in wire order (``cls.ordered_fieldnames``), arrays flattened (ODOMETRY's
+        ``q`` as its 4 values in place). The same bytes as pymavlink's packer (MAVLink 2,
+        trailing zeros trimmed), saturated alike (:func:`clamp_int` of every value when
+        one is out of its type's range and ``saturate`` is set).
         """
         try:
             payload = cls.unpacker.pack(*values)
         except _PACK_ERRORS:
             if not self.saturate:
                 raise
-            payload = cls.unpacker.pack(*(clamp_int(v, t) for v, t in zip(values, _wire_types(cls))))
+            payload = cls.unpacker.pack(*(clamp_int(v, t) for v, t in zip(values, _wire_layout(cls)[1])))
         return self.pack_payload(cls.id, cls.crc_extra, payload)
 
     def pack_payload(self, msg_id: int, crc_extra: int, payload: bytes) -> bytes:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import struct
 
 import pytest
 
 from companion.mavlink_io import MavlinkCodec
-from mavwire.codec import Encoder, FrameParser, InputStats, mavlink, split_v2
+from mavwire.codec import Encoder, FrameParser, InputStats, mavlink, message_from_wire, split_v2
 from mavwire.errors import WireInputError
 from mavwire.link import parse_endpoint
 from mavwire.signing import Signer, Verdict, unix_to_signing_time
@@ -51,6 +52,32 @@ def test_an_out_of_range_field_raises_unless_the_encoder_saturates():
     with pytest.raises(struct.error):
         Encoder(1, 1).pack(msg)
     assert DatagramDecoder(InputStats()).decode(Encoder(1, 1, saturate=True).pack(msg))[0].vx == 32767
+
+
+def test_pack_scalars_clamps_array_values_by_their_own_type():
+    """ODOMETRY's values out of range in its arrays and in the uint8/int8 fields after them."""
+    cls = mavlink.MAVLink_odometry_message
+    values = (2**70, 1.0, 2.0, 3.0, 1e40, -1e40, math.nan, 0.5, 4.0, 5.0, 6.0, 0.1, 0.2, 0.3,
+              *([1e39] * 21), *([-1e39] * 21), 300, -4, 2.6, 999, -200)
+    a, b = Encoder(1, 1, saturate=True), Encoder(1, 1, saturate=True)
+    assert a.pack_scalars(cls, *values) == b.pack(message_from_wire(cls, values))
+    msg = DatagramDecoder(InputStats()).decode(a.pack_scalars(cls, *values))[0]
+    assert msg.time_usec == 2**64 - 1 and msg.q[:2] == [math.inf, -math.inf]
+    assert msg.pose_covariance == [math.inf] * 21 and msg.velocity_covariance == [-math.inf] * 21
+    assert (msg.frame_id, msg.child_frame_id, msg.reset_counter, msg.estimator_type, msg.quality) == (255, 0, 3, 255,
+                                                                                                        -128)
+
+
+def test_message_from_wire_regroups_arrays_and_keeps_char_arrays_whole():
+    q = (0.5, 0.5, -0.5, 0.5)
+    m = message_from_wire(mavlink.MAVLink_attitude_target_message, (7, *q, 0.1, 0.2, 0.3, 0.6, 4))
+    assert (m.time_boot_ms, m.q, m.body_roll_rate, m.body_yaw_rate, m.thrust, m.type_mask) == (7, list(q), 0.1, 0.3,
+                                                                                                0.6, 4)
+    text = message_from_wire(mavlink.MAVLink_statustext_message, (6, b"hello", 9, 2))
+    assert (text.severity, text.id, text.chunk_seq) == (6, 9, 2)
+    assert Encoder(1, 1).pack(text) == Encoder(1, 1).pack(mavlink.MAVLink_statustext_message(6, b"hello", 9, 2))
+    with pytest.raises(ValueError, match="ATTITUDE_TARGET: 8 values for 10"):
+        message_from_wire(mavlink.MAVLink_attitude_target_message, (7, *q, 0.1, 0.2, 0.3))
 
 
 def test_signing_verdicts_and_counts():
