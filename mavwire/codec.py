@@ -258,6 +258,8 @@ def message_from_wire(cls: type[Message], values: Sequence[object]) -> Message:
 
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
+_MCRF4XX = mavlink.mcrf4xx
+"""The frame CRC (CRC-16/MCRF4XX, from 0xFFFF) of the compiled ``fastcrc`` that pymavlink uses; None without it."""
 
 
 class Encoder:
@@ -312,18 +314,16 @@ class Encoder:
         """A MAVLink 2 frame of an already packed payload (also for messages the dialect lacks,
         e.g. PROTOCOL_VERSION, not in pymavlink 2.4.50's ``common``)."""
         mav = self.mav
-        n = len(payload)
-        while n > 1 and payload[n - 1] == 0:
-            n -= 1
-        payload = payload[:n]
+        payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2 trims trailing zeros, keeping one byte
         flags = IFLAG_SIGNED if self.signer is not None else 0
-        head = _HEADER_V2.pack(mavlink.PROTOCOL_MARKER_V2, n, flags, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                               msg_id & 0xFFFF, msg_id >> 16)
+        head = _HEADER_V2.pack(mavlink.PROTOCOL_MARKER_V2, len(payload), flags, 0, mav.seq, mav.srcSystem,
+                               mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16)
         mav.seq = (mav.seq + 1) & 0xFF
         return self._finish(head, payload, crc_extra)
 
     def _finish(self, head: bytes, payload: bytes, crc_extra: int) -> bytes:
-        crc = mavlink.x25crc(head[1:] + payload + bytes((crc_extra,))).crc
+        crc_data = head[1:] + payload + bytes((crc_extra,))
+        crc = _MCRF4XX(crc_data, 0xFFFF) if _MCRF4XX is not None else mavlink.x25crc(crc_data).crc
         frame = head + payload + _CRC.pack(crc)
         if self.signer is not None:
             frame = self.signer.append_signature(frame, self.link_id)

@@ -68,6 +68,18 @@ def test_pack_scalars_clamps_array_values_by_their_own_type():
                                                                                                         -128)
 
 
+@pytest.mark.parametrize("tc1, ts1", [(0, 0), (0, 1), (1, 0), (-1, 0), (1 << 40, 0), (0, 1 << 56)])
+@pytest.mark.parametrize("signed", [False, True])
+def test_pack_scalars_trims_trailing_zeros_as_pymavlink_down_to_one_byte(tc1, ts1, signed):
+    def encoder() -> Encoder:
+        return Encoder(1, 1, Signer(KEY, lambda: NOW) if signed else None)
+
+    cls = mavlink.MAVLink_timesync_message
+    frame = encoder().pack_scalars(cls, tc1, ts1)
+    assert frame == encoder().pack(cls(tc1, ts1))
+    assert frame[1] == max(1, len(cls.unpacker.pack(tc1, ts1).rstrip(b"\0")))
+
+
 def test_message_from_wire_regroups_arrays_and_keeps_char_arrays_whole():
     q = (0.5, 0.5, -0.5, 0.5)
     m = message_from_wire(mavlink.MAVLink_attitude_target_message, (7, *q, 0.1, 0.2, 0.3, 0.6, 4))
