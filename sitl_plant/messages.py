@@ -2,20 +2,25 @@
 
 Codec layer: builds pymavlink message objects, opens no sockets. Values are
 converted once from the paper's frame to NED/FRD (:mod:`sitl_plant.frames`).
+The streams sent at 10 Hz or more are built as their field values in wire order
+(the ``*_fields`` methods), which :meth:`MessageFactory.frame` packs without a
+message object and :meth:`MessageFactory.build` makes the object of, so both
+carry the same values.
 The vehicle sits at PX4 SIH's default origin (47.397742 N, 8.545594 E,
 489.4 m AMSL); global positions use a flat-earth offset from it.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import platform
 import re
 import struct
 from collections.abc import Callable
 
+from mavwire.codec import Encoder, mavlink, message_from_wire
 from mavwire.codec import Message as MAVLinkMessage
-from mavwire.codec import mavlink
 from sitl_plant import frames
 from sitl_plant.autopilot import Autopilot
 from sitl_plant.estimator import AttitudeEstimate, PositionEstimate
@@ -89,6 +94,18 @@ PREARM_CHECK = 0x10000000
 SIM_EPOCH_UNIX_US = 1_767_225_600_000_000
 """SYSTEM_TIME's Unix time at boot: 2026-01-01T00:00:00Z [us]."""
 
+_NAN = math.nan
+ODOMETRY_POSE_COVARIANCE = tuple(
+    {0: 0.04, 6: 0.04, 11: 0.07, 15: 3.5e-4, 18: 3.5e-4, 20: 0.034}.get(i, _NAN) for i in range(21))
+"""ODOMETRY's pose covariance: the upper triangle of x, y, z, roll, pitch, yaw [m^2, rad^2], the
+variances known, NaN elsewhere."""
+ODOMETRY_VELOCITY_COVARIANCE = tuple({0: 0.009, 6: 0.009, 11: 0.005}.get(i, _NAN) for i in range(21))
+"""ODOMETRY's velocity covariance [m^2/s^2]: the linear velocities' variances, NaN elsewhere."""
+
+_PWM_IDLE_8 = (900,) * 8
+WireFields = tuple[float, ...]
+"""A message's field values in wire order, arrays flattened (see :func:`mavwire.codec.message_from_wire`)."""
+
 
 def _i16(x: float) -> int:
     """``x`` rounded and clamped to int16 (a field of that type never raises)."""
@@ -137,20 +154,49 @@ class MessageFactory:
         self.pos: PositionEstimate | None = None
         """The position sample to report (None: the truth now)."""
         self._ping_seq = 0
-        self._builders: dict[int, Callable[[], MAVLinkMessage]] = {
-            1: self.sys_status, 30: self.attitude, 31: self.attitude_quaternion, 32: self.local_position_ned,
-            33: self.global_position_int, 83: self.attitude_target, 105: self.highres_imu, 141: self.altitude,
-            242: self.home_position, 245: self.extended_sys_state, 148: self.autopilot_version,
-            24: self.gps_raw_int, 74: self.vfr_hud, 147: self.battery_status, 331: self.odometry,
-            111: self.timesync, 36: self.servo_output_raw, 132: self.distance_sensor, 230: self.estimator_status,
-            2: self.system_time, 29: self.scaled_pressure, 241: self.vibration, 4: self.ping,
+        self._wire: dict[int, tuple[type[MAVLinkMessage], Callable[[], WireFields]]] = {
+            30: (mavlink.MAVLink_attitude_message, self.attitude_fields),
+            31: (mavlink.MAVLink_attitude_quaternion_message, self.attitude_quaternion_fields),
+            32: (mavlink.MAVLink_local_position_ned_message, self.local_position_ned_fields),
+            33: (mavlink.MAVLink_global_position_int_message, self.global_position_int_fields),
+            36: (mavlink.MAVLink_servo_output_raw_message, self.servo_output_raw_fields),
+            74: (mavlink.MAVLink_vfr_hud_message, self.vfr_hud_fields),
+            83: (mavlink.MAVLink_attitude_target_message, self.attitude_target_fields),
+            105: (mavlink.MAVLink_highres_imu_message, self.highres_imu_fields),
+            111: (mavlink.MAVLink_timesync_message, self.timesync_fields),
+            132: (mavlink.MAVLink_distance_sensor_message, self.distance_sensor_fields),
+            141: (mavlink.MAVLink_altitude_message, self.altitude_fields),
+            245: (mavlink.MAVLink_extended_sys_state_message, self.extended_sys_state_fields),
+            331: (mavlink.MAVLink_odometry_message, self.odometry_fields),
         }
+        """The messages built as their wire values: id -> (message class, fields builder)."""
+        self._builders: dict[int, Callable[[], MAVLinkMessage]] = {
+            1: self.sys_status, 242: self.home_position, 148: self.autopilot_version, 24: self.gps_raw_int,
+            147: self.battery_status, 230: self.estimator_status, 2: self.system_time, 29: self.scaled_pressure,
+            241: self.vibration, 4: self.ping,
+        }
+        for mid in self._wire:
+            self._builders[mid] = functools.partial(self._from_wire, mid)
 
     def can_build(self, msg_id: int) -> bool:
         return msg_id in self._builders
 
     def build(self, msg_id: int) -> MAVLinkMessage:
+        """Message ``msg_id`` of this instant as an object (requests, anything but the streams)."""
         return self._builders[msg_id]()
+
+    def frame(self, msg_id: int, encoder: Encoder) -> bytes:
+        """Message ``msg_id`` of this instant packed by ``encoder`` (with its next sequence number):
+        the frame of ``encoder.pack(self.build(msg_id))``, without the object where the message
+        is built as its wire values (the streams sent every step)."""
+        wire = self._wire.get(msg_id)
+        if wire is None:
+            return encoder.pack(self._builders[msg_id]())
+        return encoder.pack_scalars(wire[0], *wire[1]())
+
+    def _from_wire(self, msg_id: int) -> MAVLinkMessage:
+        cls, fields = self._wire[msg_id]
+        return message_from_wire(cls, fields())
 
     # Time ---------------------------------------------------------------------
     @property
@@ -185,11 +231,8 @@ class MessageFactory:
         return mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, ap.base_mode, ap.custom_mode, ap.system_status, 3)
 
-    def attitude(self) -> MAVLinkMessage:
-        return mavlink.MAVLink_attitude_message(*self.attitude_fields())
-
     def attitude_fields(self) -> tuple[int, float, float, float, float, float, float]:
-        """ATTITUDE's fields in wire order (for :meth:`Encoder.pack_scalars`)."""
+        """ATTITUDE's fields in wire order: time_boot_ms [ms], roll, pitch, yaw [rad], their rates [rad/s]."""
         if self.att is not None:
             a = self.att
             return (a.t_ms, *a.euler_rad, *a.rates_rad_s)
@@ -198,20 +241,17 @@ class MessageFactory:
         p, q, r = _ned(v.rates_rad_s)
         return self.time_boot_ms, roll, pitch, yaw, p, q, r
 
-    def attitude_quaternion(self) -> MAVLinkMessage:
+    def attitude_quaternion_fields(self) -> WireFields:
+        """ATTITUDE_QUATERNION in wire order: time_boot_ms [ms], q1..q4 (w, x, y, z), the FRD rates
+        [rad/s], repr_offset_q[4] (zeros: none)."""
         if self.att is not None:
             a = self.att
-            return mavlink.MAVLink_attitude_quaternion_message(a.t_ms, *a.q, *a.rates_rad_s, [0.0] * 4)
+            return (a.t_ms, *a.q, *a.rates_rad_s, 0.0, 0.0, 0.0, 0.0)
         v = self.ap.vehicle
-        qw, qx, qy, qz = frames.flip_quaternion(v.quaternion)
-        p, q, r = _ned(v.rates_rad_s)
-        return mavlink.MAVLink_attitude_quaternion_message(self.time_boot_ms, qw, qx, qy, qz, p, q, r, [0.0] * 4)
-
-    def local_position_ned(self) -> MAVLinkMessage:
-        return mavlink.MAVLink_local_position_ned_message(*self.local_position_ned_fields())
+        return (self.time_boot_ms, *frames.flip_quaternion(v.quaternion), *_ned(v.rates_rad_s), 0.0, 0.0, 0.0, 0.0)
 
     def local_position_ned_fields(self) -> tuple[int, float, float, float, float, float, float]:
-        """LOCAL_POSITION_NED's fields in wire order (for :meth:`Encoder.pack_scalars`)."""
+        """LOCAL_POSITION_NED's fields in wire order: time_boot_ms [ms], x, y, z [m], vx, vy, vz [m/s]."""
         if self.pos is not None:
             return (self.pos.t_ms, *self.pos.position_m, *self.pos.velocity_m_s)
         v = self.ap.vehicle
@@ -228,14 +268,15 @@ class MessageFactory:
         yaw = self._reported_attitude()[1][2]
         return round(math.degrees(yaw) % 360.0 * 100.0) % 36000
 
-    def global_position_int(self) -> MAVLinkMessage:
+    def global_position_int_fields(self) -> WireFields:
+        """GLOBAL_POSITION_INT in wire order: time_boot_ms [ms], lat, lon [degE7], alt (AMSL),
+        relative_alt [mm], vx, vy, vz [cm/s], hdg [cdeg]."""
         if self.pos is not None:
             t_ms, (n, e, d), (vn, ve, vd) = self._reported_position()
             lat, lon = self._lat_lon(n, e)
             home_d = self.ap.home_ned[2]
-            return mavlink.MAVLink_global_position_int_message(
-                t_ms, lat, lon, _i32((ALT0_M - d) * 1000.0), _i32((home_d - d) * 1000.0),
-                _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), self._heading_cdeg())
+            return (t_ms, lat, lon, _i32((ALT0_M - d) * 1000.0), _i32((home_d - d) * 1000.0),
+                    _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), self._heading_cdeg())
         v = self.ap.vehicle
         n, e, d = _ned(v.position_m)
         vn, ve, vd = _ned(v.velocity_m_s)
@@ -243,18 +284,20 @@ class MessageFactory:
         yaw = -v.euler_rad[2]
         hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
         home_d = self.ap.home_ned[2]
-        return mavlink.MAVLink_global_position_int_message(
-            self.time_boot_ms, lat, lon, _i32((ALT0_M - d) * 1000.0), _i32((home_d - d) * 1000.0),
-            _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), hdg)
+        return (self.time_boot_ms, lat, lon, _i32((ALT0_M - d) * 1000.0), _i32((home_d - d) * 1000.0),
+                _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), hdg)
 
-    def attitude_target(self) -> MAVLinkMessage:
+    def attitude_target_fields(self) -> WireFields:
+        """ATTITUDE_TARGET in wire order: time_boot_ms [ms], q[4] (w, x, y, z), the body rates
+        [rad/s], thrust (0..1), type_mask (the setpoint's in OFFBOARD, else 0)."""
         ap = self.ap
         mask = ap.sp.type_mask if ap.nav_state == "OFFBOARD" and not ap.failsafe else 0
-        r = ap.rates_sp_in_force
-        return mavlink.MAVLink_attitude_target_message(
-            self.time_boot_ms, mask, list(ap.q_sp_in_force), r[0], r[1], r[2], ap.thrust_in_force)
+        return (self.time_boot_ms, *ap.q_sp_in_force, *ap.rates_sp_in_force, ap.thrust_in_force, mask)
 
-    def highres_imu(self) -> MAVLinkMessage:
+    def highres_imu_fields(self) -> WireFields:
+        """HIGHRES_IMU in wire order: time_usec [us], specific force [m/s^2] and rates [rad/s] (FRD),
+        magnetic field [gauss], abs_pressure, diff_pressure [hPa], pressure_alt [m], temperature
+        [degC], fields_updated, id."""
         v = self.ap.vehicle
         g = v.params.gravity_m_s2
         a = v.accel_m_s2
@@ -265,20 +308,20 @@ class MessageFactory:
         alt = ALT0_M + v.position_m[2]
         pressure = 1013.25 * max(1.0 - 2.25577e-5 * alt, 0.0) ** 5.25588
         t_us = self.time_usec if self.att is None else self.att.t_ms * 1000
-        return mavlink.MAVLink_highres_imu_message(
-            t_us, f_body[0], f_body[1], f_body[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
-            pressure, 0.0, alt, 20.0, 0x1FFF, 0)
+        return (t_us, f_body[0], f_body[1], f_body[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
+                pressure, 0.0, alt, 20.0, 0x1FFF, 0)
 
-    def altitude(self) -> MAVLinkMessage:
+    def altitude_fields(self) -> WireFields:
+        """ALTITUDE in wire order: time_usec [us], altitude monotonic, AMSL, local, relative,
+        terrain (NaN: unknown) and bottom clearance [m]."""
         if self.pos is not None:
             up = -self.pos.position_m[2]
             rel = up + self.ap.home_ned[2]
             clearance = max(self.ap.vehicle.position_m[2], 0.0)
-            return mavlink.MAVLink_altitude_message(self.pos.t_ms * 1000, ALT0_M + up, ALT0_M + up, up, rel,
-                                                    math.nan, clearance)
+            return (self.pos.t_ms * 1000, ALT0_M + up, ALT0_M + up, up, rel, math.nan, clearance)
         z = self.ap.vehicle.position_m[2]
         rel = z + self.ap.home_ned[2]
-        return mavlink.MAVLink_altitude_message(self.time_usec, ALT0_M + z, ALT0_M + z, z, rel, math.nan, z)
+        return (self.time_usec, ALT0_M + z, ALT0_M + z, z, rel, math.nan, z)
 
     # The rest of PX4's default streams (px4 profile; requestable in both) ------------
     def gps_raw_int(self) -> MAVLinkMessage:
@@ -294,11 +337,13 @@ class MessageFactory:
             self.time_usec, mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt_mm, 70, 110, _u16(speed * 100.0), cog, 10,
             alt_mm, 900, 1780, 400, 0, 0)
 
-    def vfr_hud(self) -> MAVLinkMessage:
+    def vfr_hud_fields(self) -> WireFields:
+        """VFR_HUD in wire order: airspeed (NaN: none) and groundspeed [m/s], alt (AMSL) [m],
+        climb [m/s], heading [deg], throttle [%] (0 disarmed)."""
         _, (_, _, d), (vn, ve, vd) = self._reported_position()
         heading = self._heading_cdeg() // 100
         throttle = _u16(100.0 * self.ap.thrust_in_force) if self.ap.armed else 0
-        return mavlink.MAVLink_vfr_hud_message(math.nan, math.hypot(vn, ve), heading, throttle, ALT0_M - d, -vd)
+        return (math.nan, math.hypot(vn, ve), ALT0_M - d, -vd, heading, throttle)
 
     def battery_status(self) -> MAVLinkMessage:
         """SIH's battery: a full 4S pack that never drains."""
@@ -306,41 +351,38 @@ class MessageFactory:
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, [16200] + [65535] * 9, -100, 0,
             -1, 100, 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0] * 4, 0, 0)
 
-    def odometry(self) -> MAVLinkMessage:
+    def odometry_fields(self) -> WireFields:
+        """ODOMETRY in wire order: time_usec [us], x, y, z [m] (NED), q[4], vx, vy, vz [m/s], the FRD
+        rates [rad/s], the pose and velocity covariances (21 each), frame_id, child_frame_id
+        (local NED), reset_counter, estimator_type (autopilot), quality."""
         t_ms, (x, y, z), (vx, vy, vz) = self._reported_position()
         _, _, q, (p, qr, r) = self._reported_attitude()
-        nan = math.nan
-        pose_cov = [nan] * 21
-        vel_cov = [nan] * 21
-        for i, value in zip((0, 6, 11, 15, 18, 20), (0.04, 0.04, 0.07, 3.5e-4, 3.5e-4, 0.034)):
-            pose_cov[i] = value
-        for i, value in zip((0, 6, 11), (0.009, 0.009, 0.005)):
-            vel_cov[i] = value
-        return mavlink.MAVLink_odometry_message(
-            t_ms * 1000, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, x, y, z, list(q), vx, vy, vz, p,
-            qr, r, pose_cov, vel_cov, 0, mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0)
+        return (t_ms * 1000, x, y, z, *q, vx, vy, vz, p, qr, r, *ODOMETRY_POSE_COVARIANCE,
+                *ODOMETRY_VELOCITY_COVARIANCE, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, 0,
+                mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0)
 
-    def timesync(self) -> MAVLinkMessage:
-        """A TIMESYNC request (tc1 = 0) stamped with the simulated time [ns]."""
-        return mavlink.MAVLink_timesync_message(0, self.time_usec * 1000)
+    def timesync_fields(self) -> WireFields:
+        """A TIMESYNC request in wire order: tc1 = 0, ts1 the simulated time [ns]."""
+        return (0, self.time_usec * 1000)
 
-    def servo_output_raw(self) -> MAVLinkMessage:
-        """Rotor commands as PWM: 900 us disarmed, 1000-2000 us for 0..omega_max armed."""
+    def servo_output_raw_fields(self) -> WireFields:
+        """SERVO_OUTPUT_RAW in wire order: time_usec [us, mod 2^32], servo1..8 [us], port, servo9..16:
+        the rotors' PWM, 900 us disarmed, 1000-2000 us for 0..omega_max armed; 900 on the rest."""
         v = self.ap.vehicle
+        t_us = self.time_usec % (1 << 32)
         if self.ap.armed:
             w_max = v.params.omega_max_rad_s
-            pwm = [_u16(1000.0 + 1000.0 * min(max(w / w_max, 0.0), 1.0)) for w in v.rotor_speeds_rad_s]
-        else:
-            pwm = [900] * 4
-        return mavlink.MAVLink_servo_output_raw_message(self.time_usec % (1 << 32), 0, *pwm, *([900] * 4),
-                                                        *([900] * 8))
+            return (t_us, *[_u16(1000.0 + 1000.0 * min(max(w / w_max, 0.0), 1.0)) for w in v.rotor_speeds_rad_s],
+                    900, 900, 900, 900, 0, *_PWM_IDLE_8)
+        return (t_us, 900, 900, 900, 900, 900, 900, 900, 900, 0, *_PWM_IDLE_8)
 
-    def distance_sensor(self) -> MAVLinkMessage:
-        """SIH's downward range finder (0-100 m) [cm]."""
+    def distance_sensor_fields(self) -> WireFields:
+        """SIH's downward range finder (0-100 m) as DISTANCE_SENSOR in wire order: time_boot_ms [ms,
+        mod 2^32], min, max and current distance [cm], type, id, orientation, covariance,
+        horizontal and vertical fov [rad], quaternion[4], signal_quality."""
         height_cm = _u16(max(self.ap.vehicle.position_m[2], 0.0) * 100.0)
-        return mavlink.MAVLink_distance_sensor_message(
-            self.time_boot_ms % (1 << 32), 0, 10000, min(height_cm, 10000), mavlink.MAV_DISTANCE_SENSOR_LASER, 0,
-            mavlink.MAV_SENSOR_ROTATION_PITCH_270, 0, 0.0, 0.0, [0.0] * 4, 0)
+        return (self.time_boot_ms % (1 << 32), 0, 10000, min(height_cm, 10000), mavlink.MAV_DISTANCE_SENSOR_LASER,
+                0, mavlink.MAV_SENSOR_ROTATION_PITCH_270, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
 
     def estimator_status(self) -> MAVLinkMessage:
         return mavlink.MAVLink_estimator_status_message(
@@ -369,8 +411,9 @@ class MessageFactory:
         return mavlink.MAVLink_home_position_message(
             lat, lon, round((ALT0_M - d) * 1000.0), n, e, d, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.time_usec)
 
-    def extended_sys_state(self) -> MAVLinkMessage:
-        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, self.ap.landed_state)
+    def extended_sys_state_fields(self) -> WireFields:
+        """EXTENDED_SYS_STATE in wire order: vtol_state (undefined), landed_state (MAV_LANDED_STATE)."""
+        return (mavlink.MAV_VTOL_STATE_UNDEFINED, self.ap.landed_state)
 
     def sys_status(self) -> MAVLinkMessage:
         dropped, c1, c2, c3, c4 = self._stats()

@@ -206,6 +206,14 @@ class _Link:
         self._outbox.append(frame)
         self._outbox_bytes += len(frame)
 
+    def queue_stream(self, frame: bytes) -> None:
+        """Queue a frame packed with this link's encoder as :meth:`queue` queues a message's: the
+        datagram goes out once over ``DATAGRAM_BYTES``."""
+        self._outbox.append(frame)
+        self._outbox_bytes += len(frame)
+        if self._outbox_bytes > DATAGRAM_BYTES:
+            self.flush()
+
     def flush(self) -> None:
         if self._outbox:
             self._send(b"".join(self._outbox))
@@ -909,7 +917,7 @@ class Plant:
                         link.queue_frame(link.encoder.pack_scalars(
                             mavlink.MAVLink_local_position_ned_message, *self.factory.local_position_ned_fields()))
                     else:
-                        link.queue(self.factory.build(mid))
+                        link.queue_stream(self.factory.frame(mid, link.encoder))
             link.next_any_ms = min((t for m, t in link.next_due_ms.items() if link.rates_hz.get(m, 0.0) > 0.0),
                                    default=math.inf)
             if attitude_due:  # last: the tick of the step
@@ -999,7 +1007,7 @@ class Plant:
                         link.queue_frame(link.encoder.pack_scalars(
                             mavlink.MAVLink_local_position_ned_message, *f.local_position_ned_fields()))
                     else:
-                        link.queue(f.build(mid))
+                        link.queue_stream(f.frame(mid, link.encoder))
                 if attitude is not None:  # last: the tick of the step
                     link.queue_frame(link.encoder.pack_scalars(mavlink.MAVLink_attitude_message, *attitude))
             self._newest_estimate()  # what a request between steps gets

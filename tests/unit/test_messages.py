@@ -41,7 +41,7 @@ def test_every_stream_packs_at_extreme_states(velocity_m_s, height_m, estimate):
 
 def test_fast_flight_is_clamped_not_wrapped():
     f = factory(1e4, 10.0)
-    gpi, hud, gps = f.global_position_int(), f.vfr_hud(), f.gps_raw_int()
+    gpi, hud, gps = f.build(33), f.build(74), f.gps_raw_int()
     assert gpi.vx == 32767 and gpi.vy == -32768 and gpi.vz == -32768  # NED: y and z flip the paper frame's
     assert gps.vel == 65535
     assert hud.groundspeed > 1e4
