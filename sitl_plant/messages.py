@@ -2,12 +2,12 @@
 
 Codec layer: builds pymavlink message objects, opens no sockets. Values are
 converted once from the paper's frame to NED/FRD (:mod:`sitl_plant.frames`).
-The streams sent at 10 Hz or more are built as their field values in wire order
-(the ``*_fields`` methods), which :meth:`MessageFactory.frame` packs without a
-message object and :meth:`MessageFactory.build` makes the object of, so both
-carry the same values.
 The vehicle sits at PX4 SIH's default origin (47.397742 N, 8.545594 E,
 489.4 m AMSL); global positions use a flat-earth offset from it.
+
+The streams sent at 10 Hz or more are built as their field values in wire order
+(the ``*_fields`` methods): :meth:`MessageFactory.frame` packs them without a
+message object, :meth:`MessageFactory.build` makes the object of the same values.
 """
 
 from __future__ import annotations
@@ -94,12 +94,11 @@ PREARM_CHECK = 0x10000000
 SIM_EPOCH_UNIX_US = 1_767_225_600_000_000
 """SYSTEM_TIME's Unix time at boot: 2026-01-01T00:00:00Z [us]."""
 
-_NAN = math.nan
 ODOMETRY_POSE_COVARIANCE = tuple(
-    {0: 0.04, 6: 0.04, 11: 0.07, 15: 3.5e-4, 18: 3.5e-4, 20: 0.034}.get(i, _NAN) for i in range(21))
-"""ODOMETRY's pose covariance: the upper triangle of x, y, z, roll, pitch, yaw [m^2, rad^2], the
-variances known, NaN elsewhere."""
-ODOMETRY_VELOCITY_COVARIANCE = tuple({0: 0.009, 6: 0.009, 11: 0.005}.get(i, _NAN) for i in range(21))
+    {0: 0.04, 6: 0.04, 11: 0.07, 15: 3.5e-4, 18: 3.5e-4, 20: 0.034}.get(i, math.nan) for i in range(21))
+"""ODOMETRY's pose covariance, the upper triangle (row-major) of x, y, z, roll, pitch, yaw
+[m^2, rad^2]: the variances on its diagonal, NaN (unknown) elsewhere."""
+ODOMETRY_VELOCITY_COVARIANCE = tuple({0: 0.009, 6: 0.009, 11: 0.005}.get(i, math.nan) for i in range(21))
 """ODOMETRY's velocity covariance [m^2/s^2]: the linear velocities' variances, NaN elsewhere."""
 
 _PWM_IDLE_8 = (900,) * 8
