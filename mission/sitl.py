@@ -216,7 +216,10 @@ def fly_sitl(scenario: Scenario, controller: str, run_dir: Path,
     listen_a, listen_r = f"tcp/127.0.0.1:{z_analyze}", f"tcp/127.0.0.1:{z_record}"
     if zenoh_router is None:
         sub_a, sub_r = ["--zenoh-listen", listen_a], ["--zenoh-listen", listen_r]
-        pub = ["--zenoh-connect", listen_a, "--zenoh-connect", listen_r]
+        # The publishers listen too (an ephemeral loopback port): each peer's gossip names the
+        # others, and a session opening waits for the peers it hears of (Zenoh's scouting delay,
+        # 500 ms) unless it can link to them at once; a peer without a listener it cannot reach.
+        pub = ["--zenoh-connect", listen_a, "--zenoh-connect", listen_r, "--zenoh-listen", "tcp/127.0.0.1:0"]
     else:  # clients of the router, nothing else
         sub_a = sub_r = pub = ["--zenoh-connect", zenoh_router]
     trace_args = ["--trace", str(run_dir / "trace.jsonl")] if companion_trace else []
