@@ -91,6 +91,9 @@ SENSORS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20 | 0x400 | 0x800 | 0x1000 | 0x2000 | 0x800
 PREARM_CHECK = 0x10000000
 
 
+UNKNOWN_HEADING = 0xFFFF
+"""GLOBAL_POSITION_INT.hdg of a heading that is not known (UINT16_MAX)."""
+
 SIM_EPOCH_UNIX_US = 1_767_225_600_000_000
 """SYSTEM_TIME's Unix time at boot: 2026-01-01T00:00:00Z [us]."""
 
@@ -259,12 +262,18 @@ class MessageFactory:
         return self.time_boot_ms, x, y, z, vx, vy, vz
 
     def _lat_lon(self, north: float, east: float) -> tuple[int, int]:
+        """Latitude and longitude [degE7] of a NED position [m] from the origin, clamped to int32
+        (0 for a position that is not finite: a diverged simulation still sends its streams)."""
         lat = LAT0_DEG + math.degrees(north / EARTH_RADIUS_M)
         lon = LON0_DEG + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(LAT0_DEG))))
-        return round(lat * 1e7), round(lon * 1e7)
+        return _i32(lat * 1e7), _i32(lon * 1e7)
 
     def _heading_cdeg(self) -> int:
+        """The reported heading [cdeg, 0..35999]; UINT16_MAX, MAVLink's "unknown", when the yaw is
+        not finite (as PX4 fills GLOBAL_POSITION_INT.hdg)."""
         yaw = self._reported_attitude()[1][2]
+        if not math.isfinite(yaw):
+            return UNKNOWN_HEADING
         return round(math.degrees(yaw) % 360.0 * 100.0) % 36000
 
     def global_position_int_fields(self) -> WireFields:
@@ -280,11 +289,9 @@ class MessageFactory:
         n, e, d = _ned(v.position_m)
         vn, ve, vd = _ned(v.velocity_m_s)
         lat, lon = self._lat_lon(n, e)
-        yaw = -v.euler_rad[2]
-        hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
         home_d = self.ap.home_ned[2]
         return (self.time_boot_ms, lat, lon, _i32((ALT0_M - d) * 1000.0), _i32((home_d - d) * 1000.0),
-                _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), hdg)
+                _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), self._heading_cdeg())
 
     def attitude_target_fields(self) -> WireFields:
         """ATTITUDE_TARGET in wire order: time_boot_ms [ms], q[4] (w, x, y, z), the body rates
@@ -340,7 +347,8 @@ class MessageFactory:
         """VFR_HUD in wire order: airspeed (NaN: none) and groundspeed [m/s], alt (AMSL) [m],
         climb [m/s], heading [deg], throttle [%] (0 disarmed)."""
         _, (_, _, d), (vn, ve, vd) = self._reported_position()
-        heading = self._heading_cdeg() // 100
+        hdg = self._heading_cdeg()
+        heading = hdg // 100 if hdg != UNKNOWN_HEADING else 0  # VFR_HUD has no "unknown"
         throttle = _u16(100.0 * self.ap.thrust_in_force) if self.ap.armed else 0
         return (math.nan, math.hypot(vn, ve), ALT0_M - d, -vd, heading, throttle)
 

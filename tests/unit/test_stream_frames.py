@@ -30,6 +30,7 @@ from sitl_plant.messages import (
     IDEAL_RATES_HZ,
     MAG_NED_GAUSS,
     STREAMS,
+    UNKNOWN_HEADING,
     MessageFactory,
     _i16,
     _i32,
@@ -106,8 +107,9 @@ def _altitude(f: MessageFactory) -> Message:
 def _vfr_hud(f: MessageFactory) -> Message:
     _, (_, _, d), (vn, ve, vd) = f._reported_position()
     throttle = _u16(100.0 * f.ap.thrust_in_force) if f.ap.armed else 0
-    return mavlink.MAVLink_vfr_hud_message(math.nan, math.hypot(vn, ve), f._heading_cdeg() // 100, throttle,
-                                           ALT0_M - d, -vd)
+    hdg = f._heading_cdeg()
+    heading = hdg // 100 if hdg != UNKNOWN_HEADING else 0
+    return mavlink.MAVLink_vfr_hud_message(math.nan, math.hypot(vn, ve), heading, throttle, ALT0_M - d, -vd)
 
 
 def _odometry(f: MessageFactory) -> Message:
@@ -235,7 +237,7 @@ def _fast(enc: Encoder, f: MessageFactory, mid: int) -> bytes:
 
 def _outcome(pack: Callable[[Encoder, MessageFactory, int], bytes], enc: Encoder, f: MessageFactory,
              mid: int) -> bytes | type[BaseException]:
-    """The frame, or the error's type: a position beyond a float's range fails in every builder."""
+    """The frame, or the error's type (where a builder fails, every path must fail alike)."""
     try:
         return pack(enc, f, mid)
     except (ValueError, OverflowError) as exc:
@@ -296,3 +298,27 @@ def test_every_stream_at_10_hz_or_more_is_a_fast_one():
         for mid, hz in rates.items():
             if hz >= 10.0:
                 assert mid in FAST, STREAMS[mid]
+
+
+@pytest.mark.parametrize("estimate", [False, True])
+def test_a_diverged_state_still_sends_every_stream(estimate):
+    """NaN attitude, infinite position: every message still packs (saturated), the heading is
+    GLOBAL_POSITION_INT's "unknown" and the position's lat/lon 0, as no field can hold them."""
+    f = random_factory(np.random.default_rng(7), estimate=estimate, armed=True, extreme=False)
+    v = f.ap.vehicle
+    v.x[dyn.X], v.x[dyn.Y] = math.inf, -math.inf
+    v.x[dyn.QW], v.x[dyn.QX], v.x[dyn.QY], v.x[dyn.QZ] = (math.nan,) * 4
+    if estimate:
+        f.att = AttitudeEstimate(10, (math.nan, math.nan, math.nan), (math.nan,) * 4, (0.0, 0.0, 0.0))
+        f.pos = PositionEstimate(10, (math.inf, math.nan, -1.0), (0.0, 0.0, 0.0))
+    decoder = DatagramDecoder(InputStats())
+    for mid in sorted(STREAMS):
+        if not f.can_build(mid):
+            continue
+        (msg,) = decoder.decode(Encoder(1, 1, saturate=True).pack(f.build(mid)))
+        assert msg.get_msgId() == mid
+        if mid in FAST:
+            assert f.frame(mid, Encoder(1, 1, saturate=True)) == Encoder(1, 1, saturate=True).pack(f.build(mid))
+    gpi = f.build(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+    assert (gpi.hdg, gpi.lat, gpi.lon) == (UNKNOWN_HEADING, 0, 0)
+    assert f.build(mavlink.MAVLINK_MSG_ID_VFR_HUD).heading == 0
