@@ -167,7 +167,7 @@ class Wind:
 
     def terms(self) -> np.ndarray | None:
         """The wind as rows ``(axis, models on the axis, kind, p1, p2, p3, p4)`` for a compiled
-        evaluation (:func:`sitl_plant.wind_kernel.wind_samples`), axis by axis in :attr:`axes`'
+        evaluation (:func:`sitl_plant.kernel.wind_samples`), axis by axis in :attr:`axes`'
         order and, on an axis of a :class:`Sum`, in the sum's order. Kinds: ``TERM_CONSTANT``
         (magnitude), ``TERM_SINE`` (amplitude, frequency [Hz], phase [rad], offset),
         ``TERM_GUST`` (magnitude, start [s], duration [s], rise [s]). None when a model is not a

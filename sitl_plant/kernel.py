@@ -18,6 +18,14 @@ results (tests compare them); both stop before a step that ends below the ground
 leaving the controller state as it was before that step. They are used only when
 numba is importable and ``SITL_PLANT_PURE_PYTHON`` is not set.
 
+:func:`wind_samples` is :meth:`sitl_plant.vehicle.Vehicle._wind_sample` (per physics step the
+disturbance at its start, middle and end) for several steps in one call, for a wind that is a
+pure function of time (constants, sines, gusts and their sums, as
+:meth:`sitl_plant.disturbance.Wind.terms` lays them out), the reference's operations in its
+order (tests compare the floats). Under the paper's wind the four steps of a control tick took
+20 us in Python, 2.2 us here. A wind with turbulence keeps the reference path, which draws its
+random numbers step by step.
+
 :func:`estimate_attitude` and :func:`estimate_position` are the px4 profile's estimator
 (:class:`sitl_plant.estimator.Estimator`, its code the reference) after its time check,
 on the normals it drew: the same operations in the same order (Python's float ``%``
@@ -60,6 +68,7 @@ import numpy as np
 
 from mavwire.px4 import RATE_I_ATTENUATION_RAD_S
 from sitl_plant.airframe import QuadParams
+from sitl_plant.disturbance import TERM_CONSTANT, TERM_SINE
 
 njit: Callable[..., Any] | None
 try:  # numba is a dependency; the plain path stays the reference and the fallback.
@@ -651,6 +660,56 @@ def _estimate_position(s, h, n, position, velocity, landed):  # noqa: ANN001 - c
              velocity[2] - up_rate))
 
 
+def _term(kind, p1, p2, p3, p4, t):  # noqa: ANN001 - compiled
+    """One model's value at ``t`` (as :class:`~sitl_plant.disturbance.Constant`, ``Sine``, ``StepGust``)."""
+    if kind == TERM_CONSTANT:
+        return p1
+    if kind == TERM_SINE:
+        return p1 * math.sin(2.0 * math.pi * p2 * t + p3) + p4
+    tau = t - p2
+    if tau < 0.0 or tau >= p3:
+        return 0.0
+    edge = p3 - tau if p3 - tau < tau else tau  # Python's min(tau, p3 - tau)
+    if p4 > 0.0 and edge < p4:
+        return 0.5 * p1 * (1.0 - math.cos(math.pi * edge / p4))
+    return p1
+
+
+def _accel(terms, t, out):  # noqa: ANN001 - compiled
+    """The six accelerations at ``t`` into ``out`` (6,): :meth:`Wind.accel` (a sum as Python's ``sum``)."""
+    for a in range(6):
+        out[a] = 0.0
+    i = 0
+    n = terms.shape[0]
+    while i < n:
+        axis = int(terms[i, 0])
+        count = int(terms[i, 1])
+        if count == 1:
+            out[axis] = _term(terms[i, 2], terms[i, 3], terms[i, 4], terms[i, 5], terms[i, 6], t)
+        else:
+            acc = 0.0
+            for j in range(i, i + count):
+                acc += _term(terms[j, 2], terms[j, 3], terms[j, 4], terms[j, 5], terms[j, 6], t)
+            out[axis] = acc
+        i += count
+
+
+def _wind_samples(terms, k0, h, out):  # noqa: ANN001 - compiled
+    """Fill ``out`` (n, 3, 6) with the samples of the steps whose wind clock count starts at
+    ``k0`` (negative: before the wind starts, calm), ``h`` the step [s]."""
+    for j in range(out.shape[0]):
+        k = k0 + j
+        if k < 0:
+            for s in range(3):
+                for a in range(6):
+                    out[j, s, a] = 0.0
+            continue
+        tw = k * h
+        _accel(terms, tw, out[j, 0])
+        _accel(terms, tw + 0.5 * h, out[j, 1])
+        _accel(terms, tw + h, out[j, 2])
+
+
 def physics_params(p: QuadParams, efficiency: Sequence[float] = (1.0, 1.0, 1.0, 1.0)) -> np.ndarray:
     """The ``prm`` array (see the module doc) of airframe ``p`` with per-rotor ``efficiency`` (4, in [0, 1])."""
     return np.array([p.mass_kg, p.ixx_kg_m2, p.iyy_kg_m2, p.izz_kg_m2, p.arm_length_m, p.kf_n_s2, p.km_n_m_s2,
@@ -659,8 +718,8 @@ def physics_params(p: QuadParams, efficiency: Sequence[float] = (1.0, 1.0, 1.0, 
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) every kernel of the plant (this module's and
-    :mod:`sitl_plant.wind_kernel`'s) before flying, so no step ever waits for one."""
+    """Compile (or load from numba's cache) every kernel of the plant before flying, so no step
+    ever waits for one."""
     if offboard_rate_steps is None:
         return
     x = np.zeros(18)
@@ -680,9 +739,7 @@ def warm_up() -> None:
     estimate_attitude(est, 4e-3, np.zeros(11), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     for landed in (False, True):
         estimate_position(est, 8e-3, np.zeros(5), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), landed)
-    from sitl_plant import wind_kernel  # here, not at the top: it imports this module
-
-    wind_kernel.warm_up()
+    wind_samples(np.array([[0.0, 1.0, 1.0, 0.5, 0.5, 0.0, 0.0]]), 0, 1e-3, np.empty((1, 3, 6)))
 
 
 if njit is not None:
@@ -715,9 +772,13 @@ if njit is not None:
     _euler_to_quaternion = njit(cache=True)(_euler_to_quaternion)
     estimate_attitude = njit(cache=True)(_estimate_attitude)
     estimate_position = njit(cache=True)(_estimate_position)
+    _term = njit(cache=True)(_term)
+    _accel = njit(cache=True)(_accel)
+    wind_samples = njit(cache=True)(_wind_samples)
     AVAILABLE = True
 else:
     offboard_rate_steps = None
+    wind_samples = None
     position_steps = None
     rk4_step = None
     estimate_attitude = None

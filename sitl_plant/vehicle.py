@@ -23,7 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from sitl_plant import dynamics as dyn
-from sitl_plant import kernel, wind_kernel
+from sitl_plant import kernel
 from sitl_plant.airframe import ParameterError, QuadParams
 from sitl_plant.disturbance import Wind
 
@@ -186,7 +186,7 @@ class Vehicle:
         """The disturbance of the next ``n`` steps, shape (n, 3, 6), without consuming them.
 
         A wind that is a pure function of time is computed in one compiled call
-        (:mod:`sitl_plant.wind_kernel`). Any other (turbulence) is sampled step by step, and
+        (:func:`sitl_plant.kernel.wind_samples`). Any other (turbulence) is sampled step by step, and
         the samples stay pending, in order, until :meth:`commit_steps` or the next steps
         consume them, so it draws each step once.
         """
@@ -205,7 +205,7 @@ class Vehicle:
             if len(self._calm) < n:
                 self._calm = np.zeros((n, 3, 6))
             return self._calm[:n]
-        if self._wind_pending or wind_kernel.wind_samples is None:
+        if self._wind_pending or kernel.wind_samples is None:
             return None
         if self._wind_terms_of is not self.wind:
             self._wind_terms = self.wind.terms()
@@ -213,7 +213,7 @@ class Vehicle:
         if self._wind_terms is None:
             return None
         out = np.empty((n, 3, 6))
-        wind_kernel.wind_samples(self._wind_terms, self.steps - round(self.wind_start_s / self.dt_s), self.dt_s, out)
+        kernel.wind_samples(self._wind_terms, self.steps - round(self.wind_start_s / self.dt_s), self.dt_s, out)
         return out
 
     def commit_steps(self, k: int, state: list[float], accel: tuple[float, float, float]) -> None:

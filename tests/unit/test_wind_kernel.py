@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from sitl_plant import wind_kernel
+from sitl_plant import kernel
 from sitl_plant.airframe import QuadParams
 from sitl_plant.autopilot import AttitudeTarget, Autopilot
 from sitl_plant.disturbance import Constant, Sine, StepGust, Sum, Turbulence, Wind, paper_wind
 from sitl_plant.parameters import ParamTable
 from sitl_plant.vehicle import Vehicle
 
-pytestmark = pytest.mark.skipif(wind_kernel.wind_samples is None, reason="numba is not importable")
+pytestmark = pytest.mark.skipif(kernel.wind_samples is None, reason="numba is not importable")
 
 
 def _random_model(rng: np.random.Generator) -> Constant | Sine | StepGust:
@@ -96,7 +96,7 @@ def _fly(wind: Wind) -> list[list[float]]:
                                                       "yaw": Constant(-0.2)})], ids=["paper", "sum"])
 def test_a_flight_on_compiled_wind_is_the_flight_on_the_reference(wind, monkeypatch):
     compiled = _fly(wind)
-    monkeypatch.setattr(wind_kernel, "wind_samples", None)
+    monkeypatch.setattr(kernel, "wind_samples", None)
     reference = _fly(wind)
     assert len(compiled) == len(reference) > 500
     assert all(a == b for a, b in zip(compiled, reference))
@@ -118,7 +118,7 @@ def _steps_on_wrench(wind: Wind) -> list[list[float]]:
                          ids=["paper", "sum"])
 def test_single_steps_on_compiled_wind_are_the_reference_ones(wind, monkeypatch):
     compiled = _steps_on_wrench(wind)
-    monkeypatch.setattr(wind_kernel, "wind_samples", None)
+    monkeypatch.setattr(kernel, "wind_samples", None)
     reference = _steps_on_wrench(wind)
     assert compiled == reference
     assert max(s[2] for s in compiled) > 0.1  # it left the ground
