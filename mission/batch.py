@@ -1,7 +1,7 @@
 """The ideal path batched over many draws: one compiled kernel flies a whole batch (numba).
 
 :func:`mission.inprocess.fly_ideal` stays the reference: the kernel mirrors it
-operation for operation (controller of :mod:`companion.control`, RK4 of
+operation for operation (controller of :mod:`companion.control`, compiled in :mod:`companion.control.kernel`, RK4 of
 :mod:`sitl_plant.dynamics` with the wrench applied directly, ground contact and
 wind of :mod:`sitl_plant.vehicle`, references of :mod:`companion.references`,
 metrics of :mod:`mission.trace` and :mod:`mission.metrics`), so that both give
@@ -16,12 +16,8 @@ true vehicle, wind, seed (turbulence), control rate and latency.
 Array layouts (float64 unless said):
 
 * ``prm`` (D, 12): true mass, Ixx, Iyy, Izz, arm, kf, km, Jr, drag x, y, z, g;
-* ``model`` (18): the belief: mass, Ixx, Iyy, Izz, arm, kf, km, Jr, drag z, g,
-  thrust min, thrust max, torque max roll, pitch, yaw, tilt max; then the exponents 2/3 and
-  1/2 of the twisting law, passed in so that the compiler cannot turn pow(xi, 0.5) into sqrt
-  (which rounds differently from the C library's pow, which Python calls);
-* ``gains`` (4, 8): per channel (z, roll, pitch, yaw) the fields of the
-  controller's gains dataclass in declaration order (booleans as 0/1);
+* ``model``, ``gains``: the controller's belief model and its gains per channel, laid out as
+  :mod:`companion.control.kernel` (whose channel laws the kernel flies) says;
 * ``wkind`` (D, 6) int: per wind axis 0 calm, 1 constant, 2 sine, 3 gust,
   4 turbulence; ``wprm`` (D, 6, 4) the model's fields in declaration order;
   ``worder`` (D, 6) int: the axes in the order the wind advances them (-1 ends);
@@ -42,10 +38,11 @@ import dataclasses
 import math
 import os
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from companion.control import kernel as ck
 from companion.control.flight import CHANNELS
 from mission.inprocess import latency_steps
 from mission.metrics import METRIC_NAMES, Metrics
@@ -53,19 +50,16 @@ from mission.scenario import Scenario
 from mission.trace import METRIC_CHANNELS
 from sitl_plant import disturbance as dist
 
-if TYPE_CHECKING:
-    from _typeshed import DataclassInstance
-
 njit: Callable[..., Any] | None
 try:
     if os.environ.get("SITL_PLANT_PURE_PYTHON"):
         raise ImportError("disabled by SITL_PLANT_PURE_PYTHON")
+    if ck.njit is None:
+        raise ImportError("the controller's channel laws run as plain Python")
     from numba import njit
 except ImportError:  # pragma: no cover - the pure-Python fallback
     njit = None
 
-CONTROLLER_KIND = {"itsmc3": 0, "itsmc3-paper": 1, "smc": 2, "smc-bl": 2, "pid": 3}
-"""Kernel law per controller name (smc-bl is smc with its boundary gain)."""
 _WIND_KIND = {dist.Constant: 1, dist.Sine: 2, dist.StepGust: 3, dist.Turbulence: 4}
 _SEG_KIND = {"step": 0, "hold": 1, "ramp": 2, "sine": 3}
 _EPS_S = 1e-6
@@ -74,29 +68,6 @@ _NAN = math.nan
 
 
 # ----------------------------------------------------------------------------- helpers (compiled)
-def _sig(x, a):  # noqa: ANN001 - compiled
-    if x > 0.0:
-        return x**a
-    if x < 0.0:
-        return -((-x) ** a)
-    return 0.0
-
-
-def _sgn(x):  # noqa: ANN001
-    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
-
-
-def _clip(u, lo, hi):  # noqa: ANN001
-    return lo if u < lo else (hi if u > hi else u)
-
-
-def _cond(value, inc, u_unsat, lo, hi, gain_sign):  # noqa: ANN001
-    push = inc * gain_sign
-    if (u_unsat > hi and push > 0.0) or (u_unsat < lo and push < 0.0):
-        return value
-    return value + inc
-
-
 def _ref_at(c, t, seg_kind, seg_at, seg_val, seg_dur, seg_amp, seg_freq, seg_phase, seg_off, seg_has_off,
             seg_x0, nseg, ref0, out):  # noqa: ANN001
     """companion.references.ChannelReference.at for channel ``c``: out = (x, x_dot, x_ddot)."""
@@ -131,114 +102,6 @@ def _ref_at(c, t, seg_kind, seg_at, seg_val, seg_dur, seg_amp, seg_freq, seg_pha
         out[0] = off + a * math.sin(arg)
         out[1] = a * w * math.cos(arg)
         out[2] = -a * w * w * math.sin(arg)
-
-
-def _terminal_power(e, alpha, eps, out):  # noqa: ANN001
-    ae = abs(e)
-    if ae >= eps:
-        p = ae**alpha
-        out[0] = p if e > 0.0 else -p
-        out[1] = alpha * p / ae
-        return
-    ea = eps ** (alpha - 1.0)
-    a = 0.5 * (3.0 - alpha) * ea
-    b = 0.5 * (alpha - 1.0) * ea / (eps * eps)
-    out[0] = e * (a + b * e * e)
-    out[1] = a + 3.0 * b * e * e
-
-
-def _itsmc3(corrected, g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp, powers):  # noqa: ANN001
-    """One 3-ITSMC channel step (companion.control.itsmc3); ``st``: integral, omega, phi_prev,
-    has phi_prev, ref_prev x, x_dot, x_ddot, has ref_prev; ``powers``: 2/3 and 1/2 (see ``model``
-    in the module docstring). Returns u."""
-    c1, c2, alpha, k1, k2, k3, eps = g[0], g[1], g[2], g[3], g[4], g[5], g[6]
-    e = x - rx
-    e_dot = xd - rxd
-    if corrected:
-        _terminal_power(e, alpha, eps, tp)
-        phi = tp[0]
-        dphi = tp[1]
-        if g[7] != 0.0:
-            if st[3] == 0.0:
-                st[0] = -c1 * e / c2
-            elif st[7] != 0.0:
-                jump = (rx - st[4]) - 0.5 * (rxd + st[5]) * dt - (rxdd - st[6]) * dt * dt / 12.0
-                if not abs(jump) > 1e-9 + 1e-6 * abs(rx):
-                    jump = 0.0
-                if jump != 0.0:
-                    st[0] = st[0] + c1 * jump / c2
-                    st[2] = phi
-        accel_ff = rxdd - f0 - (c2 / c1) * dphi * e_dot
-    else:
-        phi = _sig(e, alpha)
-        ratio = c2 / c1
-        accel_ff = rxdd - f0 + alpha * ratio * ratio * _sig(e, 2.0 * alpha - 1.0)
-    phi_prev = phi if st[3] == 0.0 else st[2]
-    d_integral = 0.5 * (phi_prev + phi) * dt
-    integral = st[0] + d_integral
-    s = c1 * e + c2 * integral
-    s_dot = c1 * e_dot + c2 * phi
-    xi = s_dot + k3 * _sig(s, powers[0])
-    layer = g[8]
-    if abs(xi) < layer:
-        root = xi / math.sqrt(layer)
-        switch = xi / layer
-    else:
-        root = _sig(xi, powers[1])
-        switch = 1.0 if xi > 0.0 else (-1.0 if xi < 0.0 else 0.0)
-    v = -k1 * root + st[1]
-    u_unsat = (accel_ff + v) / b0
-    u = _clip(u_unsat, lo, hi)
-    d_omega = -k2 * switch * dt
-    st[1] = _cond(st[1], d_omega, u_unsat, lo, hi, 1.0)
-    st[0] = _cond(st[0], d_integral, u_unsat, lo, hi, -1.0)
-    st[2] = phi
-    st[3] = 1.0
-    if corrected:
-        st[4] = rx
-        st[5] = rxd
-        st[6] = rxdd
-        st[7] = 1.0
-    return u
-
-
-def _smc(g, x, xd, f0, b0, lo, hi, rx, rxd, rxdd):  # noqa: ANN001
-    lam, k, boundary = g[0], g[1], g[2]
-    e = x - rx
-    e_dot = xd - rxd
-    s = e_dot + lam * e
-    switch = _sgn(s) if boundary == 0.0 else _clip(s / boundary, -1.0, 1.0)
-    u_unsat = (rxdd - f0 - lam * e_dot - k * switch) / b0
-    return _clip(u_unsat, lo, hi)
-
-
-def _pid(g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt):  # noqa: ANN001
-    """One PID channel step (companion.control.pid); ``st``: integral, x_dot_prev, has x_dot_prev,
-    deriv, dt since the rate."""
-    kp_outer, kp, ki, kd, rate_max, i_max = g[0], g[1], g[2], g[3], g[4], g[5]
-    e = x - rx
-    rate_sp = _clip(rxd - kp_outer * e, -rate_max, rate_max)
-    rate_err = rate_sp - xd
-    deriv = st[3]
-    since = st[4] + dt
-    if st[2] == 0.0:
-        st[1] = xd
-        st[2] = 1.0
-        since = 0.0
-    elif xd != st[1] and since > 0.0:
-        deriv = -kd * (xd - st[1]) / since
-        st[1] = xd
-        since = 0.0
-    elif since > 0.1:
-        deriv = 0.0
-    a_sp = kp * rate_err + st[0] + deriv + rxdd
-    u_unsat = (a_sp - f0) / b0
-    u = _clip(u_unsat, lo, hi)
-    integral = _cond(st[0], ki * rate_err * dt, u_unsat, lo, hi, 1.0)
-    st[0] = _clip(integral, -i_max, i_max)
-    st[3] = deriv
-    st[4] = since
-    return u
 
 
 def _stage_constants(x, wr, prm, c):  # noqa: ANN001
@@ -488,6 +351,8 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
     refv = np.zeros((4, 3))
     tp = np.zeros(2)
     powers = model[16:18]
+    plants = np.zeros((4, 6))
+    cmd = np.zeros((4, ck.CMD_SIZE))
     u = np.zeros(4)
     applied = np.zeros(4)
     omega_applied = np.zeros(4)
@@ -521,10 +386,7 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
     rs = np.empty((2, n_ctrl))
     us = np.empty((2, n_ctrl))
     es = np.empty(n_ctrl)
-    m_mass, m_ixx, m_iyy, m_izz, m_arm, m_kf, m_km, m_jr, m_dz, m_g = (
-        model[0], model[1], model[2], model[3], model[4], model[5], model[6], model[7], model[8], model[9])
-    full = law == 0 or law == 2
-    tilt_min = math.cos(model[15])
+    full = law == ck.LAW_ITSMC3 or law == ck.LAW_SMC
     h = 1.0 / rate_hz
     dt_c = n_sub / rate_hz
     kf, arm, km = prm[5], prm[4], prm[6]
@@ -542,53 +404,14 @@ def _fly(law, gains, model, prm, wkind, wprm, worder, normals, n_sub, n_ctrl, n_
             _ref_at(c, t, seg_kind, seg_at, seg_val, seg_dur, seg_amp, seg_freq, seg_phase, seg_off, seg_has_off,
                     seg_x0, nseg, ref0, refv[c])
         dt = dt_c if k else 0.0
-        # flight.step: rotor speed estimate, channel plants
+        # flight.step: rotor speed estimate, channel plants, the four channels
         omega_r = 0.0
-        if u_prev_set and m_jr > 0.0:
-            a_ = u[0] / m_kf
-            dd = u[3] / m_km
-            lk = m_arm * m_kf
-            b_ = u[1] / lk
-            c_ = u[2] / lk
-            s13 = 0.5 * (a_ + dd)
-            s24 = 0.5 * (a_ - dd)
-            v0 = 0.5 * (s13 - c_)
-            v1 = 0.5 * (s24 - b_)
-            v2 = 0.5 * (s13 + c_)
-            v3 = 0.5 * (s24 + b_)
-            o0 = math.sqrt(v0) if v0 > 0.0 else 0.0
-            o1 = math.sqrt(v1) if v1 > 0.0 else 0.0
-            o2 = math.sqrt(v2) if v2 > 0.0 else 0.0
-            o3 = math.sqrt(v3) if v3 > 0.0 else 0.0
-            omega_r = o0 - o1 + o2 - o3
-        tilt_cos = math.cos(roll) * math.cos(pitch)
-        if tilt_min > tilt_cos:
-            tilt_cos = tilt_min
-        p_, q_, r_ = x[10], x[11], x[12]
-        if full:
-            hr = m_jr * omega_r
-            f_z = -m_g - m_dz / m_mass * x[5]
-            f_roll = ((m_iyy - m_izz) * q_ * r_ + hr * q_) / m_ixx
-            f_pitch = ((m_izz - m_ixx) * p_ * r_ - hr * p_) / m_iyy
-            f_yaw = (m_ixx - m_iyy) * p_ * q_ / m_izz
-        else:
-            f_z, f_roll, f_pitch, f_yaw = -m_g, 0.0, 0.0, 0.0
+        if u_prev_set and model[7] > 0.0:
+            omega_r = ck.rotor_net_speed(u[0], u[1], u[2], u[3], model)
+        ck.channel_plants(model, full, omega_r, x[2], x[5], roll, pitch, yaw, x[10], x[11], x[12], plants)
         for c in range(4):
-            if c == 0:
-                xv, xd, f0, b0, lo, hi = x[2], x[5], f_z, tilt_cos / m_mass, model[10], model[11]
-            elif c == 1:
-                xv, xd, f0, b0, lo, hi = roll, p_, f_roll, 1.0 / m_ixx, -model[12], model[12]
-            elif c == 2:
-                xv, xd, f0, b0, lo, hi = pitch, q_, f_pitch, 1.0 / m_iyy, -model[13], model[13]
-            else:
-                xv, xd, f0, b0, lo, hi = yaw, r_, f_yaw, 1.0 / m_izz, -model[14], model[14]
-            rx, rxd, rxdd = refv[c, 0], refv[c, 1], refv[c, 2]
-            if law <= 1:
-                u[c] = _itsmc3(law == 0, gains[c], st[c], xv, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp, powers)
-            elif law == 2:
-                u[c] = _smc(gains[c], xv, xd, f0, b0, lo, hi, rx, rxd, rxdd)
-            else:
-                u[c] = _pid(gains[c], st[c], xv, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt)
+            u[c] = ck.channel_step(law, gains[c], st[c], plants[c], refv[c, 0], refv[c, 1], refv[c, 2], dt, tp,
+                                   powers, cmd[c])
         u_prev_set = True
         tt[k] = t
         xs[0, k] = x[2]
@@ -665,15 +488,7 @@ def _fly_batch(law, gains, model, prm, wkind, wprm, worder, normals, timing, rat
 
 
 if njit is not None:
-    _sig = njit(cache=True, error_model="numpy")(_sig)
-    _sgn = njit(cache=True, error_model="numpy")(_sgn)
-    _clip = njit(cache=True, error_model="numpy")(_clip)
-    _cond = njit(cache=True, error_model="numpy")(_cond)
     _ref_at = njit(cache=True, error_model="numpy")(_ref_at)
-    _terminal_power = njit(cache=True, error_model="numpy")(_terminal_power)
-    _itsmc3 = njit(cache=True, error_model="numpy")(_itsmc3)
-    _smc = njit(cache=True, error_model="numpy")(_smc)
-    _pid = njit(cache=True, error_model="numpy")(_pid)
     _stage_constants = njit(cache=True, error_model="numpy")(_stage_constants)
     _derivative = njit(cache=True, error_model="numpy")(_derivative)
     _rk4 = njit(cache=True, error_model="numpy")(_rk4)
@@ -686,10 +501,6 @@ if njit is not None:
 
 
 # ----------------------------------------------------------------------------- packing (Python)
-def _gain_row(g: DataclassInstance) -> list[float]:
-    return [float(getattr(g, f.name)) for f in dataclasses.fields(g)]
-
-
 def _pack_references(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                                    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     refs = [scenario.references[c] for c in CHANNELS]
@@ -745,23 +556,16 @@ def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str,
     """
     if not scenarios:
         return []
-    if controller not in CONTROLLER_KIND:
-        raise ValueError(f"unknown controller {controller!r} (known: {', '.join(CONTROLLER_KIND)})")
+    if controller not in ck.LAW:
+        raise ValueError(f"unknown controller {controller!r} (known: {', '.join(ck.LAW)})")
     base = scenarios[0]
     gains_obj = base.gains(controller)
     for s in scenarios[1:]:
         if (s.timing.warmup_s, s.timing.duration_s) != (base.timing.warmup_s, base.timing.duration_s) \
                 or s.gains(controller) != gains_obj or s.model != base.model:
             raise ValueError(f"{s.source}: a batch's draws must share the window, gains and model")
-    gains = np.zeros((4, 9))  # the widest gain set: Itsmc3Gains' nine fields
-    for c, ch in enumerate(CHANNELS):
-        row = _gain_row(getattr(gains_obj, ch))
-        gains[c, : len(row)] = row
-    m = base.model
-    model = np.array([m.mass_kg, m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2, m.arm_length_m, m.kf_n_s2, m.km_n_m_s2,
-                      m.jr_kg_m2, m.drag_z_n_s_m, m.gravity_m_s2, m.thrust_min_n, m.thrust_max_n,
-                      m.torque_max_roll_n_m, m.torque_max_pitch_n_m, m.torque_max_yaw_n_m, m.tilt_max_rad,
-                      2.0 / 3.0, 0.5])
+    gains = ck.gains_rows(tuple(getattr(gains_obj, ch) for ch in CHANNELS))
+    model = ck.model_row(base.model)
     n = len(scenarios)
     prm = np.zeros((n, 12))
     timing = np.zeros((n, 3), dtype=np.int64)
@@ -787,7 +591,7 @@ def fly_ideal_batch(scenarios: Sequence[Scenario], controller: str,
     for d, a in enumerate(normals_list):
         normals[d, : len(a)] = a
     out = np.zeros((n, len(METRIC_CHANNELS), len(METRIC_NAMES)))
-    _fly_batch(CONTROLLER_KIND[controller], gains, model, prm, wkind, wprm, worder, normals, timing, rate_hz,
+    _fly_batch(ck.LAW[controller], gains, model, prm, wkind, wprm, worder, normals, timing, rate_hz,
                float(base.timing.warmup_s), float(base.timing.total_s), *_pack_references(base), out)
     results = []
     for d in range(n):
