@@ -140,6 +140,7 @@ from companion.session import (
 )
 from companion.telemetry import NullTelemetry, TelemetrySink
 from companion.tick import Counters, FlightComputer, StateAligner, step_sample
+from companion.tick import warm_up as warm_up_controller
 from mavwire import cpu
 from mavwire.errors import LinkError
 from mavwire.link import open_link
@@ -402,6 +403,9 @@ class ControlLoop:
             t_ms = out.time_boot_ms
             s.send_setpoint(s.codec.set_attitude_target_rates(t_ms, s.target[0], s.target[1], r, sp.thrust_norm),
                             (r[0], r[1], r[2], sp.thrust_norm), t_ms)
+            computer = self.machine.computer
+            if computer is not None:
+                computer.settle()  # the identification update the step deferred, now that the setpoint is out
         if out.events:
             latency_us = (time.perf_counter_ns() - rx_ns) * 1e-3
             for ev in out.events:
@@ -625,6 +629,7 @@ class _Flight:
                                       self.mission.identification)
         except (ActuationError, GainError, IdentificationError) as exc:
             raise SessionError(f"cannot fly with the autopilot's parameters ({ap.hover_param}={hover:g}): {exc}") from None
+        computer.defer_identification = True  # run after each setpoint is sent (ControlLoop._apply)
         if not self.mission.model_given:
             self._check_vehicle(params)
         keep_alive = ap.setpoint_timeout_s(params)
@@ -731,6 +736,7 @@ def fly(mission: Mission, config: CompanionConfig = CompanionConfig(), sink: Tel
         # What exists now (modules, the session, the mission) lives for the whole flight: out of
         # the cyclic collector's way, so that its full passes, which stopped a tick for 1.5-3 ms,
         # scan only what the flight makes (max reaction latency 1.5-2.4 ms -> 0.3-0.5 ms).
+        warm_up_controller()
         gc.freeze()
         with cpu.pinned(config.cpu):
             return _Flight(session, mission, config, sink or NullTelemetry(), trace, stop or StopRequest()).run()

@@ -50,12 +50,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any, NamedTuple
+
+import numpy as np
 
 from companion import actuation_ardupilot, identification, safety
 from companion.actuation import ActuationState, RateLoopModel, Setpoint, ThrustModel, thrust_envelope_n, to_setpoint
 from companion.actuation_ardupilot import ArduPilotAttitudeModel, ArduPilotState
 from companion.control import flight
+from companion.control.common import ChannelCommand
 from companion.frames import PaperMeasurement, to_paper_frame, torques_to_frd
 from companion.mission_file import Mission
 
@@ -190,6 +194,28 @@ Actuation = RateLoopModel | ArduPilotAttitudeModel
 """The model of the autopilot's path from SET_ATTITUDE_TARGET to torque (``Autopilot.actuation``)."""
 
 
+def _controller_kernel(compiled: bool | None) -> ModuleType | None:
+    """``companion.control.kernel`` when the controller runs compiled: ``compiled`` True, or None
+    and numba importable (imported here, so that importing this module does not load numba)."""
+    if compiled is False:
+        return None
+    from companion.control import kernel
+
+    if kernel.njit is None:
+        if compiled:
+            raise ValueError("the compiled controller needs numba (and COMPANION_PURE_PYTHON unset)")
+        return None
+    return kernel
+
+
+def warm_up() -> None:
+    """Load the compiled controller now (numba's import and its cached code: about 0.3-0.5 s),
+    not at the first step; nothing without numba."""
+    kernel = _controller_kernel(None)
+    if kernel is not None:
+        kernel.warm_up()
+
+
 class FlightComputer:
     """The controller, the actuation mapping and the safety rules for one mission.
 
@@ -198,12 +224,14 @@ class FlightComputer:
     thrust setpoint to torque: PX4's rate controller (``companion.actuation``)
     or ArduCopter's attitude controller (``companion.actuation_ardupilot``), which also
     chooses the default gains (``Mission.gains``: the attitude defaults differ per path);
-    ``ident`` the mission's identification settings (None: no identification).
+    ``ident`` the mission's identification settings (None: no identification); ``compiled``
+    runs the controller on its compiled kernel (``companion.control.kernel``, the same results
+    bit for bit; None: when numba is importable, False: ``flight.step``, the reference).
     """
 
     def __init__(self, mission: Mission, controller: str | None, hover_thrust_norm: float,
                  actuation: Actuation, counters: Counters,
-                 ident: identification.IdentificationConfig | None = None) -> None:
+                 ident: identification.IdentificationConfig | None = None, compiled: bool | None = None) -> None:
         # The attitude defaults depend on the path from setpoint to torque (their lag differs).
         self.gains = mission.gains(controller, "ardupilot" if isinstance(actuation, ArduPilotAttitudeModel) else "px4")
         self._base_model = mission.model
@@ -211,6 +239,14 @@ class FlightComputer:
         self.rate_max_rad_s = actuation.rate_max_rad_s
         self.counters = counters
         self._refs = tuple(mission.references[c] for c in flight.CHANNELS)
+        self._kernel = _controller_kernel(compiled)
+        if self._kernel is not None:
+            k = self._kernel
+            self._law = k.LAW[self.gains.controller]
+            self._gains_rows = k.gains_rows((self.gains.z, self.gains.roll, self.gains.pitch, self.gains.yaw))
+            self._kstate, self._knew = np.zeros(k.STATE_SIZE), np.zeros(k.STATE_SIZE)
+            self._kmeas, self._kref = np.zeros(8), np.zeros((4, 3))
+            self._kcmd, self._kplants, self._ktp = np.zeros((4, k.CMD_SIZE)), np.zeros((4, 6)), np.zeros(2)
         g = mission.model.gravity_m_s2
         self.ident = ident or identification.IdentificationConfig(enabled=False)
         self._id = identification.initial_state(hover_thrust_norm, g)
@@ -224,6 +260,10 @@ class FlightComputer:
         self.adoptions: list[tuple[float, str, float, float]] = []
         """(mission time [s], quantity, from, to) of every identified value adopted."""
         self._next_adopt_s = 0.0
+        self.defer_identification = False
+        """Keep each tick's identification update until :meth:`settle` (or the next step), so that a
+        caller can send the setpoint first: it only affects the steps after it."""
+        self._pending: tuple[Tick, float, float, bool, tuple[float, ...] | None] | None = None
         self._z0: float | None = None
         self._lifted = False
         self._apply_identified()
@@ -241,11 +281,29 @@ class FlightComputer:
                                          ixx_kg_m2=m.ixx_kg_m2 / k[0], iyy_kg_m2=m.iyy_kg_m2 / k[1],
                                          izz_kg_m2=m.izz_kg_m2 / k[2])
         self.inertia = (self.model.ixx_kg_m2, self.model.iyy_kg_m2, self.model.izz_kg_m2)
+        if self._kernel is not None:
+            self._kmodel = self._kernel.model_row(self.model)
         self.hover = safety.hover(min(0.95, m.gravity_m_s2 / self.thrust_accel_m_s2))
 
     def _identify(self, tick: Tick, t_s: float, dt_s: float, landed: bool, u_frd: tuple[float, ...] | None) -> None:
-        """Feed identification one tick (``u_frd`` None: the controller's command was not sent)
-        and adopt converged estimates (at most every 0.5 s of mission time)."""
+        """Feed identification one tick (``u_frd`` None: the controller's command was not sent), at
+        once or, with :attr:`defer_identification`, at :meth:`settle`."""
+        if self.defer_identification:
+            self._pending = (tick, t_s, dt_s, landed, u_frd)
+        else:
+            self._identify_now(tick, t_s, dt_s, landed, u_frd)
+
+    def settle(self) -> None:
+        """Run the identification update a step or hold deferred (nothing if none is pending)."""
+        pending = self._pending
+        if pending is not None:
+            self._pending = None
+            self._identify_now(*pending)
+
+    def _identify_now(self, tick: Tick, t_s: float, dt_s: float, landed: bool,
+                      u_frd: tuple[float, ...] | None) -> None:
+        """Feed identification one tick and adopt converged estimates (at most every 0.5 s of
+        mission time)."""
         cfg = self.ident
         if not cfg.enabled:
             return
@@ -305,6 +363,7 @@ class FlightComputer:
 
     def identified(self) -> dict[str, Any]:
         """What online identification found and what was adopted (empty when it is off)."""
+        self.settle()
         if not self.ident.enabled:
             return {}
         est = identification.estimates(self.ident, self._id)
@@ -319,7 +378,11 @@ class FlightComputer:
 
     def start(self) -> None:
         """Reset the controller and the reconstructed rate-loop integrator (mission start)."""
-        self._state = flight.initial_state(self.gains)
+        self.settle()
+        if self._kernel is not None:
+            self._kstate[:] = 0.0
+        else:
+            self._state = flight.initial_state(self.gains)
         self._act: ActuationState | ArduPilotState = (ArduPilotState() if isinstance(self.actuation, ArduPilotAttitudeModel)
                                                       else ActuationState())
 
@@ -333,6 +396,7 @@ class FlightComputer:
         reconstructed rate-loop integrator as the autopilot freezes its own, and the
         controller's own state (integrals, sliding-surface memory): on the ground the
         vehicle cannot answer its commands, so what they integrate is windup."""
+        self.settle()
         ref = self.reference(t_s)
         meas = tick.measurement
         h = dt_s if dt_s > 0.0 else period_s
@@ -346,7 +410,11 @@ class FlightComputer:
             return StepResult(self.hover, None, ref, "nonfinite_state", False)
         state = flight.VehicleState(meas.z_m, meas.vz_m_s, meas.roll_rad, meas.pitch_rad, meas.yaw_rad,
                                     meas.p_rad_s, meas.q_rad_s, meas.r_rad_s)
-        cmd, new_state = flight.step(self.gains, self.model, self._state, state, ref, dt_s)
+        if self._kernel is not None:
+            cmd = self._compiled_step(state, ref, dt_s)
+            new_state = None
+        else:
+            cmd, new_state = flight.step(self.gains, self.model, self._state, state, ref, dt_s)
         u = cmd.u
         u_frd = (u[0],) + torques_to_frd(u[1], u[2], u[3])
         act = self.actuation
@@ -365,7 +433,10 @@ class FlightComputer:
             self._identify(tick, t_s, dt_s, landed, None)
             return StepResult(self.hover, cmd, ref, "nonfinite_command", False)
         if not landed:
-            self._state = new_state
+            if new_state is None:
+                self._kstate, self._knew = self._knew, self._kstate
+            else:
+                self._state = new_state
         tilted = safety.tilt_rad(meas.roll_rad, meas.pitch_rad) > self.model.tilt_max_rad
         if tilted:
             self.counters.tilt_limited += 1
@@ -377,12 +448,26 @@ class FlightComputer:
             self._identify(tick, t_s, dt_s, landed, u_frd)
         return StepResult(sp, cmd, ref, "", tilted)
 
+    def _compiled_step(self, meas: flight.VehicleState, ref: flight.FlightReference, dt_s: float) -> flight.FlightCommand:
+        """flight.step on the kernel: the new state into ``_knew`` (``_kstate`` left as it was)."""
+        kernel = self._kernel
+        assert kernel is not None
+        self._kmeas[:] = meas
+        self._kref[:] = ref
+        kernel.flight_step(self._law, self._gains_rows, self._kmodel, self._kstate, self._knew, self._kmeas, self._kref,
+                           dt_s, self._kcmd, self._kplants, self._ktp)
+        rows = self._kcmd.tolist()
+        channels = (ChannelCommand._make(rows[0]), ChannelCommand._make(rows[1]), ChannelCommand._make(rows[2]),
+                    ChannelCommand._make(rows[3]))
+        return flight.FlightCommand((rows[0][0], rows[1][0], rows[2][0], rows[3][0]), channels)
+
     def hold(self, tick: Tick, t_s: float, dt_s: float, period_s: float, landed: bool,
              attitude_live: bool) -> StepResult:
         """The command for a frozen state (the tick's values stopped changing while its stamps
         advanced): hover thrust, roll and pitch levelled by the ATTITUDE if ``attitude_live``
         (else zero rates: a frozen attitude cannot level), yaw rate 0. The controller does not
         run, so nothing integrates the frozen error; the tick is counted (``Counters.frozen``)."""
+        self.settle()
         self.counters.frozen += 1
         sp = self.hover
         if attitude_live:

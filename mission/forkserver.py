@@ -357,9 +357,11 @@ def serve() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the client stops the children, not the terminal
     for name in PRELOAD:
         importlib.import_module(name)
+    from companion import tick
     from sitl_plant import kernel
 
     kernel.warm_up()
+    tick.warm_up()
     me = os.getpid()
     children: set[int] = set()
     for line in sys.stdin:
