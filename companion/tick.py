@@ -247,6 +247,9 @@ class FlightComputer:
             self._kstate, self._knew = np.zeros(k.STATE_SIZE), np.zeros(k.STATE_SIZE)
             self._kmeas, self._kref = np.zeros(8), np.zeros((4, 3))
             self._kcmd, self._kplants, self._ktp = np.zeros((4, k.CMD_SIZE)), np.zeros((4, 6)), np.zeros(2)
+        self._kloop = (self._kernel.rate_loop_rows(actuation)
+                       if self._kernel is not None and isinstance(actuation, RateLoopModel) else None)
+        self._ksp = np.zeros(8)
         g = mission.model.gravity_m_s2
         self.ident = ident or identification.IdentificationConfig(enabled=False)
         self._id = identification.initial_state(hover_thrust_norm, g)
@@ -283,6 +286,9 @@ class FlightComputer:
         self.inertia = (self.model.ixx_kg_m2, self.model.iyy_kg_m2, self.model.izz_kg_m2)
         if self._kernel is not None:
             self._kmodel = self._kernel.model_row(self.model)
+            t = self.thrust
+            self._kthrust = np.array([t.max_thrust_n, t.thrust_min_norm, t.thrust_max_norm])
+            self._kinertia = np.array(self.inertia)
         self.hover = safety.hover(min(0.95, m.gravity_m_s2 / self.thrust_accel_m_s2))
 
     def _identify(self, tick: Tick, t_s: float, dt_s: float, landed: bool, u_frd: tuple[float, ...] | None) -> None:
@@ -425,8 +431,11 @@ class FlightComputer:
                                                           self.inertia, self.thrust, act, self._act, h, landed)
         else:
             assert isinstance(self._act, ActuationState)
-            sp, new_act = to_setpoint(u_frd, tick.rates_frd_rad_s, self.inertia, self.thrust, act, self._act, h,
-                                      landed)
+            if self._kloop is not None:
+                sp, new_act = self._compiled_setpoint(u_frd, tick.rates_frd_rad_s, self._act, h, landed)
+            else:
+                sp, new_act = to_setpoint(u_frd, tick.rates_frd_rad_s, self.inertia, self.thrust, act, self._act, h,
+                                          landed)
         if not safety.is_finite_setpoint(sp) or not safety.within_limits(sp, self.rate_max_rad_s):
             self.counters.nonfinite_command += 1
             self._follow(self.hover, tick, h, landed)
@@ -460,6 +469,17 @@ class FlightComputer:
         channels = (ChannelCommand._make(rows[0]), ChannelCommand._make(rows[1]), ChannelCommand._make(rows[2]),
                     ChannelCommand._make(rows[3]))
         return flight.FlightCommand((rows[0][0], rows[1][0], rows[2][0], rows[3][0]), channels)
+
+    def _compiled_setpoint(self, u: tuple[float, ...], w: Vec3, st: ActuationState, dt_s: float,
+                           landed: bool) -> tuple[Setpoint, ActuationState]:
+        """to_setpoint on the kernel (PX4's rate loop, ``_kloop``)."""
+        kernel = self._kernel
+        assert kernel is not None
+        i = st.integral
+        kernel.px4_setpoint(u[0], u[1], u[2], u[3], w[0], w[1], w[2], i[0], i[1], i[2], st.yaw_torque_lp,
+                            self._kinertia, self._kthrust, self._kloop, dt_s, landed, self._ksp)
+        o = self._ksp.tolist()
+        return Setpoint(o[0], (o[1], o[2], o[3])), ActuationState((o[4], o[5], o[6]), o[7])
 
     def hold(self, tick: Tick, t_s: float, dt_s: float, period_s: float, landed: bool,
              attitude_live: bool) -> StepResult:

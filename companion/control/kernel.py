@@ -25,6 +25,9 @@ Array layouts (float64):
 * ``ref`` (4, 3): per channel the reference x, x_dot, x_ddot;
 * ``cmd`` (4, :data:`CMD_SIZE`): per channel :class:`~companion.control.common.ChannelCommand`'s
   fields in order (u, u_unsat, e, s, s_dot, xi, omega).
+
+:func:`px4_setpoint` is ``companion.actuation.to_setpoint`` (PX4's rate loop inverted: the
+command to a rate and thrust setpoint) on the same terms.
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from mavwire.px4 import RATE_I_ATTENUATION_RAD_S
 
 njit: Callable[..., Any] | None
 try:  # numba is a dependency; the plain path stays the reference and the fallback.
@@ -56,6 +61,8 @@ U_PREV = 4 * CHANNEL_STATE
 """Index of the previous command in ``state``; ``state[U_PREV + 4]`` says whether it is set."""
 STATE_SIZE = U_PREV + 5
 CMD_SIZE = 7
+YAW_TORQUE_TAU_S = 0.02
+"""companion.actuation.YAW_TORQUE_TAU_S (asserted equal by the tests)."""
 
 
 def sig(x, a):  # noqa: ANN001, ANN201 - compiled
@@ -216,6 +223,16 @@ def pid(g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, cmd):  # noqa: ANN001, 
     return u
 
 
+def pymax(a, b):  # noqa: ANN001, ANN201
+    """Python's ``max(a, b)`` (the first of equals: its sign of zero)."""
+    return b if b > a else a
+
+
+def pymin(a, b):  # noqa: ANN001, ANN201
+    """Python's ``min(a, b)``."""
+    return b if b < a else a
+
+
 def rotor_net_speed(u0, u1, u2, u3, model):  # noqa: ANN001, ANN201
     """flight.rotor_net_speed: omega_r [rad/s] from the wrench U1..U4."""
     a = u0 / model[5]
@@ -287,6 +304,49 @@ def flight_step(law, gains, model, state, new_state, meas, ref, dt, cmd, plants,
     new_state[U_PREV + 4] = 1.0
 
 
+def px4_setpoint(u0, u1, u2, u3, w0, w1, w2, i0, i1, i2, lp, inertia, thrust, loop, dt, landed, out):  # noqa: ANN001, ANN201
+    """companion.actuation.to_setpoint (PX4's rate loop inverted) into ``out`` (8): thrust 0..1, the
+    rate setpoint FRD [rad/s], the reconstructed integrator and yaw torque low-pass after the step.
+    ``u0..u3``: U1 [N] and the FRD torques [N m]; ``w0..w2`` the measured FRD rates [rad/s];
+    ``i0..i2``, ``lp``: the reconstructed state before it; ``inertia`` (3) [kg m^2]; ``thrust`` (3):
+    max thrust [N], min and max thrust_norm; ``loop`` (9, 3): P, I, D, FF, K, integrator limit, max
+    rate [rad/s], torque scale [N m] per axis, then the yaw torque cut-off [Hz], PX4's integrator
+    attenuation rate [rad/s] and the exponent 2 of its attenuation (see ``model`` in the module
+    docstring for why it is passed in)."""
+    t = u0 / thrust[0]
+    t = pymin(thrust[2], pymax(thrust[1], t))
+    out[0] = t
+    cutoff = loop[8, 0]
+    decay = math.exp(-2.0 * math.pi * cutoff * dt) if cutoff > 0.0 else 0.0
+    for i in range(3):
+        ui = u1 if i == 0 else (u2 if i == 1 else u3)
+        wi = w0 if i == 0 else (w1 if i == 1 else w2)
+        integ = i0 if i == 0 else (i1 if i == 1 else i2)
+        p, ki, d, ff, k, int_lim, lim = loop[0, i], loop[1, i], loop[2, i], loop[3, i], loop[4, i], loop[5, i], loop[6, i]
+        tau_n = ui / loop[7, i]
+        if i == 2 and decay > 0.0:
+            target = lp + (1.0 - math.exp(-dt / YAW_TORQUE_TAU_S)) * (tau_n - lp)
+            tau_n = lp + (target - lp) / (1.0 - decay)
+        accel = ui / inertia[i]
+        w_pred = wi + 0.5 * dt * accel
+        kp = k * (p + ff)
+        rhs = tau_n - k * (integ - d * accel - p * w_pred)
+        w_sp = rhs / kp
+        w_sp = pymax(-lim, pymin(lim, w_sp))
+        out[1 + i] = w_sp
+        if i == 2 and decay > 0.0:
+            delivered = k * (p * (w_sp - w_pred) + integ - d * accel + ff * w_sp)
+            lp = 0.0 if landed else delivered + (lp - delivered) * decay
+        if landed:
+            out[4 + i] = 0.0
+        else:
+            e = w_sp - wi
+            factor = pymax(0.0, 1.0 - (e / loop[8, 1]) ** loop[8, 2])
+            acc = integ + factor * ki * e * dt
+            out[4 + i] = pymax(-int_lim, pymin(int_lim, acc))
+    out[7] = lp
+
+
 if njit is not None:
     sig = njit(cache=True, error_model="numpy")(sig)
     sgn = njit(cache=True, error_model="numpy")(sgn)
@@ -300,6 +360,9 @@ if njit is not None:
     channel_plants = njit(cache=True, error_model="numpy")(channel_plants)
     channel_step = njit(cache=True, error_model="numpy")(channel_step)
     flight_step = njit(cache=True, error_model="numpy")(flight_step)
+    pymax = njit(cache=True, error_model="numpy")(pymax)
+    pymin = njit(cache=True, error_model="numpy")(pymin)
+    px4_setpoint = njit(cache=True, error_model="numpy")(px4_setpoint)
 
 
 def model_row(model: Any) -> np.ndarray:
@@ -319,6 +382,17 @@ def gains_rows(channels: tuple[Any, Any, Any, Any]) -> np.ndarray:
     return out
 
 
+def rate_loop_rows(loop: Any) -> np.ndarray:
+    """``loop`` (a :class:`~companion.actuation.RateLoopModel`) as :func:`px4_setpoint`'s (9, 3) array."""
+    out = np.zeros((9, 3))
+    for r, name in enumerate(("p", "i", "d", "ff", "k", "int_lim", "rate_max_rad_s", "torque_scale_n_m")):
+        out[r] = getattr(loop, name)
+    out[8, 0] = loop.yaw_torque_cutoff_hz
+    out[8, 1] = RATE_I_ATTENUATION_RAD_S
+    out[8, 2] = 2.0  # an exponent the compiler cannot see: pow(), as Python's ** 2 calls, not x * x
+    return out
+
+
 def warm_up() -> None:
     """Compile (or load from numba's cache) the kernel before flying, so that no step waits for it."""
     if njit is None:
@@ -327,3 +401,8 @@ def warm_up() -> None:
     model[15] = 0.5
     flight_step(LAW_ITSMC3, np.ones((4, GAINS_SIZE)), model, np.zeros(STATE_SIZE), np.zeros(STATE_SIZE), np.zeros(8),
                 np.zeros((4, 3)), 0.004, np.zeros((4, CMD_SIZE)), np.zeros((4, 6)), np.zeros(2))
+    loop = np.ones((9, 3))
+    loop[8, 2] = 2.0
+    for landed in (False, True):
+        px4_setpoint(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.ones(3), np.array([2.0, 0.0, 1.0]), loop,
+                     0.004, landed, np.zeros(8))

@@ -10,6 +10,7 @@ import random
 import numpy as np
 import pytest
 
+from companion import actuation
 from companion.autopilots import ARDUPILOT, PX4
 from companion.control import flight, kernel
 from companion.control.common import Reference
@@ -165,3 +166,33 @@ def test_compiled_true_without_numba_is_refused(monkeypatch):
     fc = FlightComputer(MISSION, None, 0.32, PX4.actuation(params, MISSION.torque_scale_n_m), Counters())
     assert fc._kernel is None and math.isfinite(fc.step(_att_tick(0, 1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.004,
                                                         False).setpoint.thrust_norm)
+
+
+def test_the_kernel_setpoint_equals_to_setpoint_on_random_inputs():
+    rng = random.Random(3)
+    assert kernel.YAW_TORQUE_TAU_S == actuation.YAW_TORQUE_TAU_S
+    for trial in range(300):
+        d = actuation.RateLoopModel()
+        loop = actuation.RateLoopModel(
+            p=tuple(v * rng.uniform(0.3, 3) for v in d.p), i=tuple(rng.choice((0.0, v * rng.uniform(0.3, 3))) for v in d.i),
+            d=tuple(rng.choice((0.0, v)) for v in d.d), ff=tuple(rng.choice((0.0, 0.1)) for _ in range(3)),
+            k=tuple(v * rng.uniform(0.5, 2) for v in d.k), int_lim=tuple(rng.choice((0.0, v)) for v in d.int_lim),
+            rate_max_rad_s=d.rate_max_rad_s, torque_scale_n_m=d.torque_scale_n_m,
+            yaw_torque_cutoff_hz=rng.choice((0.0, 2.0, 30.0)))
+        thrust = actuation.ThrustModel(max_thrust_n=rng.uniform(8, 30), thrust_min_norm=rng.choice((0.0, 0.1)))
+        inertia = (rng.uniform(5e-3, 1e-2), rng.uniform(5e-3, 1e-2), rng.uniform(1e-2, 2e-2))
+        rows, kthrust = kernel.rate_loop_rows(loop), np.array([thrust.max_thrust_n, thrust.thrust_min_norm,
+                                                                thrust.thrust_max_norm])
+        st = actuation.ActuationState()
+        for k in range(40):
+            scale = rng.choice((0.01, 0.3, 5.0))  # small, typical, beyond the rate limits
+            u = (rng.uniform(-2, 40), rng.gauss(0, scale), rng.gauss(0, scale), rng.gauss(0, 0.1 * scale))
+            w = (rng.gauss(0, 2), rng.gauss(0, 2), rng.gauss(0, 2))
+            dt, landed = rng.choice((0.004, 0.0042, 0.02)), rng.random() < 0.1
+            want, want_st = actuation.to_setpoint(u, w, inertia, thrust, loop, st, dt, landed)
+            out = np.zeros(8)
+            kernel.px4_setpoint(*u, *w, *st.integral, st.yaw_torque_lp, np.array(inertia), kthrust, rows, dt, landed, out)
+            o = out.tolist()
+            got = (actuation.Setpoint(o[0], (o[1], o[2], o[3])), actuation.ActuationState((o[4], o[5], o[6]), o[7]))
+            assert repr(got) == repr((want, want_st)), (trial, k)
+            st = want_st
