@@ -245,7 +245,6 @@ class FlightComputer:
             self._law = k.LAW[self.gains.controller]
             self._gains_rows = k.gains_rows((self.gains.z, self.gains.roll, self.gains.pitch, self.gains.yaw))
             self._kstate, self._knew = np.zeros(k.STATE_SIZE), np.zeros(k.STATE_SIZE)
-            self._kmeas, self._kref = np.zeros(8), np.zeros((4, 3))
             self._kcmd, self._kplants, self._ktp = np.zeros((4, k.CMD_SIZE)), np.zeros((4, 6)), np.zeros(2)
         self._kloop = (self._kernel.rate_loop_rows(actuation)
                        if self._kernel is not None and isinstance(actuation, RateLoopModel) else None)
@@ -461,10 +460,8 @@ class FlightComputer:
         """flight.step on the kernel: the new state into ``_knew`` (``_kstate`` left as it was)."""
         kernel = self._kernel
         assert kernel is not None
-        self._kmeas[:] = meas
-        self._kref[:] = ref
-        kernel.flight_step(self._law, self._gains_rows, self._kmodel, self._kstate, self._knew, self._kmeas, self._kref,
-                           dt_s, self._kcmd, self._kplants, self._ktp)
+        kernel.flight_step(self._law, self._gains_rows, self._kmodel, self._kstate, self._knew, tuple(meas),
+                           tuple(map(tuple, ref)), dt_s, self._kcmd, self._kplants, self._ktp)
         rows = self._kcmd.tolist()
         channels = (ChannelCommand._make(rows[0]), ChannelCommand._make(rows[1]), ChannelCommand._make(rows[2]),
                     ChannelCommand._make(rows[3]))

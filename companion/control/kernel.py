@@ -21,8 +21,8 @@ Array layouts (float64):
   x_dot, x_ddot, whether it is set; PID: the integral, the previous rate, whether it is
   set, the held derivative, the time since the rate last changed; SMC: none), then the
   previous command U1..U4 and whether it is set;
-* ``meas`` (8): :class:`~companion.control.flight.VehicleState`'s fields in order;
-* ``ref`` (4, 3): per channel the reference x, x_dot, x_ddot;
+* ``meas``: :class:`~companion.control.flight.VehicleState`'s 8 fields in order, a plain tuple;
+* ``ref``: per channel the reference (x, x_dot, x_ddot), a plain tuple of four tuples;
 * ``cmd`` (4, :data:`CMD_SIZE`): per channel :class:`~companion.control.common.ChannelCommand`'s
   fields in order (u, u_unsat, e, s, s_dot, xi, omega).
 
@@ -299,7 +299,8 @@ def flight_step(law, gains, model, state, new_state, meas, ref, dt, cmd, plants,
     powers = model[16:18]
     for c in range(4):
         st = new_state[c * CHANNEL_STATE:(c + 1) * CHANNEL_STATE]
-        new_state[U_PREV + c] = channel_step(law, gains[c], st, plants[c], ref[c, 0], ref[c, 1], ref[c, 2], dt, tp,
+        rc = ref[c]
+        new_state[U_PREV + c] = channel_step(law, gains[c], st, plants[c], rc[0], rc[1], rc[2], dt, tp,
                                              powers, cmd[c])
     new_state[U_PREV + 4] = 1.0
 
@@ -359,10 +360,18 @@ if njit is not None:
     rotor_net_speed = njit(cache=True, error_model="numpy")(rotor_net_speed)
     channel_plants = njit(cache=True, error_model="numpy")(channel_plants)
     channel_step = njit(cache=True, error_model="numpy")(channel_step)
-    flight_step = njit(cache=True, error_model="numpy")(flight_step)
     pymax = njit(cache=True, error_model="numpy")(pymax)
     pymin = njit(cache=True, error_model="numpy")(pymin)
-    px4_setpoint = njit(cache=True, error_model="numpy")(px4_setpoint)
+    # The two entry points have their signatures declared: what a caller passes is converted to
+    # them (an integer reference, a plain tuple), never compiled anew in the middle of a flight.
+    from numba import types
+
+    _f, _vec, _mat = types.float64, types.float64[::1], types.float64[:, ::1]
+    flight_step = njit(types.void(types.int64, _mat, _vec, _vec, _vec, types.UniTuple(_f, 8),
+                                  types.UniTuple(types.UniTuple(_f, 3), 4), _f, _mat, _mat, _vec),
+                       cache=True, error_model="numpy")(flight_step)
+    px4_setpoint = njit(types.void(_f, _f, _f, _f, _f, _f, _f, _f, _f, _f, _f, _vec, _vec, _mat, _f, types.boolean,
+                                   _vec), cache=True, error_model="numpy")(px4_setpoint)
 
 
 def model_row(model: Any) -> np.ndarray:
@@ -399,8 +408,8 @@ def warm_up() -> None:
         return
     model = np.ones(MODEL_SIZE)
     model[15] = 0.5
-    flight_step(LAW_ITSMC3, np.ones((4, GAINS_SIZE)), model, np.zeros(STATE_SIZE), np.zeros(STATE_SIZE), np.zeros(8),
-                np.zeros((4, 3)), 0.004, np.zeros((4, CMD_SIZE)), np.zeros((4, 6)), np.zeros(2))
+    flight_step(LAW_ITSMC3, np.ones((4, GAINS_SIZE)), model, np.zeros(STATE_SIZE), np.zeros(STATE_SIZE), (0.0,) * 8,
+                ((0.0, 0.0, 0.0),) * 4, 0.004, np.zeros((4, CMD_SIZE)), np.zeros((4, 6)), np.zeros(2))
     loop = np.ones((9, 3))
     loop[8, 2] = 2.0
     for landed in (False, True):

@@ -79,8 +79,8 @@ def test_the_kernel_step_equals_the_reference_on_random_states(controller, seed)
             dt = 0.0 if k == 0 else rng.choice((0.004, 0.008, 0.0042, 0.2))
             want, ref_state = flight.step(gains, model, ref_state, meas, ref, dt)
             cmd = np.zeros((4, kernel.CMD_SIZE))
-            kernel.flight_step(law, rows, mrow, state, new, np.array(meas, dtype=float), np.array(ref, dtype=float), dt,
-                               cmd, np.zeros((4, 6)), np.zeros(2))
+            kernel.flight_step(law, rows, mrow, state, new, tuple(meas), tuple(map(tuple, ref)), dt, cmd,
+                               np.zeros((4, 6)), np.zeros(2))
             assert [tuple(c) for c in want.channels] == [tuple(r) for r in cmd.tolist()], (trial, k)
             assert want.u == tuple(cmd[:, 0])
             state, new = new, state
@@ -196,3 +196,19 @@ def test_the_kernel_setpoint_equals_to_setpoint_on_random_inputs():
             got = (actuation.Setpoint(o[0], (o[1], o[2], o[3])), actuation.ActuationState((o[4], o[5], o[6]), o[7]))
             assert repr(got) == repr((want, want_st)), (trial, k)
             st = want_st
+
+
+def test_integers_and_plain_tuples_are_converted_not_compiled_anew():
+    """The entry points have declared signatures: an integer where a float belongs (a mission's
+    ``value = 2``) converts; it neither compiles a second version mid-flight nor changes a result."""
+    gains = flight.FlightGains.default("itsmc3")
+    rows, mrow = kernel.gains_rows((gains.z, gains.roll, gains.pitch, gains.yaw)), kernel.model_row(flight.VehicleModel())
+    outs = []
+    for meas, ref in (((1, 0, 0, 0, 0, 0, 0, 0), ((2, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, 0))),
+                      ((1.0,) + (0.0,) * 7, ((2.0, 0.0, 0.0),) + ((0.0, 0.0, 0.0),) * 3)):
+        cmd, new = np.zeros((4, kernel.CMD_SIZE)), np.zeros(kernel.STATE_SIZE)
+        kernel.flight_step(kernel.LAW_ITSMC3, rows, mrow, np.zeros(kernel.STATE_SIZE), new, meas, ref, 0, cmd,
+                           np.zeros((4, 6)), np.zeros(2))
+        outs.append((cmd.tolist(), new.tolist()))
+    assert outs[0] == outs[1]
+    assert len(kernel.flight_step.signatures) == 1 and len(kernel.px4_setpoint.signatures) == 1
