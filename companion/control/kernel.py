@@ -106,6 +106,17 @@ def terminal_power(e, alpha, eps, out):  # noqa: ANN001, ANN201
     out[1] = a + 3.0 * b * e * e
 
 
+def command(cmd, u, u_unsat, e, s, s_dot, xi, omega):  # noqa: ANN001, ANN201
+    """A ChannelCommand's fields into the row ``cmd``."""
+    cmd[0] = u
+    cmd[1] = u_unsat
+    cmd[2] = e
+    cmd[3] = s
+    cmd[4] = s_dot
+    cmd[5] = xi
+    cmd[6] = omega
+
+
 def itsmc3(corrected, g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp, powers, cmd):  # noqa: ANN001, ANN201
     """One 3-ITSMC channel step (itsmc3.step_corrected or step_paper); ``st`` (the channel's
     state, see the module docstring) is advanced in place, ``cmd`` filled. Returns u."""
@@ -158,13 +169,7 @@ def itsmc3(corrected, g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, tp, power
         st[5] = rxd
         st[6] = rxdd
         st[7] = 1.0
-    cmd[0] = u
-    cmd[1] = u_unsat
-    cmd[2] = e
-    cmd[3] = s
-    cmd[4] = s_dot
-    cmd[5] = xi
-    cmd[6] = omega
+    command(cmd, u, u_unsat, e, s, s_dot, xi, omega)
     return u
 
 
@@ -177,13 +182,7 @@ def smc(g, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, cmd):  # noqa: ANN001, ANN201
     switch = sgn(s) if boundary == 0.0 else clip(s / boundary, -1.0, 1.0)
     u_unsat = (rxdd - f0 - lam * e_dot - k * switch) / b0
     u = clip(u_unsat, lo, hi)
-    cmd[0] = u
-    cmd[1] = u_unsat
-    cmd[2] = e
-    cmd[3] = s
-    cmd[4] = 0.0
-    cmd[5] = 0.0
-    cmd[6] = 0.0
+    command(cmd, u, u_unsat, e, s, 0.0, 0.0, 0.0)
     return u
 
 
@@ -213,13 +212,7 @@ def pid(g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, cmd):  # noqa: ANN001, 
     st[0] = clip(integral, -i_max, i_max)
     st[3] = deriv
     st[4] = since
-    cmd[0] = u
-    cmd[1] = u_unsat
-    cmd[2] = e
-    cmd[3] = 0.0
-    cmd[4] = 0.0
-    cmd[5] = 0.0
-    cmd[6] = integral0
+    command(cmd, u, u_unsat, e, 0.0, 0.0, 0.0, integral0)
     return u
 
 
@@ -354,6 +347,7 @@ if njit is not None:
     clip = njit(cache=True, error_model="numpy")(clip)
     cond = njit(cache=True, error_model="numpy")(cond)
     terminal_power = njit(cache=True, error_model="numpy")(terminal_power)
+    command = njit(cache=True, error_model="numpy")(command)
     itsmc3 = njit(cache=True, error_model="numpy")(itsmc3)
     smc = njit(cache=True, error_model="numpy")(smc)
     pid = njit(cache=True, error_model="numpy")(pid)
