@@ -246,9 +246,10 @@ class FlightComputer:
             self._gains_rows = k.gains_rows((self.gains.z, self.gains.roll, self.gains.pitch, self.gains.yaw))
             self._kstate, self._knew = np.zeros(k.STATE_SIZE), np.zeros(k.STATE_SIZE)
             self._kcmd, self._kplants, self._ktp = np.zeros((4, k.CMD_SIZE)), np.zeros((4, 6)), np.zeros(2)
+            self._ksp = np.zeros(8)
         self._kloop = (self._kernel.rate_loop_rows(actuation)
                        if self._kernel is not None and isinstance(actuation, RateLoopModel) else None)
-        self._ksp = np.zeros(8)
+        """PX4's rate loop as the kernel's array, when to_setpoint runs compiled (ArduPilot's path does not)."""
         g = mission.model.gravity_m_s2
         self.ident = ident or identification.IdentificationConfig(enabled=False)
         self._id = identification.initial_state(hover_thrust_norm, g)

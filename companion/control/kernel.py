@@ -40,6 +40,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.actuation import YAW_TORQUE_TAU_S
+from companion.control.pid import DERIV_HOLD_MAX_S
 from mavwire.px4 import RATE_I_ATTENUATION_RAD_S
 
 njit: Callable[..., Any] | None
@@ -61,8 +63,6 @@ U_PREV = 4 * CHANNEL_STATE
 """Index of the previous command in ``state``; ``state[U_PREV + 4]`` says whether it is set."""
 STATE_SIZE = U_PREV + 5
 CMD_SIZE = 7
-YAW_TORQUE_TAU_S = 0.02
-"""companion.actuation.YAW_TORQUE_TAU_S (asserted equal by the tests)."""
 
 
 def sig(x, a):  # noqa: ANN001, ANN201 - compiled
@@ -202,7 +202,7 @@ def pid(g, st, x, xd, f0, b0, lo, hi, rx, rxd, rxdd, dt, cmd):  # noqa: ANN001, 
         deriv = -kd * (xd - st[1]) / since
         st[1] = xd
         since = 0.0
-    elif since > 0.1:  # pid.DERIV_HOLD_MAX_S
+    elif since > DERIV_HOLD_MAX_S:
         deriv = 0.0
     integral0 = st[0]
     a_sp = kp * rate_err + integral0 + deriv + rxdd

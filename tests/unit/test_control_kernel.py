@@ -170,7 +170,6 @@ def test_compiled_true_without_numba_is_refused(monkeypatch):
 
 def test_the_kernel_setpoint_equals_to_setpoint_on_random_inputs():
     rng = random.Random(3)
-    assert kernel.YAW_TORQUE_TAU_S == actuation.YAW_TORQUE_TAU_S
     for trial in range(300):
         d = actuation.RateLoopModel()
         loop = actuation.RateLoopModel(
