@@ -4,7 +4,7 @@ A scripted PX4-like autopilot (tests/sitl/fake_autopilot.py, in its own process)
 streams ATTITUDE and LOCAL_POSITION_NED over loopback UDP at the control rate in
 real time; the companion flies the paper's altitude step against it in this
 process and the distribution of the latency it measured on every controller step
-is printed (p50, p90, p99, max). Targets: p50 <= 100 us, p99 <= 1 ms at 250 Hz
+is printed (p50, p90, p99, max). Targets: p50 <= 100 us, p99 <= 500 us at 250 Hz
 with telemetry on.
 
 Runs: telemetry off, on with no subscriber, and on with a slow subscriber (a
@@ -46,6 +46,10 @@ from companion.loop import CompanionConfig, fly  # noqa: E402
 from companion.mavlink_io import MavlinkCodec, mavlink  # noqa: E402
 from companion.mission_file import Mission, from_mapping  # noqa: E402
 from companion.tick import Counters, FlightComputer, StateAligner  # noqa: E402
+
+P50_TARGET_US = 100.0
+P99_TARGET_US = 500.0
+"""The reaction latency's targets [us] at 250 Hz with telemetry on (the companion sleeping)."""
 
 
 def _autopilot(conn, seconds: float, spin: bool, cpu_n: int | None) -> None:
@@ -200,14 +204,15 @@ def main() -> None:
             steps = sum(r["steps"] for r in results[mode])
             rel = "" if mode == "off" else "  vs off: " + " ".join(
                 f"{k} {100.0 * (med[k] / off[k] - 1.0):+.0f}%" for k in ("p50", "p90", "p99"))
-            met = mode != "off" and med["p50"] <= 100.0 and med["p99"] <= 1000.0
+            met = mode != "off" and med["p50"] <= P50_TARGET_US and med["p99"] <= P99_TARGET_US
             print(f"  {'awake' if spins else 'sleeps':9s} {'busy-poll' if busy else 'sleeps':10s} "
                   f"{mode:9s} {steps:6d} {med['p50']:7.1f} {med['p90']:7.1f} {med['p99']:7.1f} "
                   f"{med['max']:7.1f} {med['cpu']:8.0f}{rel}{'  targets met' if met else ''}")
     print("autopilot 'sleeps': it waits in select() between messages, so the companion's sendto pays for waking")
     print("it (same machine); 'awake': it polls, as a flight controller on its own processor never needs waking.")
     print("cpu/step: the companion process's CPU time per controller step [us] (all its threads).")
-    print("telemetry on = ZenohTelemetry on a loopback session; targets p50 <= 100 us, p99 <= 1000 us,")
+    print(f"telemetry on = ZenohTelemetry on a loopback session; targets p50 <= {P50_TARGET_US:g} us, "
+          f"p99 <= {P99_TARGET_US:g} us,")
     print("and with telemetry on (slow or absent subscriber) within 10 % of telemetry off.")
 
 
