@@ -414,13 +414,13 @@ class FlightComputer:
             self.counters.nonfinite_state += 1
             self._identify(tick, t_s, dt_s, landed, None)
             return StepResult(self.hover, None, ref, "nonfinite_state", False)
-        state = flight.VehicleState(meas.z_m, meas.vz_m_s, meas.roll_rad, meas.pitch_rad, meas.yaw_rad,
-                                    meas.p_rad_s, meas.q_rad_s, meas.r_rad_s)
+        values = (meas.z_m, meas.vz_m_s, meas.roll_rad, meas.pitch_rad, meas.yaw_rad, meas.p_rad_s, meas.q_rad_s,
+                  meas.r_rad_s)  # flight.VehicleState's fields, in order
         if self._kernel is not None:
-            cmd = self._compiled_step(state, ref, dt_s)
+            cmd = self._compiled_step(values, ref, dt_s)
             new_state = None
         else:
-            cmd, new_state = flight.step(self.gains, self.model, self._state, state, ref, dt_s)
+            cmd, new_state = flight.step(self.gains, self.model, self._state, flight.VehicleState(*values), ref, dt_s)
         u = cmd.u
         u_frd = (u[0],) + torques_to_frd(u[1], u[2], u[3])
         act = self.actuation
@@ -457,11 +457,12 @@ class FlightComputer:
             self._identify(tick, t_s, dt_s, landed, u_frd)
         return StepResult(sp, cmd, ref, "", tilted)
 
-    def _compiled_step(self, meas: flight.VehicleState, ref: flight.FlightReference, dt_s: float) -> flight.FlightCommand:
-        """flight.step on the kernel: the new state into ``_knew`` (``_kstate`` left as it was)."""
+    def _compiled_step(self, meas: tuple[float, ...], ref: flight.FlightReference, dt_s: float) -> flight.FlightCommand:
+        """flight.step on the kernel (``meas``: flight.VehicleState's fields as a plain tuple): the new
+        state into ``_knew`` (``_kstate`` left as it was)."""
         kernel = self._kernel
         assert kernel is not None
-        kernel.flight_step(self._law, self._gains_rows, self._kmodel, self._kstate, self._knew, tuple(meas),
+        kernel.flight_step(self._law, self._gains_rows, self._kmodel, self._kstate, self._knew, meas,
                            tuple(map(tuple, ref)), dt_s, self._kcmd, self._kplants, self._ktp)
         rows = self._kcmd.tolist()
         channels = (ChannelCommand._make(rows[0]), ChannelCommand._make(rows[1]), ChannelCommand._make(rows[2]),
